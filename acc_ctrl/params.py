@@ -1,0 +1,260 @@
+"""Physical parameters of the HEV, as frozen dataclasses with units in the names.
+
+Every field may hold a float (one vehicle, or the same value for all) or a 1-D
+``numpy`` array with one entry per vehicle (a heterogeneous string), so one call of
+the vectorised plant advances a whole platoon.  `VehicleParams.stack` builds the
+array form from a list of per-vehicle instances.
+
+Presets cite their source.  ``PAPER_VEHICLE`` is Ganji et al. (2013), Sec. 2 and
+Table 2 as restated in ``MODEL.md`` Sec. 1-4; the values the paper does not give are
+marked *(ours)* and come from a Prius-class mid-size HEV (3rd generation Toyota
+Prius public data sheets: 1.8 L 73 kW engine, 60 kW motor, 100 kW system power,
+1.3 kWh NiMH battery, 195/65R15 tyres).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, TypeVar, Union
+
+import numpy as np
+
+from acc_ctrl.errors import ConfigError
+
+FloatOrArray = Union[float, np.ndarray]
+
+_T = TypeVar("_T")
+
+
+def _validate(obj: Any) -> None:
+    """Check every field against its ``metadata['check']`` (one of the rules below)."""
+    for f in dataclasses.fields(obj):
+        rule = f.metadata.get("check")
+        if rule is None:
+            continue
+        raw = getattr(obj, f.name)
+        arr = np.asarray(raw, dtype=float) if _is_number_like(raw) else None
+        if arr is None:
+            raise ConfigError(f.name, raw, "must be a number")
+        bad = ~np.isfinite(arr)
+        if np.any(bad):
+            raise ConfigError(f.name, _first(raw, bad), "must be finite")
+        lo, hi, lo_open = rule
+        bad = (arr <= lo) if lo_open else (arr < lo)
+        if np.any(bad):
+            raise ConfigError(f.name, _first(raw, bad), f"must be {'>' if lo_open else '>='} {lo}")
+        if hi is not None and np.any(arr > hi):
+            raise ConfigError(f.name, _first(raw, arr > hi), f"must be <= {hi}")
+
+
+def _is_number_like(x: Any) -> bool:
+    if isinstance(x, bool):
+        return False
+    if isinstance(x, (int, float, np.floating, np.integer)):
+        return True
+    return isinstance(x, np.ndarray) and x.dtype.kind in "fiu"
+
+
+def _first(raw: Any, mask: np.ndarray) -> Any:
+    if np.ndim(raw) == 0:
+        return float(raw)
+    return float(np.asarray(raw)[np.argmax(mask)])
+
+
+def positive(default: float) -> Any:
+    """Field that must be finite and > 0."""
+    return field(default=default, metadata={"check": (0.0, None, True)})
+
+
+def nonneg(default: float) -> Any:
+    """Field that must be finite and >= 0."""
+    return field(default=default, metadata={"check": (0.0, None, False)})
+
+
+def unit_interval(default: float) -> Any:
+    """Field that must lie in [0, 1]."""
+    return field(default=default, metadata={"check": (0.0, 1.0, False)})
+
+
+def any_finite(default: float) -> Any:
+    """Field that may be any finite number (a head wind may be negative)."""
+    return field(default=default, metadata={"check": (-np.inf, None, False)})
+
+
+class _Stackable:
+    """Mixin: build an instance whose fields are per-vehicle arrays."""
+
+    @classmethod
+    def stack(cls: type[_T], items: Sequence[_T]) -> _T:
+        """Stack per-vehicle instances into one instance of 1-D arrays (validated)."""
+        if len(items) == 0:
+            raise ConfigError(cls.__name__, [], "needs at least one vehicle")
+        kwargs = {
+            f.name: np.array([np.asarray(getattr(it, f.name), float) for it in items])
+            for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+        }
+        return cls(**kwargs)
+
+    def broadcast(self: _T, n: int) -> _T:
+        """Return an instance whose fields are arrays of length ``n``."""
+        kwargs = {
+            f.name: np.broadcast_to(np.asarray(getattr(self, f.name), float), (n,)).copy()
+            for f in dataclasses.fields(self)  # type: ignore[arg-type]
+        }
+        return type(self)(**kwargs)
+
+    def replace(self: _T, **changes: Any) -> _T:
+        """`dataclasses.replace`, validated."""
+        return dataclasses.replace(self, **changes)  # type: ignore[type-var]
+
+
+@dataclass(frozen=True)
+class VehicleParams(_Stackable):
+    """Longitudinal model of one vehicle (MODEL.md Sec. 1, 3, 4).
+
+    Parameters
+    ----------
+    mass_kg : float
+        Vehicle mass M in kg (grade and rolling forces).
+    equivalent_mass_kg : float
+        Equivalent (inertia-inclusive) mass M_eq in kg; the paper's ~1500 kg.
+    drag_coeff_ns2pm2 : float
+        Total aerodynamic coefficient c_d = 0.5 rho C_D A in N/(m/s)^2; paper 0.72.
+    rolling_coeff : float
+        Rolling resistance coefficient C_rr (dimensionless). The paper's design model
+        has none (Eq. 9); 0.009 is a low-rolling-resistance tyre *(ours)*.
+    gravity_mps2 : float
+        Gravitational acceleration g in m/s^2; paper 9.8.
+    actuator_gain_n : float
+        C1 in N per unit of control signal u; paper 743.
+    actuator_lag_s : float
+        First-order actuator time constant T in s; paper 1.0.
+    actuator_delay_s : float
+        Pure delay tau in s; paper 0.2.  Simulated exactly by a delay line.
+    headwind_mps : float
+        Head-wind speed v_w in m/s (positive against the motion).
+    max_traction_force_n : float
+        Low-speed traction force limit at the wheels in N *(ours: ~3.3 m/s^2)*.
+    max_power_w : float
+        System power limit at the wheels in W (traction force <= P / v) *(ours: 100 kW)*.
+    max_brake_force_n : float
+        Friction + regenerative braking force limit in N *(ours: 0.8 g)*.
+    length_m : float
+        Vehicle length in m (spacing, grade smoothing) *(ours: Prius 4.54 m)*.
+    """
+
+    mass_kg: FloatOrArray = positive(1500.0)
+    equivalent_mass_kg: FloatOrArray = positive(1500.0)
+    drag_coeff_ns2pm2: FloatOrArray = nonneg(0.72)
+    rolling_coeff: FloatOrArray = nonneg(0.009)
+    gravity_mps2: FloatOrArray = positive(9.8)
+    actuator_gain_n: FloatOrArray = positive(743.0)
+    actuator_lag_s: FloatOrArray = positive(1.0)
+    actuator_delay_s: FloatOrArray = nonneg(0.2)
+    headwind_mps: FloatOrArray = any_finite(0.0)
+    max_traction_force_n: FloatOrArray = positive(5000.0)
+    max_power_w: FloatOrArray = positive(100e3)
+    max_brake_force_n: FloatOrArray = positive(11760.0)
+    length_m: FloatOrArray = positive(4.54)
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+
+@dataclass(frozen=True)
+class PowertrainParams:
+    """Parallel HEV driveline and energy storage (MODEL.md Sec. 2), Prius-class *(ours)*.
+
+    Parameters
+    ----------
+    wheel_radius_m : float
+        Effective wheel radius r_w in m (195/65R15: 0.317 m).
+    final_drive_ratio : float
+        Final drive ratio f_r (dimensionless).
+    gear_ratios : tuple of float
+        Gear ratios g_r, lowest gear first (a 5-speed schedule, our choice: the
+        paper's Eq. 6-7 use a speed-dependent g_r(v)).
+    upshift_speeds_mps : tuple of float
+        Speeds in m/s at which the schedule moves to the next gear (len = gears - 1).
+    final_drive_efficiency : float
+        eta_f in [0, 1].
+    transmission_efficiency : float
+        eta (transmission / torque converter) in [0, 1].
+    engine_max_power_w, engine_max_torque_nm : float
+        Engine limits (73 kW, 142 N m).
+    engine_indicated_efficiency : float
+        Willans-line slope: brake power per unit fuel power above the friction loss.
+    engine_friction_power_w : float
+        Willans-line offset: fuel power burnt at zero brake power while running (W).
+    motor_max_power_w, motor_max_torque_nm : float
+        Traction motor limits (60 kW, 207 N m).
+    motor_efficiency : float
+        Motor and inverter efficiency, both directions.
+    battery_capacity_j : float
+        Usable battery energy in J (1.31 kWh = 4.716e6 J).
+    battery_efficiency : float
+        Round-trip-symmetric charge/discharge efficiency.
+    soc_initial, soc_min, soc_max : float
+        State-of-charge window (fractions).
+    ev_power_threshold_w : float
+        Below this wheel power (and speed) the car drives electrically.
+    ev_max_speed_mps : float
+        Electric-only driving above this speed is not allowed.
+    fuel_lhv_jpkg : float
+        Lower heating value of petrol in J/kg.
+    fuel_density_kgpl : float
+        Petrol density in kg/L.
+    charge_equivalence : float
+        Fuel energy per unit battery energy used to charge-correct the total
+        (an equivalence factor; 2.5 = battery energy replaced at ~40 % engine efficiency).
+    """
+
+    wheel_radius_m: float = positive(0.317)
+    final_drive_ratio: float = positive(3.267)
+    gear_ratios: tuple[float, ...] = (3.5, 2.1, 1.4, 1.0, 0.8)
+    upshift_speeds_mps: tuple[float, ...] = (5.0, 10.0, 16.0, 23.0)
+    final_drive_efficiency: float = unit_interval(0.97)
+    transmission_efficiency: float = unit_interval(0.95)
+    engine_max_power_w: float = positive(73e3)
+    engine_max_torque_nm: float = positive(142.0)
+    engine_indicated_efficiency: float = unit_interval(0.40)
+    engine_friction_power_w: float = nonneg(3000.0)
+    motor_max_power_w: float = positive(60e3)
+    motor_max_torque_nm: float = positive(207.0)
+    motor_efficiency: float = unit_interval(0.90)
+    battery_capacity_j: float = positive(4.716e6)
+    battery_efficiency: float = unit_interval(0.95)
+    soc_initial: float = unit_interval(0.6)
+    soc_min: float = unit_interval(0.4)
+    soc_max: float = unit_interval(0.8)
+    ev_power_threshold_w: float = nonneg(10e3)
+    ev_max_speed_mps: float = nonneg(18.0)
+    fuel_lhv_jpkg: float = positive(43.0e6)
+    fuel_density_kgpl: float = positive(0.745)
+    charge_equivalence: float = positive(2.5)
+
+    def __post_init__(self) -> None:
+        _validate(self)
+        if len(self.gear_ratios) == 0 or any(not (g > 0) for g in self.gear_ratios):
+            raise ConfigError("gear_ratios", self.gear_ratios, "needs positive ratios")
+        if len(self.upshift_speeds_mps) != len(self.gear_ratios) - 1:
+            raise ConfigError(
+                "upshift_speeds_mps", self.upshift_speeds_mps, "needs one entry fewer than gears"
+            )
+        if list(self.upshift_speeds_mps) != sorted(self.upshift_speeds_mps):
+            raise ConfigError("upshift_speeds_mps", self.upshift_speeds_mps, "must increase")
+        if not float(np.min(self.soc_min)) < float(np.max(self.soc_max)):
+            raise ConfigError("soc_min", self.soc_min, "must be below soc_max")
+
+    def replace(self, **changes: Any) -> PowertrainParams:
+        """`dataclasses.replace`, validated.  One powertrain per scenario (not stacked)."""
+        return dataclasses.replace(self, **changes)
+
+
+#: The paper's vehicle (Ganji et al. 2013; MODEL.md Sec. 3) with our Prius-class limits.
+PAPER_VEHICLE = VehicleParams()
+
+#: The Prius-class powertrain used for the energy figures *(ours)*.
+PRIUS_POWERTRAIN = PowertrainParams()
