@@ -24,7 +24,7 @@ RTOL = 1e-9
 
 SYSTEMS = {
     "2nd_order_underdamped": control.tf([1.0], [1.0, 0.6, 1.0]),
-    # (2s+1)/((s+1)(s^2+1.2s+1))
+    # (2s+1)/(s^3+2.2s^2+2.6s+1): zero at -0.5, poles in the left half plane
     "3rd_order_with_zero": control.tf([2.0, 1.0], [1.0, 2.2, 2.6, 1.0]),
     "downward_step": control.tf([-3.0], [1.0, 1.0, 2.0]),  # dc gain -1.5
     "paper_pid_loop": control.feedback(
