@@ -1,0 +1,632 @@
+"""Hybrid chaotic particle swarm tuner for the PID speed loop (MODEL.md Sec. 6, Eq. 19-27).
+
+The fitness of a candidate ``[Kp, Ki, Kd]`` is the paper's Eq. 21 for a unit step in
+the desired speed on the linear plant ``H(s)`` (Eq. 18) in the loop of the paper's
+Fig. 5::
+
+    J = w1 * integral_0^T |e(t)| dt + w2 * t_s
+
+where ``e = r - y`` and ``t_s`` is the 2 % settling time.  Both terms are evaluated on
+one uniform time grid (``FitnessConfig.dt_s``): the integral by the trapezoidal rule,
+``t_s`` as the last grid crossing of the band, refined by linear interpolation between
+the two grid points around it.  `batch_cost` and `reference_cost` share this grid
+definition, so they differ only by how ``e(t_k)`` is computed.
+
+Batch evaluation (`batch_cost`)
+-------------------------------
+With ``H = N/D`` and the PID ``C = Nc/Dc``, ``Dc = s (Tf s + 1)``, the error transform
+of a unit step is strictly proper, ``E(s) = Q(s)/P(s)`` with::
+
+    P = D Dc + N Nc                          (closed-loop characteristic polynomial)
+    Q = D (Tf s + 1)                         (derivative on the error, Fig. 5)
+    Q = D (Tf s + 1) + Kd s N                (derivative on the measurement)
+
+Both are affine in the gains, so the coefficients of all candidates come from one
+matrix product.  The roots ``p_i`` of every ``P`` come from one batched eigenvalue call
+on the companion matrices, the residues are ``r_i = Q(p_i)/P'(p_i)``, and the error on
+the grid is ``e(t_k) = Re sum_i r_i exp(p_i t_k)``: exact at the grid points (no time
+stepping error).  ``exp(p t_k)`` is factored as ``exp(p t_b) exp(p t_B j)`` (``k = jB + b``)
+so the whole grid for all candidates is one batched complex matrix product instead of
+``n * order * n_steps`` complex exponentials.  Candidates with (nearly) repeated poles,
+whose residues would cancel badly, are recomputed by exact matrix exponentials of a
+state-space realisation.
+
+Unstable candidates, and stable ones that have not settled by the horizon, get the
+finite ``FitnessConfig.penalty_cost``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import control
+import numpy as np
+import scipy.linalg
+
+from acc_ctrl.errors import ConfigError, check_finite, check_nonnegative, check_positive
+from acc_ctrl.params import PAPER_VEHICLE, VehicleParams
+
+__all__ = [
+    "FitnessConfig",
+    "PsoConfig",
+    "PsoResult",
+    "batch_cost",
+    "default_plant_tf",
+    "pid_tf",
+    "random_search",
+    "reference_cost",
+    "tune_pid",
+]
+
+#: Names of the three particle coordinates, in order.
+GAIN_NAMES = ("kp", "ki", "kd")
+
+
+def default_plant_tf(vehicle: VehicleParams = PAPER_VEHICLE, v0_mps: float = 20.0) -> Any:
+    """Eq. 18: the linearised plant with a first-order Pade delay, as ``control.tf``.
+
+    ``H(s) = C1 (1 - tau s/2) / ((T s + 1)(1 + tau s/2)(M_eq s + 2 c_d v0))``.
+
+    Parameters
+    ----------
+    vehicle : VehicleParams
+        Scalar vehicle parameters (C1, T in s, tau in s, M_eq in kg, c_d in N/(m/s)^2).
+    v0_mps : float
+        Operating speed in m/s (the paper: 20 m/s).
+
+    Returns
+    -------
+    control.TransferFunction
+        From the control signal ``u`` to the speed in m/s.
+    """
+    c1 = float(vehicle.actuator_gain_n)
+    lag_s = float(vehicle.actuator_lag_s)
+    tau_s = float(vehicle.actuator_delay_s)
+    m_kg = float(vehicle.equivalent_mass_kg)
+    cd = float(vehicle.drag_coeff_ns2pm2)
+    num = c1 * np.array([-tau_s / 2.0, 1.0])
+    den = np.polymul(np.polymul([lag_s, 1.0], [tau_s / 2.0, 1.0]), [m_kg, 2.0 * cd * v0_mps])
+    if tau_s == 0.0:  # no delay: drop the vanishing leading coefficients
+        num, den = np.array([c1]), np.polymul([lag_s, 1.0], [m_kg, 2.0 * cd * v0_mps])
+    return control.tf(num, den)
+
+
+def pid_tf(kp: float, ki: float, kd: float, derivative_filter_s: float) -> Any:
+    """The continuous PID ``Kp + Ki/s + Kd s/(Tf s + 1)`` as ``control.tf``."""
+    tf_s = derivative_filter_s
+    return control.tf([kp * tf_s + kd, kp + ki * tf_s, ki], [tf_s, 1.0, 0.0])
+
+
+@dataclass(frozen=True)
+class FitnessConfig:
+    """Fitness of a PID candidate (Eq. 21) for a unit step in the desired speed.
+
+    Parameters
+    ----------
+    plant : control.TransferFunction or None
+        Strictly proper SISO plant ``H(s)`` from ``u`` to speed (m/s). ``None`` means
+        Eq. 18 from `PAPER_VEHICLE` at v0 = 20 m/s with a first-order Pade delay.
+    w1 : float
+        Weight of the integral of absolute error, per (m/s * s).  *(ours: 1)*
+    w2 : float
+        Weight of the settling time, per s.  *(ours: 1; the paper gives no values)*
+    horizon_s : float
+        Length of the step response in s.
+    dt_s : float
+        Grid step in s for the trapezoidal integral and the settling time.  0.02 s
+        keeps the grid cost within 0.1 % of a 10x finer grid for the paper's gains
+        and the tuned optimum (measured in ``tests/acc_ctrl/test_pso.py``).
+    settling_band : float
+        Settling band as a fraction of the unit step (0.02 = 2 %).
+    derivative_on : {"error", "measurement"}
+        Where the derivative acts; "error" is the paper's Fig. 5 loop.
+    derivative_filter_s : float
+        Time constant Tf in s of the derivative filter ``Kd s/(Tf s + 1)``; 0 gives
+        the ideal derivative.  0.01 s puts the filter pole at 100 rad/s, far above
+        the loop crossover (~1 rad/s); the paper's gains cost 6.94 with it and 7.05
+        with the ideal derivative (the settling time moves by 0.1 s).
+    penalty_cost : float
+        Cost given to unstable candidates and to those not settled by the horizon.
+    """
+
+    plant: Any = None
+    w1: float = 1.0
+    w2: float = 1.0
+    horizon_s: float = 100.0
+    dt_s: float = 0.02
+    settling_band: float = 0.02
+    derivative_on: str = "error"
+    derivative_filter_s: float = 0.01
+    penalty_cost: float = 1.0e6
+
+    def __post_init__(self) -> None:
+        check_nonnegative("w1", self.w1)
+        check_nonnegative("w2", self.w2)
+        check_positive("horizon_s", self.horizon_s)
+        check_positive("dt_s", self.dt_s)
+        if self.dt_s >= self.horizon_s:
+            raise ConfigError("dt_s", self.dt_s, "must be below horizon_s")
+        check_positive("settling_band", self.settling_band)
+        check_nonnegative("derivative_filter_s", self.derivative_filter_s)
+        check_positive("penalty_cost", self.penalty_cost)
+        if self.derivative_on not in ("error", "measurement"):
+            raise ConfigError("derivative_on", self.derivative_on, "must be error or measurement")
+        if self.plant is None:
+            object.__setattr__(self, "plant", default_plant_tf())
+        h = self.plant
+        if not isinstance(h, control.TransferFunction) or h.ninputs != 1 or h.noutputs != 1:
+            raise ConfigError("plant", h, "must be a SISO control.TransferFunction")
+        num = np.trim_zeros(np.atleast_1d(np.asarray(h.num[0][0], float)), "f")
+        den = np.trim_zeros(np.atleast_1d(np.asarray(h.den[0][0], float)), "f")
+        if num.size == 0 or num.size >= den.size:
+            raise ConfigError("plant", h, "must be strictly proper")
+
+    @property
+    def time_grid_s(self) -> np.ndarray:
+        """The evaluation grid ``0, dt, ..., horizon`` in s."""
+        n = int(round(self.horizon_s / self.dt_s))
+        return np.arange(n + 1) * self.dt_s
+
+
+# ---------------------------------------------------------------------------------
+# cost on a grid (shared definition)
+# ---------------------------------------------------------------------------------
+
+
+def _grid_cost(t_s: np.ndarray, err: np.ndarray, fit: FitnessConfig) -> np.ndarray:
+    """Eq. 21 from sampled errors ``err`` of shape ``(n, n_t)``; penalty if not settled."""
+    dt = t_s[1] - t_s[0]
+    a = np.abs(err)
+    iae = dt * (a.sum(axis=1) - 0.5 * (a[:, 0] + a[:, -1]))
+    out = a > fit.settling_band
+    n_t = t_s.size
+    # index of the last sample outside the band (-1 if always inside)
+    last = np.where(out.any(axis=1), n_t - 1 - np.argmax(out[:, ::-1], axis=1), -1)
+    settled = last < n_t - 1
+    ts = np.zeros(err.shape[0])
+    inner = settled & (last >= 0)
+    i = last[inner]
+    a0 = a[inner, i]
+    a1 = a[inner, i + 1]
+    ts[inner] = t_s[i] + dt * (a0 - fit.settling_band) / (a0 - a1)
+    cost = fit.w1 * iae + fit.w2 * ts
+    bad = ~settled | ~np.isfinite(cost)
+    return np.where(bad, fit.penalty_cost, cost)
+
+
+# ---------------------------------------------------------------------------------
+# batch evaluation (modal)
+# ---------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Poly:
+    """Gain-affine closed-loop polynomials, highest power first, padded to one length."""
+
+    p0: np.ndarray  # (m+1,) gain-free part of P
+    p_gain: np.ndarray  # (3, m+1) d P / d [kp, ki, kd]
+    q0: np.ndarray  # (m,) gain-free part of Q
+    q_kd: np.ndarray  # (m,) d Q / d kd
+
+
+def _pad(a: np.ndarray, n: int) -> np.ndarray:
+    return np.concatenate([np.zeros(n - a.size), a])
+
+
+def _closed_loop_polys(fit: FitnessConfig) -> _Poly:
+    h = fit.plant
+    num = np.trim_zeros(np.atleast_1d(np.asarray(h.num[0][0], float)), "f")
+    den = np.trim_zeros(np.atleast_1d(np.asarray(h.den[0][0], float)), "f")
+    tf_s = fit.derivative_filter_s
+    dc = np.array([tf_s, 1.0, 0.0])
+    # Nc = kp (Tf s^2 + s) + ki (Tf s + 1) + kd s^2
+    basis = [np.array([tf_s, 1.0, 0.0]), np.array([0.0, tf_s, 1.0]), np.array([1.0, 0.0, 0.0])]
+    parts = [np.polymul(den, dc)] + [np.polymul(num, b) for b in basis]
+    q_parts = [np.polymul(den, [tf_s, 1.0])]
+    q_parts.append(np.polymul(num, [1.0, 0.0]) if fit.derivative_on == "measurement" else [0.0])
+    # Degree of P: drop leading powers whose coefficient is zero for every gain.
+    width = max(p.size for p in parts)
+    stack = np.array([_pad(np.asarray(p, float), width) for p in parts])
+    lead = int(np.argmax(np.any(stack != 0.0, axis=0)))
+    stack = stack[:, lead:]
+    m = stack.shape[1] - 1
+    q = np.array([_pad(np.trim_zeros(np.asarray(p, float), "f"), m) for p in q_parts])
+    return _Poly(p0=stack[0], p_gain=stack[1:], q0=q[0], q_kd=q[1])
+
+
+def _polyval_batch(coef: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Horner for per-row polynomials ``coef (n, k)`` at ``x (n, m)``."""
+    out = np.zeros(x.shape, dtype=x.dtype) + coef[:, :1]
+    for j in range(1, coef.shape[1]):
+        out = out * x + coef[:, j : j + 1]
+    return out
+
+
+def _modal_errors(
+    p: np.ndarray, q: np.ndarray, t_s: np.ndarray, block: int = 64
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sampled step errors for ``E = Q/P`` (rows), a flag for ill-conditioned rows, poles.
+
+    ``p`` is (n, m+1) with nonzero leading coefficient, ``q`` is (n, m).
+    """
+    n, m1 = p.shape
+    m = m1 - 1
+    monic = p[:, 1:] / p[:, :1]
+    comp = np.zeros((n, m, m))
+    comp[:, 0, :] = -monic
+    if m > 1:
+        comp[:, np.arange(1, m), np.arange(m - 1)] = 1.0
+    poles = np.linalg.eigvals(comp)  # (n, m)
+    dp = p[:, :-1] * np.arange(m, 0, -1)  # P'
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        res = _polyval_batch(q, poles) / _polyval_batch(dp, poles)
+    # Residues much larger than e(0+) = q0/p0 signal nearly repeated poles.
+    ill = ~np.all(np.isfinite(res), axis=1) | (np.max(np.abs(res), axis=1) > 1e4)
+    n_t = t_s.size
+    n_blk = -(-n_t // block)
+    dt = t_s[1] - t_s[0]
+    t_in = np.arange(block) * dt
+    t_out = np.arange(n_blk) * block * dt
+    safe_res = np.where(ill[:, None], 0.0, res)
+    with np.errstate(over="ignore", invalid="ignore"):
+        inner = np.exp(poles[:, :, None] * t_in)  # (n, m, B)
+        outer = np.exp(poles[:, None, :] * t_out[:, None]) * safe_res[:, None, :]  # (n, J, m)
+        grid = np.matmul(outer, inner).reshape(n, n_blk * block)[:, :n_t]
+    return grid.real, ill, poles
+
+
+def _expm_errors(p: np.ndarray, q: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """Exact sampled step errors of ``Q/P`` by matrix exponentials (fallback, per row)."""
+    out = np.empty((p.shape[0], t_s.size))
+    for i in range(p.shape[0]):
+        m = p.shape[1] - 1
+        a = np.zeros((m, m))
+        a[0, :] = -p[i, 1:] / p[i, 0]
+        a[np.arange(1, m), np.arange(m - 1)] = 1.0
+        c = q[i] / p[i, 0]
+        # controllable canonical form: x' = A x, x(0) = e_1 gives the impulse response
+        # of Q/P, which is the step error since E(s) = Q/P is the error transform.
+        ad = scipy.linalg.expm(a * (t_s[1] - t_s[0]))
+        x = np.zeros(m)
+        x[0] = 1.0
+        for k in range(t_s.size):
+            out[i, k] = c @ x
+            x = ad @ x
+    return out
+
+
+def batch_cost(gains: np.ndarray, fitness: FitnessConfig | None = None) -> np.ndarray:
+    """Eq. 21 cost for many PID candidates in one vectorised evaluation.
+
+    Parameters
+    ----------
+    gains : ndarray, shape (n, 3)
+        Rows ``[Kp, Ki, Kd]`` (Kp, Kd dimensionless per (m/s), Ki per (m/s * s)).
+    fitness : FitnessConfig, optional
+        Cost definition; default `FitnessConfig()`.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Cost per candidate; ``fitness.penalty_cost`` where unstable or not settled.
+    """
+    fit = FitnessConfig() if fitness is None else fitness
+    g = np.atleast_2d(np.asarray(gains, float))
+    if g.ndim != 2 or g.shape[1] != 3:
+        raise ConfigError("gains", g.shape, "must have shape (n, 3)")
+    polys = _cached_polys(fit)
+    return _batch_cost_polys(g, fit, polys)
+
+
+_POLY_CACHE: dict[int, tuple[FitnessConfig, _Poly]] = {}
+
+
+def _cached_polys(fit: FitnessConfig) -> _Poly:
+    hit = _POLY_CACHE.get(id(fit))
+    if hit is not None and hit[0] is fit:
+        return hit[1]
+    polys = _closed_loop_polys(fit)
+    if len(_POLY_CACHE) > 64:
+        _POLY_CACHE.clear()
+    _POLY_CACHE[id(fit)] = (fit, polys)
+    return polys
+
+
+def _batch_cost_polys(g: np.ndarray, fit: FitnessConfig, polys: _Poly) -> np.ndarray:
+    n = g.shape[0]
+    cost = np.full(n, fit.penalty_cost)
+    finite = np.all(np.isfinite(g), axis=1)
+    p = polys.p0[None, :] + g @ polys.p_gain
+    q = polys.q0[None, :] + g[:, 2:3] * polys.q_kd[None, :]
+    lead_ok = np.abs(p[:, 0]) > 1e-12 * np.max(np.abs(p), axis=1)
+    ok = finite & lead_ok
+    if not np.any(ok):
+        return cost
+    t = fit.time_grid_s
+    err, ill, poles = _modal_errors(p[ok], q[ok], t)
+    stable = np.all(poles.real < 0.0, axis=1)
+    idx = np.flatnonzero(ok)
+    use = stable & ~ill
+    if np.any(use):
+        cost[idx[use]] = _grid_cost(t, err[use], fit)
+    redo = stable & ill
+    if np.any(redo):
+        cost[idx[redo]] = _grid_cost(t, _expm_errors(p[ok][redo], q[ok][redo], t), fit)
+    return cost
+
+
+def reference_cost(gains: np.ndarray, fitness: FitnessConfig | None = None) -> float:
+    """Eq. 21 cost of one candidate, from python-control (the independent reference).
+
+    The closed loop is built with ``control.tf`` / ``control.feedback`` and its unit
+    step response computed by ``control.forced_response`` on ``fitness.time_grid_s``;
+    the cost is then evaluated with the same grid definition as `batch_cost`.
+    """
+    fit = FitnessConfig() if fitness is None else fitness
+    kp, ki, kd = (float(x) for x in np.asarray(gains, float).reshape(3))
+    h = fit.plant
+    c = pid_tf(kp, ki, kd, fit.derivative_filter_s)
+    if fit.derivative_on == "error":
+        loop = control.feedback(c * h, 1)
+    else:
+        # u = C_PI (r - y) - C_D y  =>  Y/R = C_PI H / (1 + C H)
+        c_pi = control.tf([kp, ki], [1.0, 0.0])
+        loop = control.minreal(c_pi * control.feedback(h, c), verbose=False)
+    if np.any(np.real(loop.poles()) >= 0.0):
+        return float(fit.penalty_cost)
+    t = fit.time_grid_s
+    resp = control.forced_response(loop, T=t, U=np.ones_like(t))
+    err = 1.0 - np.asarray(resp.outputs, float).reshape(1, -1)
+    return float(_grid_cost(t, err, fit)[0])
+
+
+# ---------------------------------------------------------------------------------
+# the swarm
+# ---------------------------------------------------------------------------------
+
+_BAD_Z0 = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+@dataclass(frozen=True)
+class PsoConfig:
+    """Hybrid chaotic PSO settings (Eq. 19-27).
+
+    Parameters
+    ----------
+    n_particles : int
+        Swarm size (the paper: 30).
+    n_iterations : int
+        Number of swarm updates after the initial evaluation.
+    w_start, w_end : float
+        Inertia weight, decreasing linearly over the iterations (Shi & Eberhart).
+    c1, c2 : float
+        Cognitive and social acceleration coefficients.
+    lower, upper : tuple of 3 float
+        Search box for ``[Kp, Ki, Kd]``.  ``[0,10] x [0,2] x [0,10]`` *(ours)*: about
+        five times the paper's optimum in Kp and Kd; Ki above 2 only destabilises
+        this plant (its slow pole is at 0.019 rad/s, the loop crosses near 1 rad/s).
+    v_max_frac : float
+        Velocity limit per coordinate as a fraction of the box width.
+    reinit_frac : float
+        A particle whose every velocity component is below ``reinit_frac * v_max``
+        gets a fresh velocity uniform in ``[-v_max, v_max]`` (Eq. 25-27).
+    chaos_mu : float
+        Logistic map parameter (4 = fully chaotic).
+    chaos_z0 : tuple of 3 float
+        Initial logistic-map values per coordinate, in (0, 1) but not 0.25/0.5/0.75.
+    chaos_n : int
+        Exponent of the shrinking disturbance ``lambda_k = 1 - ((k-1)/k)^n``.
+    n_chaos : int
+        Chaotic local-search candidates around the global best per iteration
+        (evaluated in the same batch as the particles).
+    seed : int
+        Seed of the random generator; the tuner is deterministic for a seed.
+    """
+
+    n_particles: int = 30
+    n_iterations: int = 100
+    w_start: float = 0.9
+    w_end: float = 0.4
+    c1: float = 2.0
+    c2: float = 2.0
+    lower: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    upper: tuple[float, float, float] = (10.0, 2.0, 10.0)
+    v_max_frac: float = 0.2
+    reinit_frac: float = 0.01
+    chaos_mu: float = 4.0
+    chaos_z0: tuple[float, float, float] = (0.1234, 0.3571, 0.6803)
+    chaos_n: int = 2
+    n_chaos: int = 10
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("n_particles", "n_iterations", "chaos_n", "n_chaos", "seed"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+                raise ConfigError(name, v, "must be an integer")
+        if self.n_particles < 2:
+            raise ConfigError("n_particles", self.n_particles, "must be >= 2")
+        if self.n_iterations < 1:
+            raise ConfigError("n_iterations", self.n_iterations, "must be >= 1")
+        if self.chaos_n < 1:
+            raise ConfigError("chaos_n", self.chaos_n, "must be >= 1")
+        if self.n_chaos < 0:
+            raise ConfigError("n_chaos", self.n_chaos, "must be >= 0")
+        for name in ("w_start", "w_end", "c1", "c2"):
+            check_nonnegative(name, getattr(self, name))
+        check_positive("v_max_frac", self.v_max_frac)
+        check_nonnegative("reinit_frac", self.reinit_frac)
+        check_positive("chaos_mu", self.chaos_mu)
+        for name in ("lower", "upper", "chaos_z0"):
+            if len(getattr(self, name)) != 3:
+                raise ConfigError(name, getattr(self, name), "needs 3 entries (kp, ki, kd)")
+        for i, (lo, hi) in enumerate(zip(self.lower, self.upper)):
+            check_finite(f"lower[{i}]", lo)
+            check_finite(f"upper[{i}]", hi)
+            if not lo < hi:
+                raise ConfigError(f"upper[{i}]", hi, "must be above lower")
+        for i, z in enumerate(self.chaos_z0):
+            zf = check_finite(f"chaos_z0[{i}]", z)
+            if not 0.0 < zf < 1.0 or any(abs(zf - b) < 1e-9 for b in _BAD_Z0):
+                raise ConfigError(f"chaos_z0[{i}]", z, "must be in (0,1), not 0.25/0.5/0.75")
+
+
+@dataclass(frozen=True)
+class PsoResult:
+    """Outcome of `tune_pid`.
+
+    Attributes
+    ----------
+    gains : ndarray, shape (3,)
+        Best ``[Kp, Ki, Kd]`` found.
+    cost : float
+        Its Eq. 21 cost.
+    history : ndarray, shape (n_iterations + 1,)
+        Best cost after the initial swarm and after each iteration (Fig. 6).
+    n_evaluations : int
+        Number of cost evaluations spent.
+    elapsed_s : float
+        Wall-clock time of the tune in s.
+    """
+
+    gains: np.ndarray
+    cost: float
+    history: np.ndarray
+    n_evaluations: int
+    elapsed_s: float = field(default=0.0)
+
+
+def _logistic(z: np.ndarray, mu: float) -> np.ndarray:
+    z = mu * z * (1.0 - z)
+    # Finite precision can land the orbit on a fixed point (0, 0.75) or on 0.5 -> 1 -> 0;
+    # nudge it off so the search keeps moving.
+    stuck = (z <= 1e-12) | (z >= 1.0 - 1e-12) | (np.abs(z - 0.75) < 1e-12)
+    return np.where(stuck, 0.1234567 + 0.5 * z * 1e-3, z)
+
+
+def tune_pid(config: PsoConfig | None = None, fitness: FitnessConfig | None = None) -> PsoResult:
+    """Tune ``[Kp, Ki, Kd]`` by hybrid chaotic PSO on the Eq. 21 fitness.
+
+    Each iteration: inertia ``w_k`` (linear from ``w_start`` to ``w_end``); velocity
+    update Eq. 19 clipped to ``v_max``; re-initialisation of stalled velocities
+    (Eq. 25-27); position update Eq. 20 clipped to the box (the velocity component
+    that hits a wall is zeroed); ``n_chaos`` chaotic local-search candidates
+    ``x' = (1 - lambda_k) g + lambda_k z`` around the global best ``g`` (box mapped to
+    [0, 1], logistic map per coordinate, Eq. 22-24).  Particles and chaotic candidates
+    are evaluated together in one `batch_cost` call; a better chaotic candidate
+    replaces the global best.
+
+    Parameters
+    ----------
+    config : PsoConfig, optional
+        Swarm settings; default `PsoConfig()`.
+    fitness : FitnessConfig, optional
+        Cost definition; default `FitnessConfig()`.
+
+    Returns
+    -------
+    PsoResult
+    """
+    cfg = PsoConfig() if config is None else config
+    fit = FitnessConfig() if fitness is None else fitness
+    t0 = time.perf_counter()
+    polys = _cached_polys(fit)
+    rng = np.random.default_rng(cfg.seed)
+    lo = np.asarray(cfg.lower, float)
+    hi = np.asarray(cfg.upper, float)
+    width = hi - lo
+    v_max = cfg.v_max_frac * width
+    n_p = cfg.n_particles
+
+    x = lo + rng.random((n_p, 3)) * width
+    v = (2.0 * rng.random((n_p, 3)) - 1.0) * v_max
+    cost = _batch_cost_polys(x, fit, polys)
+    n_eval = n_p
+    p_best, p_cost = x.copy(), cost.copy()
+    ib = int(np.argmin(cost))
+    g_best, g_cost = x[ib].copy(), float(cost[ib])
+    history = [g_cost]
+    z = np.asarray(cfg.chaos_z0, float)
+    k_total = cfg.n_iterations
+
+    for k in range(1, k_total + 1):
+        w = cfg.w_start - (cfg.w_start - cfg.w_end) * (k - 1) / max(k_total - 1, 1)
+        r1 = rng.random((n_p, 3))
+        r2 = rng.random((n_p, 3))
+        v = w * v + cfg.c1 * r1 * (p_best - x) + cfg.c2 * r2 * (g_best - x)
+        v = np.clip(v, -v_max, v_max)
+        stalled = np.all(np.abs(v) < cfg.reinit_frac * v_max, axis=1)
+        if np.any(stalled):
+            v[stalled] = (2.0 * rng.random((int(stalled.sum()), 3)) - 1.0) * v_max
+        x = x + v
+        hit = (x < lo) | (x > hi)
+        x = np.clip(x, lo, hi)
+        v[hit] = 0.0
+
+        # Chaotic local search around the global best (Eq. 22-24).
+        lam = 1.0 - ((k - 1) / k) ** cfg.chaos_n
+        g01 = (g_best - lo) / width
+        cand = np.empty((cfg.n_chaos, 3))
+        for j in range(cfg.n_chaos):
+            z = _logistic(z, cfg.chaos_mu)
+            cand[j] = lo + ((1.0 - lam) * g01 + lam * z) * width
+
+        all_x = np.vstack([x, cand])
+        all_cost = _batch_cost_polys(all_x, fit, polys)
+        n_eval += all_x.shape[0]
+        cost = all_cost[:n_p]
+        better = cost < p_cost
+        p_best[better] = x[better]
+        p_cost[better] = cost[better]
+        ib = int(np.argmin(all_cost))
+        if all_cost[ib] < g_cost:
+            g_best, g_cost = all_x[ib].copy(), float(all_cost[ib])
+        history.append(g_cost)
+
+    return PsoResult(
+        gains=g_best,
+        cost=g_cost,
+        history=np.asarray(history),
+        n_evaluations=n_eval,
+        elapsed_s=time.perf_counter() - t0,
+    )
+
+
+def random_search(
+    n_evaluations: int,
+    config: PsoConfig | None = None,
+    fitness: FitnessConfig | None = None,
+    batch: int = 40,
+) -> PsoResult:
+    """Pure random search in the PSO box with ``n_evaluations`` cost evaluations.
+
+    The baseline `tune_pid` must beat; uses ``config.seed`` and ``config`` bounds.
+    """
+    cfg = PsoConfig() if config is None else config
+    fit = FitnessConfig() if fitness is None else fitness
+    t0 = time.perf_counter()
+    polys = _cached_polys(fit)
+    rng = np.random.default_rng(cfg.seed)
+    lo = np.asarray(cfg.lower, float)
+    hi = np.asarray(cfg.upper, float)
+    best_x, best_c = lo.copy(), np.inf
+    history = []
+    done = 0
+    while done < n_evaluations:
+        m = min(batch, n_evaluations - done)
+        xs = lo + rng.random((m, 3)) * (hi - lo)
+        cs = _batch_cost_polys(xs, fit, polys)
+        i = int(np.argmin(cs))
+        if cs[i] < best_c:
+            best_x, best_c = xs[i].copy(), float(cs[i])
+        history.append(best_c)
+        done += m
+    return PsoResult(
+        gains=best_x,
+        cost=best_c,
+        history=np.asarray(history),
+        n_evaluations=done,
+        elapsed_s=time.perf_counter() - t0,
+    )
