@@ -1,0 +1,126 @@
+"""Metrics of one co-simulation run, from its tidy time series.
+
+Works on the tidy table a run writes (``timeseries.parquet``), so the numbers can be
+recomputed from the file alone.  Definitions (per ego, then the worst or mean over
+the egos for ``overall``):
+
+``collisions``               collisions SUMO reported with this ego as collider or victim.
+``min_gap_m``                smallest bumper-to-bumper gap to the radar leader.
+``min_time_to_collision_s``  smallest gap / closing speed (inf if never closing).
+``rms_gap_error_m``          RMS of gap - desired gap while in gap (following) mode.
+``rms_speed_error_mps``      RMS of speed - the ACC law's desired speed.
+``max_abs_jerk_mps3``        largest |d accel / dt|.
+``overshoot_pct``            largest overshoot of the ego's speed over the steps of
+                             the reference profile (lead's, or the set speed's),
+                             in percent of each step (`analysis.metrics.step_metrics`);
+                             null when the profile has no steps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from analysis.metrics import max_abs_jerk_mps3, profile_step_metrics, time_to_collision_s
+
+
+def _finite_or_none(x: float) -> float | None:
+    """JSON has no inf/NaN: inf becomes a large sentinel-free ``None`` only for NaN."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return None
+    return float(x)
+
+
+def _json_float(x: float) -> float | str | None:
+    if isinstance(x, (float, np.floating)):
+        if math.isnan(x):
+            return None
+        if math.isinf(x):
+            return "inf" if x > 0 else "-inf"
+    return float(x)
+
+
+def ego_metrics(
+    g: pd.DataFrame,
+    steps: Sequence[tuple[float, float, float]],
+    collisions: int,
+) -> dict[str, Any]:
+    """Metrics of one ego from its rows of the tidy table (sorted by time)."""
+    t = g["time_s"].to_numpy()
+    v = g["speed_mps"].to_numpy()
+    gap = g["gap_m"].to_numpy()
+    des_gap = g["desired_gap_m"].to_numpy()
+    vref = g["desired_speed_mps"].to_numpy()
+    lead_v = g["leader_speed_mps"].to_numpy() if "leader_speed_mps" in g else np.full_like(v, np.nan)
+    mode = g["gap_mode"].to_numpy() if "gap_mode" in g else np.isfinite(gap)
+    following = np.isfinite(gap)
+    ttc = time_to_collision_s(np.where(following, gap, np.nan), v, lead_v)
+    ttc = ttc[np.isfinite(ttc) | np.isinf(ttc)]
+    gm = (mode > 0.5) & following & np.isfinite(des_gap)
+    gap_err = (gap - des_gap)[gm]
+    sp_err = (v - vref)[np.isfinite(vref)]
+    acc = g["accel_mps2"].to_numpy()
+    ok = np.isfinite(acc)
+    overshoot = None
+    if steps and t.size > 2:
+        df = profile_step_metrics(t, v, steps=steps)
+        if len(df):
+            overshoot = float(np.nanmax(df["overshoot_pct"].to_numpy()))
+    return {
+        "collisions": int(collisions),
+        "min_gap_m": float(np.nanmin(gap)) if following.any() else math.inf,
+        "min_time_to_collision_s": float(np.min(ttc)) if ttc.size else math.inf,
+        "rms_gap_error_m": float(np.sqrt(np.mean(gap_err**2))) if gap_err.size else None,
+        "rms_speed_error_mps": float(np.sqrt(np.mean(sp_err**2))) if sp_err.size else None,
+        "max_abs_jerk_mps3": max_abs_jerk_mps3(t[ok], acc[ok]) if ok.sum() > 2 else None,
+        "overshoot_pct": overshoot,
+        "time_in_gap_mode_frac": float(np.mean(mode > 0.5)) if mode.size else 0.0,
+    }
+
+
+def run_metrics(
+    tidy: pd.DataFrame,
+    ego_ids: Sequence[str],
+    steps: Sequence[tuple[float, float, float]],
+    collisions: Sequence[dict[str, Any]],
+    energy: dict[str, np.ndarray] | None = None,
+) -> dict[str, Any]:
+    """Per-ego and overall metrics (``overall``: worst case, energy as the mean)."""
+    per: dict[str, dict[str, Any]] = {}
+    egos = tidy[tidy["role"] == "ego"]
+    groups = dict(tuple(egos.groupby("vehicle", sort=False)))
+    for i, vid in enumerate(ego_ids):
+        n_col = sum(1 for c in collisions if vid in (c.get("collider"), c.get("victim")))
+        g = groups.get(vid)
+        if g is None or len(g) == 0:
+            per[vid] = {"collisions": n_col}
+            continue
+        m = ego_metrics(g.sort_values("time_s"), steps, n_col)
+        if energy:
+            for k, arr in energy.items():
+                m[k] = float(np.asarray(arr)[i])
+        per[vid] = m
+    overall: dict[str, Any] = {"collisions": len(collisions)}
+
+    def worst(key: str, fn: Any) -> Any:
+        vals = [m[key] for m in per.values() if m.get(key) is not None]
+        return fn(vals) if vals else None
+
+    overall["min_gap_m"] = worst("min_gap_m", min)
+    overall["min_time_to_collision_s"] = worst("min_time_to_collision_s", min)
+    overall["rms_gap_error_m"] = worst("rms_gap_error_m", max)
+    overall["rms_speed_error_mps"] = worst("rms_speed_error_mps", max)
+    overall["max_abs_jerk_mps3"] = worst("max_abs_jerk_mps3", max)
+    overall["overshoot_pct"] = worst("overshoot_pct", max)
+    if energy:
+        for k in energy:
+            overall[f"mean_{k}"] = worst(k, lambda xs: float(np.mean(xs)))
+    return {"overall": _clean(overall), "per_ego": {k: _clean(v) for k, v in per.items()}}
+
+
+def _clean(d: dict[str, Any]) -> dict[str, Any]:
+    return {k: (_json_float(v) if isinstance(v, (float, np.floating)) else v) for k, v in d.items()}

@@ -1,0 +1,179 @@
+"""Run a scenario and write its outputs to a directory, atomically.
+
+Outputs (all in ``DIR``):
+
+``scenario.toml``          the resolved scenario (every default filled in).
+``timeseries.parquet``     tidy table, one row per vehicle and sample.
+``metrics.json``           per ego and overall metrics, run status, energy, collisions.
+``recording.rrd``          the Rerun recording (unless disabled).
+``speed_gap.png``          speeds and gaps of the lead and the egos.
+``routes.rou.xml``         the SUMO route file the run used.
+
+Everything is written into a temporary sibling directory that is renamed to ``DIR``
+at the end, so an interrupted run never leaves a directory that looks complete.  A
+run that SUMO ends early (an error mid-step) still writes what it recorded, with
+``"complete": false`` and the error in ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from scenarios.cosim import RunData, run_cosim
+from scenarios.schema import PLANT_CONTROLLERS, Scenario
+
+STRING_COLUMNS = (
+    "x_m", "y_m", "z_m", "pos_m", "speed_mps", "accel_mps2", "gap_m", "desired_gap_m",
+    "desired_speed_mps", "grade_pct", "control_u", "traction_force_n", "s1", "s2", "soc",
+    "gap_mode", "leader_speed_mps", "saturated",
+)
+
+
+def tidy_frame(run: RunData) -> pd.DataFrame:
+    """The run as a tidy table: ``time_s, vehicle, role`` then the signals."""
+    n_t = run.time_s.size
+    n = len(run.vehicle_ids)
+    roles = np.array(["lead"] + ["ego"] * (n - 1))
+    frame: dict[str, Any] = {
+        "time_s": np.repeat(run.time_s, n),
+        "vehicle": np.tile(np.array(run.vehicle_ids, dtype=object), n_t),
+        "role": np.tile(roles, n_t),
+    }
+    for c in STRING_COLUMNS:
+        frame[c] = run.signals[c].reshape(-1)
+    df = pd.DataFrame(frame)
+    if run.background and len(run.background.get("time_s", [])):
+        b = run.background
+        bg = pd.DataFrame(
+            {
+                "time_s": b["time_s"], "vehicle": b["vehicle"], "role": "background",
+                "x_m": b["x_m"], "y_m": b["y_m"], "z_m": b["z_m"], "pos_m": b["pos_m"],
+                "speed_mps": b["speed_mps"],
+            }
+        )
+        df = pd.concat([df, bg], ignore_index=True)
+    df["vehicle"] = df["vehicle"].astype("string")
+    df["role"] = pd.Categorical(df["role"], categories=["lead", "ego", "background"])
+    return df
+
+
+def _scenario_toml(sc: Scenario) -> str:
+    import tomli_w
+
+    d = sc.to_dict()
+    d.pop("base_dir", None)
+    return tomli_w.dumps(_drop_none(d))
+
+
+def _drop_none(d: Any) -> Any:
+    if isinstance(d, dict):
+        return {k: _drop_none(v) for k, v in d.items() if v is not None}
+    return d
+
+
+def write_outputs(run: RunData, out_dir: Path, recording: bool = True, plots: bool = True) -> dict[str, Any]:
+    """Write the files of a finished (or ended-early) run into ``out_dir`` (existing)."""
+    from analysis.run_metrics import run_metrics
+    from scenarios.profiles import sample_profile
+
+    sc = run.scenario
+    df = tidy_frame(run)
+    df.to_parquet(out_dir / "timeseries.parquet", index=False)
+    prof = sample_profile(sc.lead.profile, run.time_s) if run.time_s.size else None
+    steps = prof.steps() if prof is not None else []
+    metrics = run_metrics(df, run.ego_ids, steps, run.collisions, run.energy or None)
+    status = {
+        "scenario": sc.name,
+        "controller": sc.ego.controller,
+        "n_egos": sc.ego.count,
+        "complete": run.complete,
+        "error": run.error,
+        "simulated_s": float(run.time_s[-1]) if run.time_s.size else 0.0,
+        "wall_time_s": run.wall_time_s,
+        "sumo_time_s": run.sumo_time_s,
+        "max_speed_mismatch_mps": run.speed_mismatch_mps,
+        "collision_events": run.collisions[:1000],
+        "events": run.events,
+    }
+    metrics = {**status, **metrics}
+    if sc.ego.count >= 2:
+        from analysis.string_stability import time_domain_string_stability
+
+        try:
+            ss = time_domain_string_stability(df, order=run.vehicle_ids)
+            metrics["string_stability"] = _jsonable(ss)
+        except Exception as exc:  # noqa: BLE001 - reported, not hidden
+            metrics["string_stability"] = {"error": str(exc)}
+    (out_dir / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2))
+    if recording:
+        from analysis.recording import write_recording
+
+        write_recording(out_dir / "recording.rrd", df, run.road_xyz, recording_name=sc.name)
+    if plots:
+        from analysis.plots import plot_speed_gap
+
+        plot_speed_gap(df, out_dir / "speed_gap.png")
+    return metrics
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.bool_, bool)):
+        return bool(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        f = float(x)
+        if np.isnan(f):
+            return None
+        if np.isinf(f):
+            return "inf" if f > 0 else "-inf"
+        return f
+    return x
+
+
+def run_to_dir(
+    sc: Scenario,
+    out_dir: Path,
+    *,
+    gui: bool = False,
+    use_traci: bool = False,
+    progress: bool = True,
+    recording: bool | None = None,
+) -> dict[str, Any]:
+    """Run ``sc`` and write its outputs to ``out_dir``; return the metrics dict.
+
+    Raises `ConfigError` (before anything is written) for bad input.
+    """
+    out_dir = Path(out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_dir.parent / f".{out_dir.name}.tmp-{os.getpid()}-{time.monotonic_ns()}"
+    tmp.mkdir()
+    try:
+        run = run_cosim(sc, tmp, gui=gui, use_traci=use_traci, progress=progress)
+        (tmp / "scenario.toml").write_text(_scenario_toml(sc))
+        rec = sc.output.recording if recording is None else recording
+        metrics = write_outputs(run, tmp, recording=rec, plots=sc.output.plots)
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        tmp.rename(out_dir)
+        return metrics
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def is_plant_controller(name: str) -> bool:
+    """True for controllers that drive our HEV plant (PID, SMC)."""
+    return name in PLANT_CONTROLLERS

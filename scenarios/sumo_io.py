@@ -1,0 +1,143 @@
+"""The one adapter between hev-acc and SUMO.
+
+Chooses libsumo (in-process, headless, the default) or traci (a socket to ``sumo`` or
+``sumo-gui``) in one place, builds the SUMO command line in one function, and
+normalises the few calls whose results differ between the two (``getLeader``).
+Nothing is imported at module import time, so physics code and its tests never need
+SUMO.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+_LABEL_COUNTER = [0]
+
+
+class SumoError(RuntimeError):
+    """SUMO failed: could not start, raised mid-step, or lost a vehicle."""
+
+
+def sumo_home() -> Path:
+    """``SUMO_HOME`` from the environment, or from the ``eclipse-sumo`` package."""
+    env = os.environ.get("SUMO_HOME")
+    if env and Path(env).is_dir():
+        return Path(env)
+    try:
+        import sumo  # the eclipse-sumo wheel
+    except ImportError as exc:  # pragma: no cover - install problem
+        raise SumoError("eclipse-sumo is not installed (pip install eclipse-sumo)") from exc
+    home = Path(sumo.SUMO_HOME)
+    os.environ.setdefault("SUMO_HOME", str(home))
+    return home
+
+
+def sumo_binary(gui: bool = False) -> str:
+    """Path of ``sumo`` or ``sumo-gui`` from the eclipse-sumo package (PATH as fallback)."""
+    name = "sumo-gui" if gui else "sumo"
+    cand = sumo_home() / "bin" / name
+    if cand.is_file():
+        return str(cand)
+    found = shutil.which(name)
+    if found:
+        return found
+    raise SumoError(f"{name} not found in {sumo_home() / 'bin'} or on PATH")
+
+
+def sumo_command(
+    net_file: Path,
+    route_file: Path,
+    step_length_s: float,
+    seed: int,
+    gui: bool = False,
+    extra: list[str] | None = None,
+) -> list[str]:
+    """The SUMO command line shared by libsumo and traci runs.
+
+    Collisions are only warned about (``--collision.action warn``) so that they are
+    reported by `getCollisions` and the vehicles stay, never teleported away;
+    teleporting of jammed vehicles is off for the same reason.
+    """
+    cmd = [
+        sumo_binary(gui),
+        "--net-file", str(net_file),
+        "--route-files", str(route_file),
+        "--step-length", repr(float(step_length_s)),
+        "--seed", str(int(seed)),
+        "--collision.action", "warn",
+        "--collision.check-junctions", "true",
+        "--time-to-teleport", "-1",
+        "--no-step-log", "true",
+        "--no-warnings", "true",
+        "--duration-log.disable", "true",
+        "--default.speeddev", "0",
+    ]
+    if gui:
+        cmd += ["--start", "true", "--quit-on-end", "true"]
+    if extra:
+        cmd += extra
+    return cmd
+
+
+def connect(cmd: list[str], use_traci: bool = False) -> Any:
+    """Start SUMO and return a connection object with ``.vehicle``, ``.simulation``...
+
+    With libsumo the module itself is the connection (one simulation per process);
+    with traci a labelled connection is opened so that several can coexist.
+    """
+    sumo_home()
+    if not use_traci:
+        import libsumo
+
+        try:
+            libsumo.start(cmd)
+        except Exception as exc:  # libsumo raises its own TraCIException / FatalTraCIError
+            raise SumoError(f"SUMO failed to start: {_one_line(exc)}") from None
+        return libsumo
+    import traci
+
+    _LABEL_COUNTER[0] += 1
+    label = f"hev-acc-{os.getpid()}-{_LABEL_COUNTER[0]}"
+    try:
+        traci.start(cmd, label=label, stdout=sys.stderr if "--verbose" in cmd else None)
+    except Exception as exc:
+        raise SumoError(f"SUMO failed to start: {_one_line(exc)}") from None
+    return traci.getConnection(label)
+
+
+def close(conn: Any) -> None:
+    """Close a connection, ignoring errors from an already dead SUMO."""
+    try:
+        conn.close()
+    except Exception:  # noqa: BLE001 - closing a dead simulation must not mask the cause
+        pass
+
+
+def sumo_exceptions() -> tuple[type[BaseException], ...]:
+    """Exception types SUMO raises from calls (libsumo's and traci's)."""
+    types: list[type[BaseException]] = []
+    try:
+        import libsumo
+
+        types.append(libsumo.TraCIException)
+        fatal = getattr(libsumo, "FatalTraCIError", None)
+        if isinstance(fatal, type):
+            types.append(fatal)
+    except ImportError:  # pragma: no cover
+        pass
+    try:
+        import traci
+
+        types += [traci.exceptions.TraCIException, traci.exceptions.FatalTraCIError]
+    except ImportError:  # pragma: no cover
+        pass
+    return tuple(types) or (RuntimeError,)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text[:300] or type(exc).__name__
