@@ -44,6 +44,7 @@ comment lines: the same number a text editor or a spreadsheet shows for that row
 from __future__ import annotations
 
 import csv
+import decimal
 import io
 import math
 from collections.abc import Callable, Sequence
@@ -120,7 +121,7 @@ def _validate_points(
         if not step_d[k] > 0.0:
             raise ConfigError(
                 label(k + 1), float(dist_m[k + 1]),
-                f"distance must increase: previous point {label(k)} has {float(dist_m[k])!r}")
+                f"distance (m) must increase: {label(k)} has {float(dist_m[k])!r}")
         grade_pct = 100.0 * (z_m[k + 1] - z_m[k]) / step_d[k]
         if abs(grade_pct) > max_grade_pct:
             raise ConfigError(
@@ -282,7 +283,7 @@ class RoadProfile:
 
     def elevation_m(self, s_m: ArrayLike) -> FloatArray:
         """Altitude at chainage ``s_m`` (m), linear between points, held outside, m."""
-        return np.interp(s_m, self.dist_m, self.z_m)
+        return np.interp(np.asarray(s_m, dtype=np.float64), self.dist_m, self.z_m)
 
     def grade_pct(self, s_m: ArrayLike, smoothing_m: float = 0.0) -> FloatArray:
         """Grade at chainage ``s_m``, percent rise per horizontal distance.
@@ -321,9 +322,10 @@ class RoadProfile:
 
     def xyz_at(self, s_m: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """East, north, altitude (m) at chainage ``s_m`` (m), clamped to the ends."""
-        return (np.interp(s_m, self.dist_m, self.x_m),
-                np.interp(s_m, self.dist_m, self.y_m),
-                np.interp(s_m, self.dist_m, self.z_m))
+        s = np.asarray(s_m, dtype=np.float64)
+        return (np.interp(s, self.dist_m, self.x_m),
+                np.interp(s, self.dist_m, self.y_m),
+                np.interp(s, self.dist_m, self.z_m))
 
     def heading_rad(self, s_m: ArrayLike) -> FloatArray:
         """Plan direction of travel at chainage ``s_m`` (m), rad counter-clockwise from east.
@@ -360,7 +362,7 @@ class RoadProfile:
         self, s_m: ArrayLike, lane_length_m: float | None = None
     ) -> FloatArray:
         """Inverse of `sumo_pos_to_dist_m`: SUMO lane position (m) of chainage ``s_m`` (m)."""
-        pos = np.interp(s_m, self.dist_m, self._cum3d_m)
+        pos = np.interp(np.asarray(s_m, dtype=np.float64), self.dist_m, self._cum3d_m)
         if lane_length_m is not None:
             pos = pos * (check_positive("lane_length_m", lane_length_m) / self.length3d_m)
         return pos
@@ -375,14 +377,15 @@ def _horizontal_chainage(x_m: FloatArray, y_m: FloatArray) -> FloatArray:
 
 
 # ---------------------------------------------------------------------- CSV reading
-def _parse_float(text: str, where: str, column: str) -> float:
+def _parse_float(text: str, where: str, column: str, scale: int) -> float:
+    """``text`` times ``scale``; scaled in decimal so 0.0085 km is exactly 8.5 m."""
     try:
-        value = float(text)
-    except ValueError:
+        value = decimal.Decimal(text)
+    except decimal.InvalidOperation:
         raise ConfigError(where, text, f"column {column}: not a number") from None
-    if not math.isfinite(value):
+    if not value.is_finite():
         raise ConfigError(where, text, f"column {column}: must be a finite number")
-    return value
+    return float(value * scale)
 
 
 def read_road_csv(
@@ -428,6 +431,7 @@ def read_road_csv(
 
     header: list[str] | None = None
     header_line = 0
+    required: tuple[str, ...]
     rows: list[tuple[int, list[str]]] = []
     comments: list[str] = []
     for line_no, line in enumerate(io.StringIO(text), start=1):
@@ -447,10 +451,10 @@ def read_road_csv(
         raise ConfigError(str(p), "", "empty road file: no header line")
     where_header = f"{p} row {header_line}"
     if any(c.endswith("_km") for c in header):
-        layout, required, scale = "table1", _TABLE1_REQUIRED, 1000.0
+        layout, required, scale = "table1", _TABLE1_REQUIRED, 1000
         cols = {"x": "east_km", "y": "north_km", "z": "alt_km", "dist": "dist_km"}
     elif any(c.endswith("_m") for c in header):
-        layout, required, scale = "metres", _METRES_REQUIRED, 1.0
+        layout, required, scale = "metres", _METRES_REQUIRED, 1
         cols = {"x": "x_m", "y": "y_m", "z": "z_m", "dist": "dist_m"}
     else:
         raise ConfigError(
@@ -473,7 +477,7 @@ def read_road_csv(
             if col_idx >= len(cells):
                 raise ConfigError(where, ",".join(cells),
                                   f"too few cells: no value for column {cols[key]}")
-            values[key][r] = _parse_float(cells[col_idx], where, cols[key]) * scale
+            values[key][r] = _parse_float(cells[col_idx], where, cols[key], scale)
 
     x, y, z = values["x"], values["y"], values["z"]
     d = values["dist"] if has_dist else _horizontal_chainage(x, y)
