@@ -1,0 +1,525 @@
+"""Build a SUMO network from a `RoadProfile` with netconvert, cached and verified.
+
+The network is one edge ``road`` from node ``start`` to node ``end``; its shape is the
+road's full 3-D polyline, its lanes spread about it (``spreadType="center"``), so the
+polyline is the carriageway's centre line. Lane 0 is SUMO's rightmost lane.
+
+netconvert runs with ``--offset.disable-normalization true`` (coordinates kept as given),
+``--no-turnarounds true`` and ``--geometry.max-grade.fix false`` (otherwise netconvert
+inserts points to flatten grades above 10 %; we validate grades ourselves). Elevation is
+kept from the shape's z. Output precision is 4 decimals (0.1 mm).
+
+Lane positions are 3-D arc length: see `sumo_nets.road` and
+`RoadProfile.sumo_pos_to_dist_m`.
+
+Nothing here imports SUMO at module import time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import hashlib
+import json
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import xml.etree.ElementTree as ET
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from acc_ctrl.errors import ConfigError, check_positive
+from sumo_nets.road import RoadProfile, read_road_csv
+
+__all__ = [
+    "EDGE_ID",
+    "START_NODE_ID",
+    "END_NODE_ID",
+    "NetBuildError",
+    "NetworkInfo",
+    "netconvert_path",
+    "netconvert_version",
+    "cache_root",
+    "network_key",
+    "build_network",
+    "verify_network",
+    "network_info",
+    "route_edges",
+    "build_from_csv",
+    "add_net_arguments",
+    "run_net",
+    "net_main",
+]
+
+EDGE_ID = "road"
+START_NODE_ID = "start"
+END_NODE_ID = "end"
+_FORMAT_VERSION = 1  # bump when the XML written or the options change
+_PRECISION = 4
+_CACHE_ENV = "HEV_ACC_CACHE"
+
+
+class NetBuildError(RuntimeError):
+    """netconvert is missing or failed; the message is one line.
+
+    Attributes
+    ----------
+    stderr : str
+        netconvert's full standard error, when it ran.
+    """
+
+    def __init__(self, message: str, stderr: str = "") -> None:
+        super().__init__(message)
+        self.stderr = stderr
+
+
+@dataclass(frozen=True)
+class NetworkInfo:
+    """What a built network contains.
+
+    Attributes
+    ----------
+    path : Path
+        The ``.net.xml`` file.
+    edge_ids : tuple of str
+        Edges in driving order (a route).
+    lanes : int
+        Lanes per edge.
+    length_m : float
+        Sum of the edges' lengths as SUMO reports them (3-D), m.
+    speed_limit_mps : float
+        Speed limit of the first edge, m/s.
+    """
+
+    path: Path
+    edge_ids: tuple[str, ...]
+    lanes: int
+    length_m: float
+    speed_limit_mps: float
+
+
+# ------------------------------------------------------------------------ netconvert
+def _sumo_home() -> Path:
+    try:
+        import sumo  # the eclipse-sumo wheel
+    except ImportError:
+        raise NetBuildError("eclipse-sumo is not installed: pip install eclipse-sumo") from None
+    return Path(sumo.SUMO_HOME)
+
+
+def netconvert_path() -> Path:
+    """The netconvert binary of the installed ``eclipse-sumo`` package (not from PATH)."""
+    home = _sumo_home()
+    exe = "netconvert.exe" if os.name == "nt" else "netconvert"
+    path = home / "bin" / exe
+    if not path.is_file():
+        raise NetBuildError(f"netconvert not found at {path}")
+    return path
+
+
+def _sumo_env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.setdefault("SUMO_HOME", str(_sumo_home()))
+    return env
+
+
+@functools.lru_cache(maxsize=1)
+def netconvert_version() -> str:
+    """First line of ``netconvert --version``, e.g. ``Eclipse SUMO netconvert 1.28.0``."""
+    proc = subprocess.run([str(netconvert_path()), "--version"], capture_output=True,
+                          text=True, env=_sumo_env(), check=False)
+    lines = [ln.strip() for ln in proc.stdout.splitlines() if ln.strip()]
+    if proc.returncode != 0 or not lines:
+        raise NetBuildError(f"netconvert --version failed: {_summarise(proc.stderr)}",
+                            proc.stderr)
+    return lines[0]
+
+
+def _summarise(stderr: str, limit: int = 300) -> str:
+    """netconvert's errors on one line (warnings only if there is no error)."""
+    lines = [ln.strip() for ln in stderr.splitlines() if ln.strip()]
+    picked: list[str] = []
+    for i, ln in enumerate(lines):
+        if ln.startswith("Error"):
+            picked.append(ln)
+            # The detail of an option error is on the next line.
+            if i + 1 < len(lines) and not re.match(r"(Error|Warning|Quitting)", lines[i + 1]):
+                picked.append(lines[i + 1])
+    if not picked:
+        picked = lines[-2:] or ["(no output)"]
+    text = " ".join(picked)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _run_netconvert(args: Sequence[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    cmd = [str(netconvert_path()), *args]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, env=_sumo_env(),
+                              check=False)
+    except OSError as exc:
+        raise NetBuildError(f"cannot run netconvert: {exc}") from None
+    if proc.returncode != 0:
+        raise NetBuildError(f"netconvert failed (exit {proc.returncode}): "
+                            f"{_summarise(proc.stderr)}", proc.stderr)
+    return proc
+
+
+# ---------------------------------------------------------------------------- inputs
+def _check_options(
+    lanes: int,
+    speed_limit_mps: float,
+    lane_width_m: float,
+    reserved_lanes: Mapping[int, Sequence[str]] | None,
+) -> dict[int, tuple[str, ...]]:
+    if isinstance(lanes, bool) or not isinstance(lanes, (int, np.integer)) or lanes < 1:
+        raise ConfigError("lanes", lanes, "must be an integer >= 1")
+    check_positive("speed_limit_mps", speed_limit_mps)
+    check_positive("lane_width_m", lane_width_m)
+    reserved: dict[int, tuple[str, ...]] = {}
+    for idx, classes in (reserved_lanes or {}).items():
+        if isinstance(idx, bool) or not isinstance(idx, (int, np.integer)) \
+                or not 0 <= idx < lanes:
+            raise ConfigError("reserved_lanes", idx, f"lane index must be in 0..{lanes - 1}")
+        names = (classes,) if isinstance(classes, str) else tuple(classes)
+        if not names or any(not isinstance(c, str) or not c or " " in c for c in names):
+            raise ConfigError(f"reserved_lanes[{idx}]", classes,
+                              "must be a non-empty list of SUMO vClass names")
+        reserved[int(idx)] = names
+    return dict(sorted(reserved.items()))
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.{_PRECISION + 2}f}".rstrip("0").rstrip(".")
+
+
+def _write_inputs(
+    road: RoadProfile,
+    folder: Path,
+    lanes: int,
+    speed_limit_mps: float,
+    lane_width_m: float,
+    reserved: Mapping[int, tuple[str, ...]],
+) -> tuple[Path, Path]:
+    pts = road.points_xyz_m()
+    nodes = ET.Element("nodes")
+    for node_id, (x, y, z) in ((START_NODE_ID, pts[0]), (END_NODE_ID, pts[-1])):
+        ET.SubElement(nodes, "node", id=node_id, x=_fmt(x), y=_fmt(y), z=_fmt(z),
+                      type="dead_end")
+    edges = ET.Element("edges")
+    edge = ET.SubElement(edges, "edge", {
+        "id": EDGE_ID, "from": START_NODE_ID, "to": END_NODE_ID, "numLanes": str(lanes),
+        "speed": _fmt(speed_limit_mps), "width": _fmt(lane_width_m), "spreadType": "center",
+        "shape": " ".join(",".join(_fmt(c) for c in p) for p in pts),
+    })
+    for idx, classes in reserved.items():
+        ET.SubElement(edge, "lane", index=str(idx), allow=" ".join(classes))
+    nod, edg = folder / "road.nod.xml", folder / "road.edg.xml"
+    ET.ElementTree(nodes).write(nod, encoding="utf-8", xml_declaration=True)
+    ET.ElementTree(edges).write(edg, encoding="utf-8", xml_declaration=True)
+    return nod, edg
+
+
+def network_key(
+    road: RoadProfile,
+    lanes: int = 3,
+    speed_limit_mps: float = 27.78,
+    lane_width_m: float = 3.5,
+    reserved_lanes: Mapping[int, Sequence[str]] | None = None,
+) -> str:
+    """SHA-256 (hex) of everything the network depends on.
+
+    The road's arrays (float64 bytes), the options, netconvert's version and this module's
+    format version. The road's name and description are not part of it.
+    """
+    reserved = _check_options(lanes, speed_limit_mps, lane_width_m, reserved_lanes)
+    h = hashlib.sha256()
+    for arr in (road.x_m, road.y_m, road.z_m, road.dist_m):
+        h.update(np.ascontiguousarray(arr, dtype="<f8").tobytes())
+    opts = {"lanes": int(lanes), "speed_limit_mps": float(speed_limit_mps),
+            "lane_width_m": float(lane_width_m),
+            "reserved_lanes": {str(k): list(v) for k, v in reserved.items()},
+            "netconvert": netconvert_version(), "format": _FORMAT_VERSION}
+    h.update(json.dumps(opts, sort_keys=True).encode())
+    return h.hexdigest()
+
+
+def cache_root() -> Path:
+    """Directory for cached networks: ``$HEV_ACC_CACHE/nets`` or ``~/.cache/hev-acc/nets``."""
+    base = os.environ.get(_CACHE_ENV)
+    root = Path(base).expanduser() if base else Path.home() / ".cache" / "hev-acc"
+    return root / "nets"
+
+
+def _safe_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("._") or "road"
+
+
+# ---------------------------------------------------------------------------- build
+def build_network(
+    road: RoadProfile,
+    lanes: int = 3,
+    speed_limit_mps: float = 27.78,
+    lane_width_m: float = 3.5,
+    reserved_lanes: Mapping[int, Sequence[str]] | None = None,
+    cache_dir: str | Path | None = None,
+    name: str | None = None,
+) -> Path:
+    """Build (or reuse from the cache) the SUMO network of ``road``.
+
+    Parameters
+    ----------
+    road : RoadProfile
+        The road; its polyline becomes the edge's centre line.
+    lanes : int
+        Number of lanes.
+    speed_limit_mps : float
+        Speed limit of every lane, m/s.
+    lane_width_m : float
+        Lane width, m.
+    reserved_lanes : mapping of int to list of str, optional
+        Lane index (0 = rightmost) -> SUMO vClasses allowed on it, e.g. ``{0: ["custom1"]}``
+        for a dedicated platoon lane. Other lanes allow all classes.
+    cache_dir : str or Path, optional
+        Where networks are kept; default `cache_root()`.
+    name : str, optional
+        File name prefix; default ``road.name``.
+
+    Returns
+    -------
+    Path
+        ``<cache_dir>/<name>_<key16>.net.xml``, with ``key16`` the first 16 hex digits of
+        `network_key`. An existing file with that name is reused without running
+        netconvert.
+
+    Raises
+    ------
+    ConfigError
+        For bad options.
+    NetBuildError
+        When netconvert is missing or fails, or its output does not match the road.
+    """
+    reserved = _check_options(lanes, speed_limit_mps, lane_width_m, reserved_lanes)
+    key = network_key(road, lanes, speed_limit_mps, lane_width_m, reserved)
+    folder = Path(cache_dir).expanduser() if cache_dir is not None else cache_root()
+    folder.mkdir(parents=True, exist_ok=True)
+    target = folder / f"{_safe_name(name or road.name)}_{key[:16]}.net.xml"
+    if target.is_file():
+        return target
+    with tempfile.TemporaryDirectory(prefix=".build-", dir=folder) as tmp:
+        work = Path(tmp)
+        nod, edg = _write_inputs(road, work, int(lanes), float(speed_limit_mps),
+                                 float(lane_width_m), reserved)
+        out = work / "out.net.xml"
+        _run_netconvert([
+            "--node-files", nod.name, "--edge-files", edg.name, "--output-file", out.name,
+            "--offset.disable-normalization", "true",
+            "--no-turnarounds", "true",
+            "--geometry.max-grade.fix", "false",
+            "--precision", str(_PRECISION),
+        ], cwd=work)
+        try:
+            verify_network(out, road, lanes=int(lanes), speed_limit_mps=float(speed_limit_mps))
+        except ConfigError as exc:
+            raise NetBuildError(f"netconvert output does not match the road: {exc}") from None
+        os.replace(out, target)  # atomic: readers see no file or a whole one
+    return target
+
+
+# ---------------------------------------------------------------------------- reading
+def _read_net(net_path: str | Path):  # -> sumolib.net.Net
+    import sumolib
+
+    p = Path(net_path)
+    if not p.is_file():
+        raise ConfigError(str(p), str(p), "network file not found")
+    return sumolib.net.readNet(str(p), withInternal=False)
+
+
+def _edges_in_order(net) -> list:  # noqa: ANN001 - sumolib objects are untyped
+    edges = [e for e in net.getEdges() if e.getFunction() == ""]
+    if not edges:
+        return []
+    incoming = {e.getID(): 0 for e in edges}
+    for e in edges:
+        for nxt in e.getOutgoing():
+            if nxt.getID() in incoming:
+                incoming[nxt.getID()] += 1
+    first = [e for e in edges if incoming[e.getID()] == 0] or edges[:1]
+    order, seen, cur = [], set(), first[0]
+    while cur is not None and cur.getID() not in seen:
+        order.append(cur)
+        seen.add(cur.getID())
+        nxt = [e for e in cur.getOutgoing() if e.getID() in incoming and e.getID() not in seen]
+        cur = nxt[0] if nxt else None
+    return order
+
+
+def network_info(net_path: str | Path) -> NetworkInfo:
+    """Read a network's route, lane count, length and speed limit (see `NetworkInfo`)."""
+    net = _read_net(net_path)
+    edges = _edges_in_order(net)
+    if not edges:
+        raise ConfigError(str(net_path), 0, "network has no edges")
+    return NetworkInfo(
+        path=Path(net_path),
+        edge_ids=tuple(e.getID() for e in edges),
+        lanes=int(edges[0].getLaneNumber()),
+        length_m=float(sum(e.getLength() for e in edges)),
+        speed_limit_mps=float(edges[0].getSpeed()),
+    )
+
+
+def route_edges(net_path: str | Path) -> list[str]:
+    """Edge ids of the network in driving order."""
+    return list(network_info(net_path).edge_ids)
+
+
+def verify_network(
+    net_path: str | Path,
+    road: RoadProfile,
+    tol_m: float = 0.01,
+    *,
+    lanes: int | None = None,
+    speed_limit_mps: float | None = None,
+) -> NetworkInfo:
+    """Check that a network reproduces ``road``'s 3-D geometry.
+
+    Checks, each to ``tol_m``: the start and end nodes' ``getCoord3D()`` equal the road's
+    end points; the edge's own shape (``getRawShape3D()``, the polyline given to
+    netconvert) equals the road's points one to one; the mean of the lanes' 3-D shapes
+    (lanes are spread symmetrically about the edge shape) equals the road's points; the
+    lane length equals the road's 3-D length. Optionally the lane count and speed limit.
+
+    Parameters
+    ----------
+    net_path : str or Path
+        The ``.net.xml``.
+    road : RoadProfile
+        The expected road.
+    tol_m : float
+        Largest coordinate difference accepted, m (netconvert rounds to its precision).
+    lanes : int, optional
+        Expected lane count.
+    speed_limit_mps : float, optional
+        Expected speed limit, m/s.
+
+    Returns
+    -------
+    NetworkInfo
+
+    Raises
+    ------
+    ConfigError
+        Naming what differs, with the largest difference.
+    """
+    net = _read_net(net_path)
+    where = f"{net_path}"
+    pts = road.points_xyz_m()
+    for node_id, expected in ((START_NODE_ID, pts[0]), (END_NODE_ID, pts[-1])):
+        if not net.hasNode(node_id):
+            raise ConfigError(where, node_id, "node missing")
+        got = np.asarray(net.getNode(node_id).getCoord3D(), dtype=float)
+        err = float(np.max(np.abs(got - expected)))
+        if err > tol_m:
+            raise ConfigError(f"{where} node {node_id}", tuple(got.round(4)),
+                              f"differs from the road's point {tuple(expected)} by {err:.4g} m")
+    if not net.hasEdge(EDGE_ID):
+        raise ConfigError(where, EDGE_ID, "edge missing")
+    edge = net.getEdge(EDGE_ID)
+    shapes = {"edge shape": np.asarray(edge.getRawShape3D(), dtype=float),
+              "mean lane shape": np.mean([np.asarray(ln.getShape3D(), dtype=float)
+                                          for ln in edge.getLanes()], axis=0)}
+    for what, shape in shapes.items():
+        if shape.shape != pts.shape:
+            raise ConfigError(f"{where} edge {EDGE_ID} {what}", shape.shape,
+                              f"expected {pts.shape[0]} 3-D points like the road")
+        dev = np.max(np.abs(shape - pts), axis=1)
+        worst = int(np.argmax(dev))
+        if dev[worst] > tol_m:
+            raise ConfigError(f"{where} edge {EDGE_ID} {what} point {worst}",
+                              tuple(shape[worst].round(4)),
+                              f"differs from the road by {dev[worst]:.4g} m")
+    info = network_info(net_path)
+    for ln in edge.getLanes():
+        if abs(ln.getLength() - road.length3d_m) > tol_m:
+            raise ConfigError(f"{where} lane {ln.getID()} length", ln.getLength(),
+                              f"expected the road's 3-D length {road.length3d_m:.4f} m")
+    if lanes is not None and info.lanes != lanes:
+        raise ConfigError(f"{where} lanes", info.lanes, f"expected {lanes}")
+    if speed_limit_mps is not None and abs(info.speed_limit_mps - speed_limit_mps) > 1e-3:
+        raise ConfigError(f"{where} speed", info.speed_limit_mps, f"expected {speed_limit_mps}")
+    return info
+
+
+# ------------------------------------------------------------------------------- CLI
+def build_from_csv(
+    csv_path: str | Path,
+    out_path: str | Path,
+    lanes: int = 3,
+    speed_limit_mps: float = 27.78,
+) -> Path:
+    """Read a road CSV, build its network (cached) and copy it to ``out_path`` atomically.
+
+    Returns the written path.
+    """
+    road = read_road_csv(csv_path)
+    built = build_network(road, lanes=lanes, speed_limit_mps=speed_limit_mps)
+    out = Path(out_path)
+    if out.parent and not out.parent.is_dir():
+        raise ConfigError("--out", str(out), "directory does not exist")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    os.close(fd)
+    try:
+        shutil.copyfile(built, tmp_name)
+        os.replace(tmp_name, out)
+    except BaseException:
+        Path(tmp_name).unlink(missing_ok=True)
+        raise
+    return out
+
+
+def add_net_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the ``hev-acc net`` arguments to ``parser`` (for a subcommand parser)."""
+    parser.add_argument("road_csv", type=Path, metavar="ROAD.csv",
+                        help="road profile (Table 1 layout in km, or x_m,y_m,z_m[,dist_m])")
+    parser.add_argument("--out", type=Path, required=True, metavar="NET.net.xml",
+                        help="network file to write")
+    parser.add_argument("--lanes", type=int, default=3, help="number of lanes (default 3)")
+    parser.add_argument("--speed-limit", type=float, default=27.78, metavar="MPS",
+                        help="speed limit, m/s (default 27.78)")
+
+
+def run_net(args: argparse.Namespace) -> int:
+    """Run ``hev-acc net`` with parsed arguments; print errors; return the exit status.
+
+    0 on success, 2 for bad input (`ConfigError`), 1 when netconvert fails.
+    """
+    try:
+        out = build_from_csv(args.road_csv, args.out, args.lanes, args.speed_limit)
+    except ConfigError as exc:
+        print(f"hev-acc net: {exc}", file=sys.stderr)
+        return 2
+    except NetBuildError as exc:
+        print(f"hev-acc net: {exc}", file=sys.stderr)
+        return 1
+    info = network_info(out)
+    print(f"wrote {out}: edges {' '.join(info.edge_ids)}, {info.lanes} lanes, "
+          f"{info.length_m:.1f} m, speed limit {info.speed_limit_mps:g} m/s")
+    return 0
+
+
+def net_main(argv: Sequence[str] | None = None) -> int:
+    """``hev-acc net ROAD.csv --out NET.net.xml [--lanes N] [--speed-limit MPS]``.
+
+    ``argv`` are the arguments after ``net``.
+    """
+    parser = argparse.ArgumentParser(prog="hev-acc net",
+                                     description="Build a SUMO network from a road CSV.")
+    add_net_arguments(parser)
+    return run_net(parser.parse_args(None if argv is None else list(argv)))

@@ -1,0 +1,109 @@
+"""Networks built by netconvert keep the road's 3-D geometry, lanes and speed; cached."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from acc_ctrl.errors import ConfigError
+from sumo_nets import netbuild
+from sumo_nets.netbuild import (
+    NetBuildError,
+    build_from_csv,
+    build_network,
+    net_main,
+    netconvert_path,
+    route_edges,
+    verify_network,
+)
+from sumo_nets.road import RoadProfile, bundled_road, write_road_csv
+
+pytestmark = pytest.mark.sumo
+
+
+@pytest.fixture
+def cache(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    monkeypatch.setenv("HEV_ACC_CACHE", str(tmp_path / "cache"))
+    return tmp_path / "cache" / "nets"
+
+
+def test_bundled_network_keeps_3d_geometry_lanes_and_speed(cache: Path) -> None:
+    import sumolib
+
+    road = bundled_road()
+    path = build_network(road, lanes=2, speed_limit_mps=25.0, reserved_lanes={0: ["custom1"]})
+    assert path.parent == cache and path.name.endswith(".net.xml")
+    net = sumolib.net.readNet(str(path), withInternal=False)
+    pts = road.points_xyz_m()
+    np.testing.assert_allclose(net.getNode("start").getCoord3D(), pts[0], atol=1e-2)
+    np.testing.assert_allclose(net.getNode("end").getCoord3D(), pts[-1], atol=1e-2)
+    edge = net.getEdge("road")
+    np.testing.assert_allclose(edge.getRawShape3D(), pts, atol=1e-2)
+    lanes = edge.getLanes()
+    assert len(lanes) == 2 and all(ln.getSpeed() == pytest.approx(25.0) for ln in lanes)
+    assert not lanes[0].allows("passenger") and lanes[0].allows("custom1")
+    assert lanes[1].allows("passenger")
+    assert all(ln.getWidth() == pytest.approx(3.5) for ln in lanes)
+    assert route_edges(path) == ["road"]
+    info = verify_network(path, road, lanes=2, speed_limit_mps=25.0)
+    assert info.length_m == pytest.approx(road.length3d_m, abs=1e-2)
+
+
+def test_sumo_lane_length_is_3d(cache: Path) -> None:
+    road = RoadProfile.constant_grade(1000.0, 10.0, step_m=100.0)
+    info = verify_network(build_network(road, lanes=1), road)
+    assert info.length_m == pytest.approx(1000.0 * math.hypot(1.0, 0.1), abs=1e-3)
+    assert road.sumo_pos_to_dist_m(info.length_m) == pytest.approx(1000.0)
+
+
+def test_second_build_uses_cache(cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    road = RoadProfile.flat(500.0)
+    first = build_network(road, lanes=3)
+    mtime = first.stat().st_mtime_ns
+
+    def fail(*args: object, **kwargs: object) -> None:
+        raise AssertionError("netconvert ran again")
+
+    monkeypatch.setattr(netbuild, "_run_netconvert", fail)
+    assert build_network(road, lanes=3) == first
+    assert first.stat().st_mtime_ns == mtime
+    with pytest.raises(AssertionError):  # other options: a new build
+        build_network(road, lanes=2)
+
+
+def test_netconvert_failure_raises_one_line_error(cache: Path) -> None:
+    with pytest.raises(NetBuildError) as info:
+        build_network(RoadProfile.flat(200.0), reserved_lanes={0: ["no_such_vclass"]})
+    msg = str(info.value)
+    assert "no_such_vclass" in msg and "\n" not in msg
+    assert not list(cache.glob("*.net.xml"))  # no half-written network left
+    with pytest.raises(NetBuildError, match="bogus"):
+        netbuild._run_netconvert(["--bogus-option"], cwd=cache)
+
+
+def test_verify_network_rejects_other_road(cache: Path) -> None:
+    road = RoadProfile.constant_grade(400.0, 3.0)
+    path = build_network(road, lanes=1)
+    other = RoadProfile.from_points(road.x_m, road.y_m, road.z_m + 0.5)
+    with pytest.raises(ConfigError, match="differs"):
+        verify_network(path, other)
+
+
+def test_bad_options_are_config_errors(cache: Path) -> None:
+    road = RoadProfile.flat(100.0)
+    for kwargs in ({"lanes": 0}, {"speed_limit_mps": -1.0}, {"reserved_lanes": {3: ["bus"]}}):
+        with pytest.raises(ConfigError):
+            build_network(road, **kwargs)  # type: ignore[arg-type]
+
+
+def test_build_from_csv_and_cli(cache: Path, tmp_path: Path) -> None:
+    assert netconvert_path().is_file()
+    csv = write_road_csv(RoadProfile.constant_grade(600.0, -2.0), tmp_path / "r.csv")
+    out = build_from_csv(csv, tmp_path / "a.net.xml", lanes=2, speed_limit_mps=30.0)
+    assert out.is_file() and route_edges(out) == ["road"]
+    assert net_main([str(csv), "--out", str(tmp_path / "b.net.xml"), "--lanes", "1"]) == 0
+    assert (tmp_path / "b.net.xml").is_file()
+    assert net_main([str(tmp_path / "missing.csv"), "--out", str(tmp_path / "c.net.xml")]) == 2
