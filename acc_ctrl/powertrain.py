@@ -1,0 +1,270 @@
+"""Parallel HEV powertrain and energy bookkeeping (MODEL.md Sec. 2), vectorised over vehicles.
+
+The plant (`acc_ctrl.plant`) gives the traction force ``F_d`` at the wheels and the
+speed ``v``; this module splits the power between engine, motor and friction brakes
+and integrates fuel and battery charge.  It does not feed back into the plant (the
+plant's force limits stand for the powertrain's; see `acc_ctrl.params`).
+
+Driveline (Eq. 6-7), zero slip, constant efficiencies ``eta_d = eta_f eta``:
+
+* ``omega_c = v g_r(v) f_r / r_w`` at the coupling (engine and motor share it);
+* traction: ``T_c = F_d r_w / (g_r f_r eta_d)``; braking: ``T_c = F_d r_w eta_d / (g_r f_r)``
+  (the losses always take from the power flow), so the coupling power is
+  ``P_c = F_d v / eta_d`` or ``F_d v eta_d``;
+* ``g_r(v)``: the gear of the schedule ``gear_ratios`` / ``upshift_speeds_mps``
+  (gear ``k`` from ``upshift_speeds_mps[k-1]`` inclusive).
+
+Split rules, one mode per vehicle and step *(ours)*:
+
+1. **Standstill or zero power** (``P_c == 0``): everything off, no fuel (engine stop).
+2. **Electric (EV)** when ``0 < P_c <= ev_power_threshold_w``, ``v <= ev_max_speed_mps``
+   and the motor can deliver ``P_c`` within its power, its torque (``T_max omega_c``)
+   and the charge above ``soc_min`` in this step. Engine off.
+3. **Hybrid** for any other traction demand: the engine runs and gives
+   ``min(P_c, P_e,max(omega_c))`` with ``P_e,max = min(engine_max_power_w,
+   engine_max_torque_nm omega_c)``; the motor assists with the rest, within its limits
+   and the charge above ``soc_min``. What neither can give is recorded as
+   ``unmet_energy_j`` (the plant's own limit should keep it near zero). The engine does
+   not charge the battery (no charge sustaining): the charge-corrected energy accounts
+   for any net use of the battery instead.
+4. **Braking** (``P_c < 0``): fuel cut, engine off. The motor regenerates
+   ``min(|P_c|, motor_max_power_w, motor_max_torque_nm omega_c)`` as long as the
+   battery stays at or below ``soc_max``; friction brakes take the rest.
+
+Battery (internal energy, ``E = soc capacity``): motoring draws
+``P_m / (eta_m eta_b)``, regenerating stores ``P_m eta_m eta_b``; the SOC is clipped to
+``[soc_min, soc_max]`` by construction (the limits above are computed from the energy
+left in this step).
+
+Engine fuel, Willans line: while the engine runs, fuel power is
+``(P_e + engine_friction_power_w) / engine_indicated_efficiency`` and the fuel mass
+rate is that over ``fuel_lhv_jpkg``.  Integration is by the rectangle rule on the
+values given to `Powertrain.step`.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from acc_ctrl.errors import ConfigError, check_positive
+from acc_ctrl.params import PowertrainParams
+
+_J_PER_KWH = 3.6e6
+
+
+class Mode(IntEnum):
+    """Powertrain mode of a vehicle in one step."""
+
+    OFF = 0
+    EV = 1
+    HYBRID = 2
+    BRAKE = 3
+
+
+def gear_ratio(speed_mps: ArrayLike, pt: PowertrainParams) -> np.ndarray:
+    """Gear ratio g_r(v) of the schedule (dimensionless).
+
+    Parameters
+    ----------
+    speed_mps : float or ndarray
+        Vehicle speed in m/s.
+    pt : PowertrainParams
+        Powertrain parameters (``gear_ratios``, ``upshift_speeds_mps``).
+    """
+    gear = np.searchsorted(np.asarray(pt.upshift_speeds_mps), speed_mps, side="right")
+    return np.asarray(pt.gear_ratios, dtype=float)[gear]
+
+
+def coupling_torque_speed(
+    force_n: ArrayLike, speed_mps: ArrayLike, pt: PowertrainParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """Torque and speed at the mechanical coupling (Eq. 6-7).
+
+    Parameters
+    ----------
+    force_n : float or ndarray
+        Traction force F_d at the wheels in N (negative when braking).
+    speed_mps : float or ndarray
+        Vehicle speed v in m/s.
+    pt : PowertrainParams
+        Powertrain parameters.
+
+    Returns
+    -------
+    torque_nm, speed_radps : ndarray
+        ``T_c`` in N m (efficiencies divide when driving, multiply when braking) and
+        ``omega_c`` in rad/s.
+    """
+    f = np.asarray(force_n, dtype=float)
+    v = np.asarray(speed_mps, dtype=float)
+    ratio = gear_ratio(v, pt) * pt.final_drive_ratio
+    eta = pt.final_drive_efficiency * pt.transmission_efficiency
+    torque_wheel_side = f * pt.wheel_radius_m / ratio
+    torque_nm = np.where(f >= 0.0, torque_wheel_side / eta, torque_wheel_side * eta)
+    speed_radps = v * ratio / pt.wheel_radius_m
+    return torque_nm, speed_radps
+
+
+class Powertrain:
+    """Rule-based power split and energy accounting for ``n_vehicles`` HEVs.
+
+    Parameters
+    ----------
+    pt : PowertrainParams
+        Powertrain parameters (one set for all vehicles).
+    n_vehicles : int
+        Number of vehicles.
+
+    Attributes
+    ----------
+    soc : ndarray
+        State of charge (fraction of ``battery_capacity_j``).
+    fuel_kg, distance_m, engine_on_s : ndarray
+        Accumulated fuel mass in kg, distance in m, engine running time in s.
+    battery_out_j, battery_in_j : ndarray
+        Internal battery energy drawn and stored in J.
+    regen_j : ndarray
+        Mechanical energy recovered by the motor at the coupling in J.
+    friction_brake_j : ndarray
+        Energy dissipated in the friction brakes, at the coupling, in J.
+    unmet_j : ndarray
+        Traction energy at the coupling that engine and motor could not give, in J.
+    mode : ndarray of int
+        `Mode` of the last step.
+    engine_power_w, motor_power_w : ndarray
+        Coupling-side engine and motor power of the last step in W (motor < 0: regen).
+    """
+
+    def __init__(self, pt: PowertrainParams, n_vehicles: int) -> None:
+        if int(n_vehicles) != n_vehicles or n_vehicles < 1:
+            raise ConfigError("n_vehicles", n_vehicles, "must be a positive integer")
+        self.pt = pt
+        self.n_vehicles = int(n_vehicles)
+        self.reset()
+
+    def reset(self, soc: ArrayLike | None = None) -> None:
+        """Zero the accumulators; SOC to ``soc`` (default ``pt.soc_initial``)."""
+        n = self.n_vehicles
+        soc0 = self.pt.soc_initial if soc is None else soc
+        self.soc = np.broadcast_to(np.asarray(soc0, dtype=float), (n,)).copy()
+        if np.any(~np.isfinite(self.soc)) or np.any((self.soc < 0.0) | (self.soc > 1.0)):
+            raise ConfigError("soc", soc0, "must be in [0, 1]")
+        self.soc_initial = self.soc.copy()
+        self.fuel_kg = np.zeros(n)
+        self.distance_m = np.zeros(n)
+        self.engine_on_s = np.zeros(n)
+        self.battery_out_j = np.zeros(n)
+        self.battery_in_j = np.zeros(n)
+        self.regen_j = np.zeros(n)
+        self.friction_brake_j = np.zeros(n)
+        self.unmet_j = np.zeros(n)
+        self.engine_power_w = np.zeros(n)
+        self.motor_power_w = np.zeros(n)
+        self.mode = np.zeros(n, dtype=np.int8)
+
+    def step(self, speed_mps: ArrayLike, traction_force_n: ArrayLike, dt_s: float) -> None:
+        """Split the power of one step of ``dt_s`` and accumulate energy and fuel.
+
+        Parameters
+        ----------
+        speed_mps : float or ndarray
+            Vehicle speed v in m/s over the step (>= 0).
+        traction_force_n : float or ndarray
+            Traction force F_d at the wheels in N over the step.
+        dt_s : float
+            Step length in s.
+        """
+        pt = self.pt
+        dt = check_positive("dt_s", dt_s)
+        n = self.n_vehicles
+        v = np.broadcast_to(np.asarray(speed_mps, dtype=float), (n,))
+        f = np.broadcast_to(np.asarray(traction_force_n, dtype=float), (n,))
+        if not (np.isfinite(v).all() and np.isfinite(f).all()):
+            raise ConfigError("speed_mps/traction_force_n", "non-finite", "must be finite")
+        v = np.maximum(v, 0.0)
+        torque_nm, omega = coupling_torque_speed(f, v, pt)
+        p_c = torque_nm * omega  # coupling power in W, < 0 when braking
+
+        eta_chain = pt.motor_efficiency * pt.battery_efficiency
+        capacity = pt.battery_capacity_j
+        # Mechanical power the battery can back over this step without leaving the window.
+        discharge_w = np.maximum(self.soc - pt.soc_min, 0.0) * capacity * eta_chain / dt
+        charge_w = np.maximum(pt.soc_max - self.soc, 0.0) * capacity / eta_chain / dt
+        motor_cap_w = np.minimum(pt.motor_max_power_w, pt.motor_max_torque_nm * omega)
+        engine_cap_w = np.minimum(pt.engine_max_power_w, pt.engine_max_torque_nm * omega)
+        motor_drive_cap_w = np.minimum(motor_cap_w, discharge_w)
+
+        traction = p_c > 0.0
+        ev = (
+            traction
+            & (p_c <= pt.ev_power_threshold_w)
+            & (v <= pt.ev_max_speed_mps)
+            & (p_c <= motor_drive_cap_w)
+        )
+        hybrid = traction & ~ev
+        braking = p_c < 0.0
+
+        engine_w = np.where(hybrid, np.minimum(p_c, engine_cap_w), 0.0)
+        assist_w = np.where(hybrid, np.minimum(p_c - engine_w, motor_drive_cap_w), 0.0)
+        motor_drive_w = np.where(ev, p_c, assist_w)
+        unmet_w = np.where(hybrid, p_c - engine_w - assist_w, 0.0)
+        regen_w = np.where(braking, np.minimum(np.minimum(-p_c, motor_cap_w), charge_w), 0.0)
+        friction_w = np.where(braking, -p_c - regen_w, 0.0)
+
+        out_j = motor_drive_w * dt / eta_chain
+        in_j = regen_w * dt * eta_chain
+        self.soc = np.clip(self.soc + (in_j - out_j) / capacity, 0.0, 1.0)
+        fuel_w = np.where(
+            hybrid, (engine_w + pt.engine_friction_power_w) / pt.engine_indicated_efficiency, 0.0
+        )
+        self.fuel_kg += fuel_w * dt / pt.fuel_lhv_jpkg
+        self.battery_out_j += out_j
+        self.battery_in_j += in_j
+        self.regen_j += regen_w * dt
+        self.friction_brake_j += friction_w * dt
+        self.unmet_j += unmet_w * dt
+        self.engine_on_s += np.where(hybrid, dt, 0.0)
+        self.distance_m += v * dt
+        self.engine_power_w = engine_w
+        self.motor_power_w = motor_drive_w - regen_w
+        self.mode = np.select(
+            [ev, hybrid, braking], [Mode.EV, Mode.HYBRID, Mode.BRAKE], Mode.OFF
+        ).astype(np.int8)
+
+    def summary(self) -> dict[str, np.ndarray]:
+        """Per-vehicle totals.
+
+        Returns
+        -------
+        dict of ndarray
+            ``fuel_l_per_100km`` (L/100 km), ``battery_energy_kwh`` (net internal energy
+            drawn from the battery, kWh; negative if it gained charge),
+            ``charge_corrected_energy_kwh_per_100km`` (fuel energy plus
+            ``charge_equivalence`` times the net battery energy, kWh/100 km),
+            ``final_soc``, ``fuel_kg``, ``distance_km``, ``engine_on_s``, ``regen_kwh``,
+            ``friction_brake_kwh``, ``unmet_kwh``.  Per-distance values are NaN for a
+            vehicle that did not move.
+        """
+        pt = self.pt
+        per_100km = np.divide(
+            1e5, self.distance_m, out=np.full(self.n_vehicles, np.nan), where=self.distance_m > 0
+        )
+        net_battery_j = self.battery_out_j - self.battery_in_j
+        fuel_j = self.fuel_kg * pt.fuel_lhv_jpkg
+        return {
+            "fuel_l_per_100km": self.fuel_kg / pt.fuel_density_kgpl * per_100km,
+            "battery_energy_kwh": net_battery_j / _J_PER_KWH,
+            "charge_corrected_energy_kwh_per_100km": (
+                (fuel_j + pt.charge_equivalence * net_battery_j) / _J_PER_KWH * per_100km
+            ),
+            "final_soc": self.soc.copy(),
+            "fuel_kg": self.fuel_kg.copy(),
+            "distance_km": self.distance_m / 1e3,
+            "engine_on_s": self.engine_on_s.copy(),
+            "regen_kwh": self.regen_j / _J_PER_KWH,
+            "friction_brake_kwh": self.friction_brake_j / _J_PER_KWH,
+            "unmet_kwh": self.unmet_j / _J_PER_KWH,
+        }

@@ -1,0 +1,154 @@
+"""HEV powertrain: driveline kinematics, split rules and energy bookkeeping."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acc_ctrl.errors import ConfigError
+from acc_ctrl.params import PAPER_VEHICLE, PRIUS_POWERTRAIN
+from acc_ctrl.plant import resistive_force_n
+from acc_ctrl.powertrain import Mode, Powertrain, coupling_torque_speed, gear_ratio
+
+PT = PRIUS_POWERTRAIN
+ETA_D = 0.97 * 0.95  # final drive x transmission
+ETA_CHAIN = 0.90 * 0.95  # motor x battery
+
+
+def test_gear_schedule_upshifts_at_the_listed_speeds():
+    v = np.array([0.0, 4.99, 5.0, 9.0, 10.0, 15.9, 16.0, 22.9, 23.0, 40.0])
+    np.testing.assert_array_equal(
+        gear_ratio(v, PT), [3.5, 3.5, 2.1, 2.1, 1.4, 1.4, 1.0, 1.0, 0.8, 0.8]
+    )
+
+
+def test_coupling_conserves_power_up_to_driveline_losses():
+    v = np.array([3.0, 12.0, 30.0, 30.0])
+    f = np.array([2000.0, 800.0, 500.0, -1500.0])
+    torque, omega = coupling_torque_speed(f, v, PT)
+    # Eq. 7 kinematics by hand for the first vehicle (1st gear).
+    assert omega[0] == pytest.approx(3.0 * 3.5 * 3.267 / 0.317, rel=1e-14)
+    p_wheel = f * v
+    p_c = torque * omega
+    np.testing.assert_allclose(p_c[:3], p_wheel[:3] / ETA_D, rtol=1e-12)  # engine/motor give more
+    assert p_c[3] == pytest.approx(p_wheel[3] * ETA_D, rel=1e-12)  # braking: less reaches it
+
+
+def _cruise(speed_mps: float, force_n: float, duration_s: float, dt_s: float = 1.0, **pt_changes):
+    pt = PT.replace(**pt_changes) if pt_changes else PT
+    pw = Powertrain(pt, 1)
+    for _ in range(int(duration_s / dt_s)):
+        pw.step(speed_mps, force_n, dt_s)
+    return pw
+
+
+def test_steady_25_mps_cruise_fuel_from_willans_line():
+    v = 25.0
+    force = float(resistive_force_n(v, 0.0, PAPER_VEHICLE))  # 0.72 v^2 + 0.009 M g
+    pw = _cruise(v, force, 400.0)
+    # Reference by hand: engine alone (above ev_max_speed), Willans line.
+    p_engine_w = force * v / ETA_D
+    fuel_w = (p_engine_w + 3000.0) / 0.40
+    fuel_kg_per_100km = fuel_w * (1e5 / v) / 43.0e6
+    expected_l = fuel_kg_per_100km / 0.745
+    s = pw.summary()
+    assert s["fuel_l_per_100km"][0] == pytest.approx(expected_l, rel=1e-12)
+    assert 3.0 < s["fuel_l_per_100km"][0] < 6.0  # Prius-class at 90 km/h
+    assert s["battery_energy_kwh"][0] == 0.0 and s["final_soc"][0] == PT.soc_initial
+    assert s["engine_on_s"][0] == pytest.approx(400.0)
+    assert pw.mode[0] == Mode.HYBRID
+    # Charge-corrected energy is just the fuel energy here.
+    fuel_kwh_per_100km = fuel_kg_per_100km * 43.0e6 / 3.6e6
+    assert s["charge_corrected_energy_kwh_per_100km"][0] == pytest.approx(fuel_kwh_per_100km)
+
+
+def test_ev_only_at_low_power_burns_no_fuel_and_draws_the_battery():
+    v, force = 8.0, 400.0  # 3.2 kW at the wheels, below the 10 kW EV threshold
+    pw = _cruise(v, force, 100.0)
+    s = pw.summary()
+    assert s["fuel_kg"][0] == 0.0 and s["engine_on_s"][0] == 0.0
+    assert pw.mode[0] == Mode.EV
+    drawn_j = force * v / ETA_D / ETA_CHAIN * 100.0
+    assert s["battery_energy_kwh"][0] == pytest.approx(drawn_j / 3.6e6, rel=1e-12)
+    assert s["final_soc"][0] == pytest.approx(0.6 - drawn_j / PT.battery_capacity_j, rel=1e-12)
+    # Charge-corrected: charge_equivalence x battery energy, per 100 km.
+    expected = 2.5 * drawn_j / 3.6e6 * 1e5 / (v * 100.0)
+    assert s["charge_corrected_energy_kwh_per_100km"][0] == pytest.approx(expected, rel=1e-12)
+
+
+def test_battery_stays_in_soc_window_and_engine_takes_over():
+    # Long EV drive: the battery empties towards soc_min; when one more step of EV would
+    # cross it, the engine takes over (and gives all the power: no assist left).
+    pw = _cruise(8.0, 400.0, 3000.0)
+    s = pw.summary()
+    one_step_soc = 400.0 * 8.0 / ETA_D / ETA_CHAIN * 1.0 / PT.battery_capacity_j
+    assert PT.soc_min <= s["final_soc"][0] < PT.soc_min + one_step_soc
+    drawn_kwh = (PT.soc_initial - s["final_soc"][0]) * PT.battery_capacity_j / 3.6e6
+    assert s["battery_energy_kwh"][0] == pytest.approx(drawn_kwh, rel=1e-9)
+    assert s["fuel_kg"][0] > 0.0 and pw.mode[0] == Mode.HYBRID
+    # Long regenerative braking: fills to soc_max exactly, rest to the friction brakes.
+    pw = _cruise(20.0, -1000.0, 3000.0)
+    s = pw.summary()
+    assert s["final_soc"][0] == pytest.approx(PT.soc_max, abs=1e-12)
+    stored_j = (PT.soc_max - PT.soc_initial) * PT.battery_capacity_j
+    assert -s["battery_energy_kwh"][0] == pytest.approx(stored_j / 3.6e6, rel=1e-9)
+    braking_j = 1000.0 * 20.0 * ETA_D * 3000.0
+    total_kwh = s["regen_kwh"][0] + s["friction_brake_kwh"][0]
+    assert total_kwh == pytest.approx(braking_j / 3.6e6, rel=1e-12)
+    assert s["fuel_kg"][0] == 0.0
+
+
+def _omega(speed_mps: float) -> float:
+    """Coupling speed in rad/s by hand (Eq. 7) in the gear for ``speed_mps``."""
+    gear = {30.0: 0.8, 35.0: 0.8, 40.0: 0.8}[speed_mps]
+    return speed_mps * gear * 3.267 / 0.317
+
+
+def test_regeneration_capped_by_motor_power_and_torque():
+    # 40 m/s, 3000 N braking: 120 kW at the wheels, 111 kW at the coupling. The motor's
+    # torque limit allows 207 N m x 330 rad/s = 68 kW, so its 60 kW power limit binds.
+    # 30 m/s, 3000 N: 90 kW; at 247 rad/s the 207 N m torque limit (51 kW) binds.
+    # 30 m/s, 1000 N: 28 kW at the coupling, all regenerated.
+    v = np.array([40.0, 30.0, 30.0])
+    f = np.array([-3000.0, -3000.0, -1000.0])
+    pw = Powertrain(PT, 3)
+    pw.step(v, f, 1.0)
+    regen_w = np.array([60e3, 207.0 * _omega(30.0), 1000.0 * 30.0 * ETA_D])
+    assert 207.0 * _omega(40.0) > 60e3
+    np.testing.assert_allclose(-pw.motor_power_w, regen_w, rtol=1e-12)
+    s = pw.summary()
+    np.testing.assert_allclose(
+        s["friction_brake_kwh"], (-f * v * ETA_D - regen_w) / 3.6e6, rtol=1e-9, atol=1e-15
+    )
+    np.testing.assert_allclose(-s["battery_energy_kwh"], regen_w * ETA_CHAIN / 3.6e6, rtol=1e-12)
+    assert np.all(pw.mode == Mode.BRAKE)
+
+
+def test_motor_assists_beyond_engine_power():
+    # 35 m/s, 2500 N: 87.5 kW at the wheels; the engine gives what its torque allows.
+    pw = Powertrain(PT, 1)
+    pw.step(35.0, 2500.0, 0.1)
+    p_c = 2500.0 * 35.0 / ETA_D
+    engine_w = min(73e3, 142.0 * _omega(35.0))
+    assert pw.engine_power_w[0] == pytest.approx(engine_w, rel=1e-12)
+    assert pw.motor_power_w[0] == pytest.approx(p_c - engine_w, rel=1e-12)
+    assert pw.summary()["unmet_kwh"][0] == 0.0
+    fuel_kg = (engine_w + 3000.0) / 0.40 * 0.1 / 43.0e6
+    assert pw.fuel_kg[0] == pytest.approx(fuel_kg, rel=1e-12)
+
+
+def test_standstill_costs_nothing_and_summary_is_nan_without_distance():
+    pw = _cruise(0.0, 500.0, 10.0)
+    s = pw.summary()
+    assert s["fuel_kg"][0] == 0.0 and s["battery_energy_kwh"][0] == 0.0
+    assert np.isnan(s["fuel_l_per_100km"][0])
+    assert pw.mode[0] == Mode.OFF
+
+
+def test_bad_powertrain_parameters_name_the_field():
+    with pytest.raises(ConfigError, match="^soc_min:"):
+        PT.replace(soc_min=0.9)
+    with pytest.raises(ConfigError, match="^engine_indicated_efficiency:"):
+        PT.replace(engine_indicated_efficiency=1.5)
+    with pytest.raises(ConfigError, match="^dt_s:"):
+        Powertrain(PT, 1).step(10.0, 100.0, 0.0)
