@@ -462,7 +462,7 @@ class PsoConfig:
         for name in ("lower", "upper", "chaos_z0"):
             if len(getattr(self, name)) != 3:
                 raise ConfigError(name, getattr(self, name), "needs 3 entries (kp, ki, kd)")
-        for i, (lo, hi) in enumerate(zip(self.lower, self.upper)):
+        for i, (lo, hi) in enumerate(zip(self.lower, self.upper, strict=True)):
             check_finite(f"lower[{i}]", lo)
             check_finite(f"upper[{i}]", hi)
             if not lo < hi:

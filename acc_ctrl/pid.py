@@ -1,0 +1,231 @@
+"""Discrete PID speed controller, vectorised over vehicles or candidate gains.
+
+Law (per vehicle, sample period ``dt``)::
+
+    e_k = v_d,k - v_k
+    P_k = Kp e_k
+    D_k = a D_{k-1} + Kd (x_k - x_{k-1}) / (Tf + dt),   a = Tf / (Tf + dt)
+    u_k = sat(P_k + I_k + D_k, u_min, u_max)
+
+``x = -v`` (derivative on the measurement, default: no kick when the setpoint steps)
+or ``x = e``.  ``D`` is the backward-Euler discretisation of ``Kd s / (Tf s + 1)``,
+stable for every ``dt`` and exactly the ideal difference quotient for ``Tf = 0``.
+``I`` is the integral term itself (in units of ``u``, so a change of ``Ki`` does not
+jump the output), advanced after the output is formed (forward Euler)::
+
+    clamping:         I += Ki e dt, except while saturated and Ki e pushes further out
+    back_calculation: I += (Ki e + (u - u_raw) / T_t) dt
+    none:             I += Ki e dt
+
+The first step after `PidController.reset` without an observation has no previous
+sample: its derivative increment is zero (no derivative kick on the first call).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from acc_ctrl.controller import Observation
+from acc_ctrl.errors import ConfigError
+from acc_ctrl.params import PAPER_VEHICLE, FloatOrArray
+
+__all__ = ["PAPER_PID", "PidController", "PidParams", "PidState"]
+
+_AW_MODES = ("clamping", "back_calculation", "none")
+
+
+def _check_array(name: str, value: Any, *, nonneg: bool = False, allow_inf: bool = False) -> None:
+    if isinstance(value, bool):
+        raise ConfigError(name, value, "must be a number")
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(name, value, "must be a number") from None
+    if arr.ndim > 1:
+        raise ConfigError(name, value, "must be a float or a 1-D array")
+    bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
+    if np.any(bad):
+        raise ConfigError(name, value, "must be finite" if not allow_inf else "must not be NaN")
+    if nonneg and np.any(arr < 0.0):
+        raise ConfigError(name, value, "must be >= 0")
+
+
+@dataclass(frozen=True)
+class PidParams:
+    """PID gains and structure.
+
+    Parameters
+    ----------
+    kp : float or ndarray (n,)
+        Proportional gain, control units per (m/s) of speed error.
+    ki : float or ndarray (n,)
+        Integral gain, control units per (m/s * s).
+    kd : float or ndarray (n,)
+        Derivative gain, control units per (m/s^2).
+    derivative_filter_s : float or ndarray (n,)
+        Time constant Tf in s of the first-order derivative filter (0: unfiltered).
+    derivative_on : {"measurement", "error"}
+        Differentiate ``-v`` (default, no setpoint kick) or the error (paper's Fig. 5).
+    u_min, u_max : float or ndarray (n,)
+        Output limits of ``u`` (dimensionless, ``F_d = C1 u``); ``u_min < u_max``;
+        infinite values mean no limit.
+    anti_windup : {"clamping", "back_calculation", "none"}
+        Conditional integration, back-calculation with ``tracking_time_s``, or none.
+    tracking_time_s : float
+        Back-calculation tracking time constant T_t in s (> 0).
+    """
+
+    kp: FloatOrArray = 1.0
+    ki: FloatOrArray = 0.0
+    kd: FloatOrArray = 0.0
+    derivative_filter_s: FloatOrArray = 0.05
+    derivative_on: str = "measurement"
+    u_min: FloatOrArray = -np.inf
+    u_max: FloatOrArray = np.inf
+    anti_windup: str = "clamping"
+    tracking_time_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("kp", "ki", "kd"):
+            _check_array(name, getattr(self, name))
+        _check_array("derivative_filter_s", self.derivative_filter_s, nonneg=True)
+        _check_array("u_min", self.u_min, allow_inf=True)
+        _check_array("u_max", self.u_max, allow_inf=True)
+        lo, hi = np.asarray(self.u_min, float), np.asarray(self.u_max, float)
+        try:
+            ok = np.all(lo < hi)
+        except ValueError:
+            raise ConfigError("u_max", self.u_max, "shape does not match u_min") from None
+        if not ok:
+            raise ConfigError("u_min", self.u_min, "must be below u_max")
+        if self.derivative_on not in ("measurement", "error"):
+            raise ConfigError("derivative_on", self.derivative_on, "must be measurement or error")
+        if self.anti_windup not in _AW_MODES:
+            raise ConfigError("anti_windup", self.anti_windup, f"must be one of {_AW_MODES}")
+        _check_array("tracking_time_s", self.tracking_time_s)
+        if np.any(np.asarray(self.tracking_time_s, float) <= 0.0):
+            raise ConfigError("tracking_time_s", self.tracking_time_s, "must be > 0")
+
+
+#: The paper's PSO optimum (Ganji et al. 2013, Sec. 4: Kp 2.14, Ki 0.08, Kd 1.81), with
+#: output limits from `PAPER_VEHICLE`'s traction (5000 N) and brake (11760 N) forces
+#: divided by C1 = 743 N *(ours)*, a 0.05 s derivative filter *(ours)* and the
+#: derivative on the measurement *(ours; the paper's Fig. 5 differentiates the error)*.
+PAPER_PID = PidParams(
+    kp=2.14,
+    ki=0.08,
+    kd=1.81,
+    derivative_filter_s=0.05,
+    derivative_on="measurement",
+    u_min=-float(PAPER_VEHICLE.max_brake_force_n) / float(PAPER_VEHICLE.actuator_gain_n),
+    u_max=float(PAPER_VEHICLE.max_traction_force_n) / float(PAPER_VEHICLE.actuator_gain_n),
+)
+
+
+@dataclass(frozen=True)
+class PidState:
+    """Explicit PID state, every field ``(n,)``.
+
+    Attributes
+    ----------
+    integral : ndarray
+        Integral term I (control units).
+    derivative : ndarray
+        Filtered derivative term D (control units).
+    prev_input : ndarray
+        Previous differentiated signal x (m/s): ``-v`` or ``e``.
+    has_prev : ndarray of bool
+        False until a previous sample exists (no kick on the first step).
+    saturated : ndarray of bool
+        Whether the last output hit a limit (for logs).
+    """
+
+    integral: np.ndarray
+    derivative: np.ndarray
+    prev_input: np.ndarray
+    has_prev: np.ndarray
+    saturated: np.ndarray
+
+
+class PidController:
+    """Vectorised discrete PID (see the module docstring for the law).
+
+    Parameters
+    ----------
+    params : PidParams
+        Gains may be arrays of length ``n_vehicles`` (one candidate per vehicle).
+    """
+
+    def __init__(self, params: PidParams = PAPER_PID) -> None:
+        self.params = params
+
+    def reset(self, n_vehicles: int, obs: Observation | None = None) -> PidState:
+        """Zero integral and derivative; with ``obs`` the first step has a previous sample."""
+        n = int(n_vehicles)
+        if n < 1:
+            raise ConfigError("n_vehicles", n_vehicles, "must be >= 1")
+        zeros = np.zeros(n)
+        if obs is None:
+            prev, has = zeros.copy(), np.zeros(n, bool)
+        else:
+            prev = np.broadcast_to(self._diff_input(obs), (n,)).astype(float)
+            has = np.ones(n, bool)
+        return PidState(zeros.copy(), zeros.copy(), prev, has, np.zeros(n, bool))
+
+    def _diff_input(self, obs: Observation) -> np.ndarray:
+        v = np.asarray(obs.speed_mps, float)
+        if self.params.derivative_on == "measurement":
+            return -v
+        return np.asarray(obs.desired_speed_mps, float) - v
+
+    def step(self, obs: Observation, state: PidState, dt_s: float) -> tuple[np.ndarray, PidState]:
+        """One controller sample.
+
+        Parameters
+        ----------
+        obs : Observation
+            Uses ``desired_speed_mps`` (setpoint) and ``speed_mps`` (measurement).
+        state : PidState
+            From `reset` or the previous step.
+        dt_s : float
+            Sample period in s (> 0).
+
+        Returns
+        -------
+        u : ndarray (n,)
+            Saturated control signal.
+        state : PidState
+            The next state.
+        """
+        if not dt_s > 0.0:
+            raise ConfigError("dt_s", dt_s, "must be > 0")
+        p = self.params
+        e = np.asarray(obs.desired_speed_mps, float) - np.asarray(obs.speed_mps, float)
+        x = self._diff_input(obs)
+        tf_s = np.asarray(p.derivative_filter_s, float)
+        dx = np.where(state.has_prev, x - state.prev_input, 0.0)
+        deriv = (tf_s * state.derivative + p.kd * dx) / (tf_s + dt_s)
+        u_raw = p.kp * e + state.integral + deriv
+        u = np.clip(u_raw, p.u_min, p.u_max)
+        sat = u != u_raw
+        inc = p.ki * e * dt_s
+        if p.anti_windup == "clamping":
+            # Integrate only if unsaturated or if the increment pulls back inside.
+            pushing_out = (sat & (u_raw > u) & (inc > 0.0)) | (sat & (u_raw < u) & (inc < 0.0))
+            integral = state.integral + np.where(pushing_out, 0.0, inc)
+        elif p.anti_windup == "back_calculation":
+            integral = state.integral + inc + (u - u_raw) * dt_s / p.tracking_time_s
+        else:
+            integral = state.integral + inc
+        n = e.shape
+        new = PidState(
+            integral=np.broadcast_to(integral, n).astype(float),
+            derivative=np.broadcast_to(deriv, n).astype(float),
+            prev_input=x.astype(float),
+            has_prev=np.ones(n, bool),
+            saturated=np.broadcast_to(sat, n).copy(),
+        )
+        return np.broadcast_to(u, n).astype(float), new

@@ -1,0 +1,198 @@
+"""Sliding mode speed controller (MODEL.md Sec. 7, Eq. 36-47), vectorised over vehicles.
+
+Design model (delay ignored, as in the paper): ``M_eq dv/dt = F_d - R(v, theta)``,
+``T dF_d/dt = -F_d + C1 u`` with ``R = c_d v|v| + C_rr M g cos(theta) + M g sin(theta)``.
+
+Backstepping with two surfaces::
+
+    s1   = v - v_d
+    x2d  = M_eq (dv_d/dt - k1 s1) + R(v, theta)                    (Eq. 41)
+    s2   = F_d - x2d
+    u    = (T (dx2d/dt - k2 s2 - eta sat(s2/phi)) + F_d) / C1       (Eq. 45 + ours)
+
+so that on the design model ``ds1/dt = -k1 s1 + s2/M_eq`` (Eq. 42) and
+``ds2/dt = -k2 s2 - eta sat(s2/phi)`` (Eq. 46; with ``eta = 0`` exactly the paper's law).
+
+``dx2d/dt = M_eq (d2v_d/dt2 - k1 (dv/dt - dv_d/dt)) + 2 c_d |v| dv/dt`` needs ``dv/dt``.
+By default it is the model estimate ``(F_d - R)/M_eq`` from the measured force, which
+is noise free and exact on the design model; ``accel_source="measured"`` uses
+``Observation.accel_mps2`` instead.  The grade rate ``d theta/dt`` is neglected in
+``dR/dt`` (road grade changes over hundreds of metres; at 30 m/s a 1 %/100 m grade
+change gives about 4.4 N/s, small against ``k2 |s2|``).
+
+What the switching term can and cannot do: it acts on ``s2``, so it rejects errors
+in ``dx2d/dt`` (a wrong mass or an unknown grade make the model ``dv/dt`` wrong, a
+matched disturbance of ``s2``).  An unknown resistive force ``dR`` (unknown grade) is
+unmatched for ``s2``: it shifts the speed by ``dR / (M_eq k1)`` in steady state, with or
+without the switching term.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from acc_ctrl.controller import Observation
+from acc_ctrl.errors import ConfigError
+from acc_ctrl.params import PAPER_VEHICLE, VehicleParams, _validate, nonneg, positive
+
+__all__ = ["SmcController", "SmcParams", "SmcState"]
+
+
+@dataclass(frozen=True)
+class SmcParams:
+    """Sliding mode gains.
+
+    Parameters
+    ----------
+    k1_per_s : float
+        Speed surface rate k1 in 1/s (> 0).  Default 0.5 /s: speed-error time
+        constant 2 s, comparable to the PID loop and within the comfort limits for
+        the step sizes of the paper's profile.
+    k2_per_s : float
+        Force surface rate k2 in 1/s (> 0).  Default 1.5 /s: ``k2 tau = 0.3`` with the
+        plant's 0.2 s delay, below ``1/e = 0.37`` where the delayed loop
+        ``ds2/dt = -k2 s2(t - tau)`` stops being monotone (and far from the stability
+        limit ``pi/2``); ``k2 = 3 k1`` keeps the cascade from overshooting.
+    eta_n_per_s : float
+        Switching gain eta in N/s (>= 0); 0 is the paper's law.
+    boundary_layer_n : float
+        Boundary-layer width phi in N (> 0) of ``sat(s2/phi)`` (no chattering).
+    u_min, u_max : float
+        Output limits of ``u`` (dimensionless, ``F_d = C1 u``).  Defaults: the
+        `PAPER_VEHICLE` brake and traction force limits over C1 *(ours)*.
+    accel_source : {"model", "measured"}
+        Where ``dv/dt`` in ``dx2d/dt`` comes from.
+    """
+
+    k1_per_s: float = positive(0.5)
+    k2_per_s: float = positive(1.5)
+    eta_n_per_s: float = nonneg(0.0)
+    boundary_layer_n: float = positive(200.0)
+    u_min: float = -float(PAPER_VEHICLE.max_brake_force_n) / float(PAPER_VEHICLE.actuator_gain_n)
+    u_max: float = float(PAPER_VEHICLE.max_traction_force_n) / float(PAPER_VEHICLE.actuator_gain_n)
+    accel_source: str = "model"
+
+    def __post_init__(self) -> None:
+        _validate(self)
+        for name in ("u_min", "u_max"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or np.isnan(np.asarray(v, dtype=float)).any():
+                raise ConfigError(name, v, "must be a number")
+        if not np.all(np.asarray(self.u_min, float) < np.asarray(self.u_max, float)):
+            raise ConfigError("u_min", self.u_min, "must be below u_max")
+        if self.accel_source not in ("model", "measured"):
+            raise ConfigError("accel_source", self.accel_source, "must be model or measured")
+
+
+@dataclass(frozen=True)
+class SmcState:
+    """Surfaces of the last step (logged by the co-simulation), every field ``(n,)``.
+
+    Attributes
+    ----------
+    s1_mps : ndarray
+        Speed surface ``v - v_d`` in m/s.
+    s2_n : ndarray
+        Force surface ``F_d - x2d`` in N.
+    x2d_n : ndarray
+        Virtual (desired) traction force in N.
+    saturated : ndarray of bool
+        Whether ``u`` hit a limit.
+    """
+
+    s1_mps: np.ndarray
+    s2_n: np.ndarray
+    x2d_n: np.ndarray
+    saturated: np.ndarray
+
+
+class SmcController:
+    """Sliding mode controller on the nominal vehicle model (see the module docstring).
+
+    Parameters
+    ----------
+    params : SmcParams
+        Gains and limits.
+    vehicle : VehicleParams
+        Nominal model: equivalent mass (kg), mass (kg), c_d (N/(m/s)^2), C_rr,
+        g (m/s^2), C1 (N), T (s).  Fields may be per-vehicle arrays.
+    """
+
+    def __init__(
+        self, params: SmcParams | None = None, vehicle: VehicleParams = PAPER_VEHICLE
+    ) -> None:
+        self.params = SmcParams() if params is None else params
+        self.vehicle = vehicle
+
+    def reset(self, n_vehicles: int, obs: Observation | None = None) -> SmcState:
+        """Zero surfaces; the law itself has no memory (``obs`` is accepted, unused)."""
+        n = int(n_vehicles)
+        if n < 1:
+            raise ConfigError("n_vehicles", n_vehicles, "must be >= 1")
+        z = np.zeros(n)
+        return SmcState(z.copy(), z.copy(), z.copy(), np.zeros(n, bool))
+
+    def resistance_n(self, speed_mps: np.ndarray, grade_rad: np.ndarray) -> np.ndarray:
+        """Nominal resistive force R(v, theta) in N (aero + rolling + grade)."""
+        veh = self.vehicle
+        v = np.asarray(speed_mps, float)
+        th = np.asarray(grade_rad, float)
+        mg = veh.mass_kg * veh.gravity_mps2
+        return veh.drag_coeff_ns2pm2 * v * np.abs(v) + veh.rolling_coeff * mg * np.cos(
+            th
+        ) + mg * np.sin(th)
+
+    def step(self, obs: Observation, state: SmcState, dt_s: float) -> tuple[np.ndarray, SmcState]:
+        """One control sample (the law is static: ``dt_s`` is only checked).
+
+        Parameters
+        ----------
+        obs : Observation
+            Speed (m/s), desired speed (m/s), its first and second derivatives
+            (m/s^2, m/s^3), traction force (N), grade (rad), and the measured
+            acceleration (m/s^2) if ``accel_source == "measured"``.
+        state : SmcState
+            Unused except for its shape (the law has no memory).
+        dt_s : float
+            Sample period in s (> 0).
+
+        Returns
+        -------
+        u : ndarray (n,)
+            Saturated control signal.
+        state : SmcState
+            Surfaces s1, s2 and x2d at this sample.
+        """
+        if not dt_s > 0.0:
+            raise ConfigError("dt_s", dt_s, "must be > 0")
+        p = self.params
+        veh = self.vehicle
+        m_eq = veh.equivalent_mass_kg
+        v = np.asarray(obs.speed_mps, float)
+        force = np.asarray(obs.traction_force_n, float)
+        res = self.resistance_n(v, obs.grade_rad)
+        s1 = v - obs.desired_speed_mps
+        x2d = m_eq * (obs.desired_accel_mps2 - p.k1_per_s * s1) + res
+        s2 = force - x2d
+        if p.accel_source == "model":
+            accel = (force - res) / m_eq
+        else:
+            accel = np.asarray(obs.accel_mps2, float)
+        ds1 = accel - obs.desired_accel_mps2
+        dres = 2.0 * veh.drag_coeff_ns2pm2 * np.abs(v) * accel  # grade rate neglected
+        dx2d = m_eq * (obs.desired_jerk_mps3 - p.k1_per_s * ds1) + dres
+        switch = p.eta_n_per_s * np.clip(s2 / p.boundary_layer_n, -1.0, 1.0)
+        u_raw = (veh.actuator_lag_s * (dx2d - p.k2_per_s * s2 - switch) + force) / (
+            veh.actuator_gain_n
+        )
+        u = np.clip(u_raw, p.u_min, p.u_max)
+        n = v.shape
+        new = SmcState(
+            s1_mps=np.broadcast_to(s1, n).astype(float),
+            s2_n=np.broadcast_to(s2, n).astype(float),
+            x2d_n=np.broadcast_to(x2d, n).astype(float),
+            saturated=np.broadcast_to(u != u_raw, n).copy(),
+        )
+        return np.broadcast_to(u, n).astype(float), new

@@ -1,0 +1,153 @@
+"""Constant time-gap spacing policy and the ACC reference law, vectorised over vehicles.
+
+Desired gap (bumper to bumper)::
+
+    d_des(v) = d0 + h v                      (standstill gap d0 in m, time gap h in s)
+
+ACC law.  Gap mode, with ``dd = gap - d_des(v)``::
+
+    v_ref  = v + k_v (v_l - v) + k_g dd + k_a a_l
+    a_ref  = a + k_v (a_l - a) + k_g (v_l - v - h a)      (exact d v_ref / dt for k_a = 0)
+
+With the defaults ``k_v = 1`` and ``k_a = 0`` this is ``v_ref = v_l + k_g dd`` and
+``a_ref = a_l + k_g (v_l - v - h a)``: linear in the gap, the speeds and the
+accelerations, the law whose string stability is analysed later.  ``k_a`` is a V2V
+feed-forward of the leader's acceleration (the speed the leader will have ``k_a`` s
+ahead); its derivative needs the leader's jerk, which is not measured, so ``a_ref``
+leaves it out.
+
+Mode logic: speed mode (``v_ref = set speed``, ``a_ref = 0``) when there is no leader,
+the leader is beyond the radar range, or the gap law asks for at least the set speed;
+gap mode otherwise.  In gap mode ``v_ref`` is clipped to ``[0, set speed]`` (``a_ref``
+is zeroed at the lower clip), and ``a_ref`` is clipped to the comfort limits
+``[accel_min, accel_max]``; where a clip is active ``a_ref`` is no longer the exact
+derivative of ``v_ref``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from acc_ctrl.errors import ConfigError
+from acc_ctrl.params import FloatOrArray, _validate, any_finite, nonneg, positive
+
+__all__ = ["AccParams", "SpacingPolicy", "acc_reference"]
+
+
+@dataclass(frozen=True)
+class SpacingPolicy:
+    """Constant time-gap policy ``d_des = standstill_gap_m + time_gap_s * v``.
+
+    Parameters
+    ----------
+    standstill_gap_m : float or ndarray
+        Gap d0 in m kept at standstill (>= 0).
+    time_gap_s : float or ndarray
+        Time gap h in s (>= 0).
+    """
+
+    standstill_gap_m: FloatOrArray = nonneg(2.0)
+    time_gap_s: FloatOrArray = nonneg(1.5)
+
+    def __post_init__(self) -> None:
+        _validate(self)
+
+    def desired_gap_m(self, speed_mps: np.ndarray | float) -> np.ndarray:
+        """Desired bumper-to-bumper gap in m at the ego speed ``speed_mps`` (m/s)."""
+        v = np.asarray(speed_mps, float)
+        return self.standstill_gap_m + self.time_gap_s * np.maximum(v, 0.0)
+
+
+@dataclass(frozen=True)
+class AccParams:
+    """ACC law parameters.
+
+    Parameters
+    ----------
+    set_speed_mps : float or ndarray
+        Driver's set speed in m/s (> 0).
+    radar_range_m : float or ndarray
+        Leaders farther than this (m) are not seen.
+    gap_gain_per_s : float or ndarray
+        k_g: speed correction in m/s per m of gap error (1/s, > 0).
+    speed_gain : float or ndarray
+        k_v: weight of the relative speed (dimensionless, >= 0; 1 tracks the leader).
+    v2v_accel_gain_s : float or ndarray
+        k_a: leader-acceleration feed-forward in s (>= 0; 0 = radar only).
+    accel_min_mps2, accel_max_mps2 : float or ndarray
+        Comfort limits of the desired acceleration in m/s^2 (min < 0 < max).
+    """
+
+    set_speed_mps: FloatOrArray = positive(30.0)
+    radar_range_m: FloatOrArray = positive(150.0)
+    gap_gain_per_s: FloatOrArray = positive(0.2)
+    speed_gain: FloatOrArray = nonneg(1.0)
+    v2v_accel_gain_s: FloatOrArray = nonneg(0.0)
+    accel_min_mps2: FloatOrArray = any_finite(-3.0)
+    accel_max_mps2: FloatOrArray = any_finite(2.0)
+
+    def __post_init__(self) -> None:
+        _validate(self)
+        if np.any(np.asarray(self.accel_min_mps2) >= 0.0):
+            raise ConfigError("accel_min_mps2", self.accel_min_mps2, "must be < 0")
+        if np.any(np.asarray(self.accel_max_mps2) <= 0.0):
+            raise ConfigError("accel_max_mps2", self.accel_max_mps2, "must be > 0")
+
+
+def acc_reference(
+    gap_m: np.ndarray,
+    leader_speed_mps: np.ndarray,
+    leader_accel_mps2: np.ndarray,
+    has_leader: np.ndarray,
+    ego_speed_mps: np.ndarray,
+    ego_accel_mps2: np.ndarray,
+    policy: SpacingPolicy,
+    acc: AccParams,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Desired speed and acceleration of the ACC law (see the module docstring).
+
+    Parameters
+    ----------
+    gap_m : ndarray (n,)
+        Bumper-to-bumper gap to the leader in m (ignored where ``has_leader`` is False).
+    leader_speed_mps, leader_accel_mps2 : ndarray (n,)
+        Leader speed (m/s) and acceleration (m/s^2).
+    has_leader : ndarray of bool (n,)
+        Whether a leader exists in the lane.
+    ego_speed_mps, ego_accel_mps2 : ndarray (n,)
+        Ego speed (m/s) and acceleration (m/s^2).
+    policy : SpacingPolicy
+        Desired-gap policy.
+    acc : AccParams
+        Gains and limits.
+
+    Returns
+    -------
+    desired_speed_mps : ndarray (n,)
+    desired_accel_mps2 : ndarray (n,)
+        ``d desired_speed / dt`` (SMC feed-forward), comfort-clipped.
+    gap_mode : ndarray of bool (n,)
+    """
+    gap = np.asarray(gap_m, float)
+    vl = np.asarray(leader_speed_mps, float)
+    al = np.asarray(leader_accel_mps2, float)
+    v = np.asarray(ego_speed_mps, float)
+    a = np.asarray(ego_accel_mps2, float)
+    lead = np.asarray(has_leader, bool)
+    gap_err = gap - policy.desired_gap_m(v)
+    kv, kg = acc.speed_gain, acc.gap_gain_per_s
+    v_gap = v + kv * (vl - v) + kg * gap_err + acc.v2v_accel_gain_s * al
+    a_gap = a + kv * (al - a) + kg * (vl - v - policy.time_gap_s * a)
+    seen = lead & np.isfinite(gap) & (gap <= acc.radar_range_m)
+    gap_mode = seen & (v_gap < acc.set_speed_mps)
+    v_ref = np.where(gap_mode, np.maximum(v_gap, 0.0), acc.set_speed_mps)
+    a_ref = np.where(gap_mode & (v_gap > 0.0), a_gap, 0.0)
+    a_ref = np.clip(a_ref, acc.accel_min_mps2, acc.accel_max_mps2)
+    shape = np.broadcast(gap, vl, al, lead, v, a).shape
+    return (
+        np.broadcast_to(v_ref, shape).astype(float),
+        np.broadcast_to(a_ref, shape).astype(float),
+        np.broadcast_to(gap_mode, shape).copy(),
+    )

@@ -1,0 +1,130 @@
+"""PSO tuner: determinism, beats random search, batch vs python-control, time budget."""
+
+from __future__ import annotations
+
+import time
+
+import control
+import numpy as np
+import pytest
+
+from acc_ctrl.errors import ConfigError
+from acc_ctrl.pso import (
+    FitnessConfig,
+    PsoConfig,
+    batch_cost,
+    default_plant_tf,
+    random_search,
+    reference_cost,
+    tune_pid,
+)
+
+PAPER_GAINS = np.array([2.14, 0.08, 1.81])
+
+
+def test_default_plant_is_eq_18():
+    h = default_plant_tf()
+    s = control.tf("s")
+    factored = 743 * (1 - 0.1 * s) / ((s + 1) * (0.1 * s + 1) * (1500 * s + 28.8))
+    printed = control.tf([-74.3, 743.0], [150.0, 1653.0, 1532.0, 28.8])  # rounded in the paper
+    w = np.logspace(-3, 2, 50)
+    np.testing.assert_allclose(h(1j * w), factored(1j * w), rtol=1e-12)
+    np.testing.assert_allclose(h(1j * w), printed(1j * w), rtol=1e-3)
+
+
+def test_paper_gains_batch_equals_reference_and_step_info():
+    fit = FitnessConfig()
+    b = batch_cost(PAPER_GAINS[None, :], fit)[0]
+    r = reference_cost(PAPER_GAINS, fit)
+    assert abs(b - r) <= 0.01 * r
+    # the settling term agrees with python-control's step_info (MODEL.md: ~5.6 s)
+    kp, ki, kd = PAPER_GAINS
+    c = control.tf([kp * 0.01 + kd, kp + ki * 0.01, ki], [0.01, 1.0, 0.0])
+    info = control.step_info(control.feedback(c * fit.plant, 1), T=fit.time_grid_s)
+    fit_ts = FitnessConfig(w1=0.0, w2=1.0)
+    assert batch_cost(PAPER_GAINS[None, :], fit_ts)[0] == pytest.approx(
+        info["SettlingTime"], abs=fit.dt_s
+    )
+    assert info["Overshoot"] == pytest.approx(2.3, abs=0.1)
+
+
+@pytest.mark.parametrize("derivative_on, tf_s", [("error", 0.01), ("error", 0.0),
+                                                 ("measurement", 0.01)])
+def test_batch_equals_reference_random_stable_gains(derivative_on, tf_s):
+    fit = FitnessConfig(derivative_on=derivative_on, derivative_filter_s=tf_s)
+    rng = np.random.default_rng(7)
+    gains = rng.random((40, 3)) * [10.0, 2.0, 10.0]
+    b = batch_cost(gains, fit)
+    ref = np.array([reference_cost(g, fit) for g in gains])
+    ok = ref < fit.penalty_cost
+    assert ok.sum() >= 10  # enough stable, settling candidates
+    np.testing.assert_allclose(b[ok], ref[ok], rtol=0.01)
+    np.testing.assert_array_equal(b[~ok], ref[~ok])  # same penalties
+
+
+def test_grid_cost_converged_in_dt():
+    """The default grid resolves the continuous cost: a 10x finer grid moves it < 0.1 %."""
+    for g in (PAPER_GAINS, np.array([4.71, 0.089, 5.21])):
+        coarse = batch_cost(g[None], FitnessConfig())[0]
+        fine = batch_cost(g[None], FitnessConfig(dt_s=0.002))[0]
+        assert abs(coarse - fine) < 1e-3 * fine
+
+
+def test_unstable_gets_finite_penalty():
+    fit = FitnessConfig()
+    c = batch_cost(np.array([[10.0, 2.0, 0.0], [0.0, 0.0, 0.0]]), fit)
+    assert np.all(c == fit.penalty_cost) and np.all(np.isfinite(c))
+
+
+def test_deterministic_for_seed():
+    cfg = PsoConfig(n_iterations=20, seed=3)
+    a, b = tune_pid(cfg), tune_pid(cfg)
+    np.testing.assert_array_equal(a.gains, b.gains)
+    np.testing.assert_array_equal(a.history, b.history)
+    assert np.all(np.diff(a.history) <= 0.0)  # best-so-far never gets worse
+    assert a.n_evaluations == 30 + 20 * (30 + cfg.n_chaos)
+
+
+def test_beats_random_search_on_equal_budget():
+    pso_costs, rs_costs = [], []
+    for seed in range(5):
+        cfg = PsoConfig(n_iterations=40, seed=seed)
+        res = tune_pid(cfg)
+        pso_costs.append(res.cost)
+        rs_costs.append(random_search(res.n_evaluations, cfg).cost)
+    assert np.median(pso_costs) < np.median(rs_costs)
+
+
+def test_full_default_tune_within_budget_and_matches_reference():
+    t0 = time.perf_counter()
+    res = tune_pid()
+    elapsed = time.perf_counter() - t0
+    assert elapsed < 2.0
+    assert res.n_evaluations == 30 + 100 * 40
+    ref = reference_cost(res.gains)
+    assert abs(res.cost - ref) <= 0.01 * ref
+    assert res.cost < reference_cost(PAPER_GAINS)  # the paper's gains are feasible points
+
+
+@pytest.mark.parametrize(
+    "kwargs, field",
+    [
+        (dict(chaos_z0=(0.25, 0.3, 0.6)), "chaos_z0[0]"),
+        (dict(upper=(10.0, 0.0, 10.0)), "upper[1]"),
+        (dict(n_particles=1), "n_particles"),
+        (dict(v_max_frac=0.0), "v_max_frac"),
+    ],
+)
+def test_bad_config(kwargs, field):
+    with pytest.raises(ConfigError) as info:
+        PsoConfig(**kwargs)
+    assert info.value.field == field
+
+
+def test_bad_fitness():
+    with pytest.raises(ConfigError) as info:
+        FitnessConfig(plant=control.tf([1.0, 0.0], [1.0, 1.0]))
+    assert info.value.field == "plant"
+    with pytest.raises(ConfigError) as info:
+        FitnessConfig(derivative_filter_s=-1.0)
+    assert info.value.field == "derivative_filter_s"

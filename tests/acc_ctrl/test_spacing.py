@@ -1,0 +1,92 @@
+"""Spacing policy and ACC law: gap, mode switches, analytic derivative of v_ref."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acc_ctrl.errors import ConfigError
+from acc_ctrl.spacing import AccParams, SpacingPolicy, acc_reference
+
+POLICY = SpacingPolicy(standstill_gap_m=2.0, time_gap_s=1.5)
+ACC = AccParams(set_speed_mps=30.0, radar_range_m=120.0, gap_gain_per_s=0.25)
+
+
+def test_desired_gap():
+    np.testing.assert_allclose(POLICY.desired_gap_m(np.array([0.0, 10.0, 30.0])), [2, 17, 47])
+
+
+def test_mode_switch_at_radar_range_and_set_speed():
+    n = 5
+    gap = np.array([40.0, 119.9, 120.1, 80.0, 40.0])
+    vl = np.array([20.0, 20.0, 20.0, 35.0, 20.0])
+    has = np.array([True, True, True, True, False])
+    v = np.full(n, 25.0)
+    vref, aref, mode = acc_reference(gap, vl, np.zeros(n), has, v, np.zeros(n), POLICY, ACC)
+    # in range, slower leader: gap law v_l + k (gap - d_des)
+    assert mode[0] and vref[0] == pytest.approx(20.0 + 0.25 * (40.0 - 39.5))
+    # just inside the range: the gap law asks for 40.1 m/s > set speed -> speed mode
+    assert not mode[1] and vref[1] == 30.0
+    assert not mode[2] and vref[2] == 30.0  # beyond radar range
+    assert not mode[3] and vref[3] == 30.0  # fast leader: law above set speed
+    assert not mode[4] and vref[4] == 30.0 and aref[4] == 0.0  # no leader
+    # just inside range with a slow leader that keeps the law below set speed
+    vr, _, m = acc_reference(np.array([119.9]), np.array([5.0]), np.zeros(1), np.array([True]),
+                             np.array([25.0]), np.zeros(1), POLICY, ACC)
+    assert m[0] and vr[0] == pytest.approx(5.0 + 0.25 * (119.9 - 39.5))
+    # clipped at zero when far too close
+    vr, ar, m = acc_reference(np.array([3.0]), np.array([0.5]), np.zeros(1), np.array([True]),
+                              np.array([10.0]), np.zeros(1), POLICY, ACC)
+    assert m[0] and vr[0] == 0.0 and ar[0] == 0.0
+
+
+@pytest.mark.parametrize("speed_gain, seed", [(1.0, 0), (0.6, 1)])
+def test_analytic_derivative_equals_finite_difference(speed_gain, seed):
+    """Integrate leader and ego kinematics; d v_ref / dt by central differences."""
+    acc = AccParams(set_speed_mps=40.0, radar_range_m=200.0, gap_gain_per_s=0.3,
+                    speed_gain=speed_gain, accel_min_mps2=-50.0, accel_max_mps2=50.0)
+    rng = np.random.default_rng(seed)
+    n = 6
+    f_l, f_e = rng.uniform(0.2, 1.0, n), rng.uniform(0.2, 1.0, n)
+    t0, h = 1.3, 1e-4
+
+    def kin(t):
+        # smooth accelerations; positions/speeds by exact integration
+        a_l, a_e = 0.8 * np.sin(f_l * t), 0.6 * np.cos(f_e * t)
+        v_l, v_e = 20.0 + 0.8 * (1 - np.cos(f_l * t)) / f_l, 22.0 + 0.6 * np.sin(f_e * t) / f_e
+        x_l = 60.0 + 20.0 * t + 0.8 * (t - np.sin(f_l * t) / f_l) / f_l
+        x_e = 22.0 * t + 0.6 * (1 - np.cos(f_e * t)) / f_e**2
+        return x_l - x_e, v_l, a_l, v_e, a_e
+
+    def ref(t):
+        gap, v_l, a_l, v_e, a_e = kin(t)
+        return acc_reference(gap, v_l, a_l, np.ones(n, bool), v_e, a_e, POLICY, acc)
+
+    v_plus, _, m1 = ref(t0 + h)
+    v_minus, _, m2 = ref(t0 - h)
+    _, a_ref, mode = ref(t0)
+    assert mode.all() and m1.all() and m2.all()
+    np.testing.assert_allclose(a_ref, (v_plus - v_minus) / (2 * h), rtol=1e-6, atol=1e-7)
+
+
+def test_comfort_limits_clip_desired_accel():
+    acc = AccParams(accel_min_mps2=-2.0, accel_max_mps2=1.0)
+    _, a, m = acc_reference(np.array([30.0]), np.array([10.0]), np.array([-6.0]),
+                            np.array([True]), np.array([15.0]), np.zeros(1), POLICY, acc)
+    assert m[0] and a[0] == -2.0
+
+
+@pytest.mark.parametrize(
+    "cls, kwargs, field",
+    [
+        (SpacingPolicy, dict(time_gap_s=-1.0), "time_gap_s"),
+        (SpacingPolicy, dict(standstill_gap_m=float("nan")), "standstill_gap_m"),
+        (AccParams, dict(gap_gain_per_s=0.0), "gap_gain_per_s"),
+        (AccParams, dict(accel_max_mps2=-1.0), "accel_max_mps2"),
+        (AccParams, dict(accel_min_mps2=0.5), "accel_min_mps2"),
+    ],
+)
+def test_bad_parameters(cls, kwargs, field):
+    with pytest.raises(ConfigError) as info:
+        cls(**kwargs)
+    assert info.value.field == field
