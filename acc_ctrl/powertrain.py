@@ -51,6 +51,7 @@ from numpy.typing import ArrayLike
 
 from acc_ctrl.errors import ConfigError, check_positive
 from acc_ctrl.params import PowertrainParams
+from acc_ctrl.plant import NumericalError
 
 _J_PER_KWH = 3.6e6
 
@@ -176,14 +177,21 @@ class Powertrain:
             Traction force F_d at the wheels in N over the step.
         dt_s : float
             Step length in s.
+
+        Raises
+        ------
+        NumericalError
+            If a speed or force is not finite (names the vehicle and the signal).
         """
         pt = self.pt
         dt = check_positive("dt_s", dt_s)
         n = self.n_vehicles
         v = np.broadcast_to(np.asarray(speed_mps, dtype=float), (n,))
         f = np.broadcast_to(np.asarray(traction_force_n, dtype=float), (n,))
-        if not (np.isfinite(v).all() and np.isfinite(f).all()):
-            raise ConfigError("speed_mps/traction_force_n", "non-finite", "must be finite")
+        for signal, arr in (("speed_mps", v), ("traction_force_n", f)):
+            if not np.isfinite(arr).all():
+                bad = int(np.argmax(~np.isfinite(arr)))
+                raise NumericalError(signal, bad, float(arr[bad]))
         v = np.maximum(v, 0.0)
         torque_nm, omega = coupling_torque_speed(f, v, pt)
         p_c = torque_nm * omega  # coupling power in W, < 0 when braking

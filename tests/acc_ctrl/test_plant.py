@@ -7,6 +7,8 @@ import math
 import control
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from acc_ctrl.errors import ConfigError
 from acc_ctrl.params import PAPER_VEHICLE, VehicleParams
@@ -320,3 +322,22 @@ def test_heterogeneous_batch_equals_single_vehicles():
     for j, s in enumerate(singles):
         assert batch.speed_mps[j] == pytest.approx(s.speed_mps[0], rel=1e-14)
         assert batch.position_m[j] == pytest.approx(s.position_m[0], rel=1e-14)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    u_seq=st.lists(st.floats(-1e4, 1e4), min_size=5, max_size=30),
+    grade=st.floats(-0.15, 0.15),
+    v0=st.floats(0.0, 40.0),
+)
+def test_any_command_keeps_speed_non_negative_finite_and_force_in_limits(u_seq, grade, v0):
+    plant = HevPlant(PAPER_VEHICLE, 1)
+    plant.reset(v0, force_n=0.0)
+    x_prev = 0.0
+    for u in u_seq:
+        plant.step(u, grade, 0.5)
+        lower, _ = traction_force_limits_n(plant.speed_mps, PAPER_VEHICLE)
+        assert np.isfinite(plant.speed_mps[0]) and plant.speed_mps[0] >= 0.0
+        assert lower[0] <= plant.traction_force_n[0] <= 5000.0 + 1e-9
+        assert plant.position_m[0] >= x_prev
+        x_prev = plant.position_m[0]

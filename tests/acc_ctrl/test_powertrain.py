@@ -7,7 +7,7 @@ import pytest
 
 from acc_ctrl.errors import ConfigError
 from acc_ctrl.params import PAPER_VEHICLE, PRIUS_POWERTRAIN
-from acc_ctrl.plant import resistive_force_n
+from acc_ctrl.plant import NumericalError, resistive_force_n
 from acc_ctrl.powertrain import Mode, Powertrain, coupling_torque_speed, gear_ratio
 
 PT = PRIUS_POWERTRAIN
@@ -152,3 +152,5 @@ def test_bad_powertrain_parameters_name_the_field():
         PT.replace(engine_indicated_efficiency=1.5)
     with pytest.raises(ConfigError, match="^dt_s:"):
         Powertrain(PT, 1).step(10.0, 100.0, 0.0)
+    with pytest.raises(NumericalError, match=r"traction_force_n\[1\]"):
+        Powertrain(PT, 2).step(10.0, np.array([100.0, np.nan]), 0.1)
