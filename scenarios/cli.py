@@ -114,8 +114,9 @@ def summary_table(metrics: dict[str, Any]) -> str:
     ss = metrics.get("string_stability")
     if isinstance(ss, dict) and "string_stable" in ss:
         lines.append(
-            f"string stability: l2 gain max {ss.get('l2_gain_max'):.3f}, "
-            f"linf gain max {ss.get('linf_gain_max'):.3f}, stable={ss.get('string_stable')}"
+            f"string stability: l2 gain max {fmt(ss.get('l2_gain_max'), '{:.3f}').strip()}, "
+            f"linf gain max {fmt(ss.get('linf_gain_max'), '{:.3f}').strip()}, "
+            f"stable={ss.get('string_stable')}"
         )
     return "\n".join(lines)
 

@@ -38,7 +38,8 @@ from scenarios.schema import PLANT_CONTROLLERS, Scenario, vehicle_params
 
 # vClass of the lead and egos when the platoon lane is reserved for them.
 PLATOON_VCLASS = "custom1"
-EGO_MIN_GAP_M = 0.5  # SUMO's minGap of plant-driven egos (the ACC law owns the spacing)
+EGO_MIN_GAP_M = 0.5
+SUMO_INSERTION_SLACK_M = 0.5  # extra initial gap for SUMO-driven egos, see write_routes  # SUMO's minGap of plant-driven egos (the ACC law owns the spacing)
 
 
 @dataclass
@@ -119,7 +120,7 @@ def write_routes(
     )
     ctrl = sc.ego.controller
     ego = sc.ego
-    ego_len = float(np.mean(ego_params.length_m))
+    ego_len = round(float(np.mean(ego_params.length_m)), 3)
     common = dict(vClass=vclass, length=f"{ego_len}", maxSpeed="70", speedFactor="1")
     if ctrl in PLANT_CONTROLLERS:
         # SUMO only moves these: the plant owns speed, SUMO's safety model is disabled.
@@ -148,9 +149,14 @@ def write_routes(
 
     v0 = lead_speed0_mps
     ids = ["lead"]
-    pos = [lead.start_pos_m]
-    gap0 = ego.initial_gap_m if ego.initial_gap_m >= 0 else ego.standstill_gap_m + ego.time_gap_s * v0
-    front = lead.start_pos_m
+    gap0 = initial_gap_m(sc, v0)
+    if ctrl not in PLANT_CONTROLLERS:
+        # SUMO refuses to insert a car-following model at exactly its equilibrium gap
+        # (rounding makes the insertion speed look unsafe); a small slack avoids it.
+        gap0 += SUMO_INSERTION_SLACK_M
+    start = lead_start_pos_m(sc, v0, float(np.mean(ego_params.length_m)))
+    pos = [start]
+    front = start
     prev_len = lead.length_m
     for i in range(ego.count):
         front = front - prev_len - gap0
@@ -160,10 +166,9 @@ def write_routes(
     if ego.count and pos[-1] - prev_len < 1.0:
         raise ConfigError(
             "lead.start_pos_m", lead.start_pos_m,
-            f"too close to the road start for {ego.count} egos (needs >= {lead.start_pos_m - pos[-1] + prev_len + 1:.0f} m)",
+            f"too close to the road start for {ego.count} egos "
+            f"(needs >= {start - pos[-1] + prev_len + 1:.0f} m)",
         )
-    if lead.start_pos_m >= road_length_m - 10:
-        raise ConfigError("lead.start_pos_m", lead.start_pos_m, f"beyond the {road_length_m:.0f} m road")
 
     lane_s = str(lead.lane)
     vehicles: list[tuple[float, ET.Element]] = []
@@ -176,16 +181,16 @@ def write_routes(
     # Background: seeded positions on the other lanes around the string.
     other_lanes = [k for k in range(lanes) if k != lead.lane] or [lead.lane]
     if bg.count:
-        start = max(5.0, pos[-1] - 0.25 * bg.spread_m)
-        stop = min(road_length_m - 50.0, start + bg.spread_m + (lead.start_pos_m - pos[-1]))
+        bg_start = max(5.0, pos[-1] - 0.25 * bg.spread_m)
+        bg_stop = min(road_length_m - 50.0, bg_start + bg.spread_m + (pos[0] - pos[-1]))
         per_lane = np.array_split(np.arange(bg.count), len(other_lanes))
         k = 0
         for lane, members in zip(other_lanes, per_lane):
             n = len(members)
             if n == 0:
                 continue
-            slots = np.linspace(start, stop, n, endpoint=False)
-            spacing = (stop - start) / n
+            slots = np.linspace(bg_start, bg_stop, n, endpoint=False)
+            spacing = (bg_stop - bg_start) / n
             jitter = rng.uniform(0.0, max(spacing - 12.0, 0.0), size=n)
             for s in slots + jitter:
                 el = ET.Element(
@@ -209,12 +214,28 @@ def write_routes(
 
 
 # ------------------------------------------------------------------------------ helpers
+def initial_gap_m(sc: Scenario, speed_mps: float) -> float:
+    """Initial bumper-to-bumper gap of every ego: the scenario's, or the desired gap."""
+    e = sc.ego
+    return e.initial_gap_m if e.initial_gap_m >= 0 else e.standstill_gap_m + e.time_gap_s * speed_mps
+
+
+def lead_start_pos_m(sc: Scenario, speed_mps: float, ego_length_m: float) -> float:
+    """The lead's departure position: as set, or just ahead of the whole string (+ 100 m)."""
+    if sc.lead.start_pos_m >= 0:
+        return sc.lead.start_pos_m
+    string_m = sc.ego.count * (initial_gap_m(sc, speed_mps) + ego_length_m)
+    return max(300.0, string_m + 100.0)
+
+
 def lead_profile(sc: Scenario, time_s: np.ndarray) -> SampledProfile:
     """The lead's sampled speed profile."""
     return sample_profile(sc.lead.profile, time_s)
 
 
-def check_against_road(sc: Scenario, road_length_m: float, speed_limit_mps: float) -> None:
+def check_against_road(
+    sc: Scenario, road_length_m: float, speed_limit_mps: float, lead_start_m: float
+) -> None:
     """Reject scenarios the road cannot hold: too fast for the limit, or too long."""
     from scenarios.profiles import profile_distance_m, profile_max_speed
 
@@ -225,10 +246,12 @@ def check_against_road(sc: Scenario, road_length_m: float, speed_limit_mps: floa
             f"lead faster than the road allows ({speed_limit_mps:.1f} m/s limit, +30 % tolerance)",
         )
     dist = profile_distance_m(sc.lead.profile, sc.simulation.duration_s)
-    if sc.lead.start_pos_m + dist > road_length_m - 20.0:
+    if lead_start_m >= road_length_m - 20.0:
+        raise ConfigError("lead.start_pos_m", lead_start_m, f"beyond the {road_length_m:.0f} m road")
+    if lead_start_m + dist > road_length_m - 20.0:
         raise ConfigError(
             "simulation.duration_s", sc.simulation.duration_s,
-            f"the lead would drive {dist:.0f} m from {sc.lead.start_pos_m:.0f} m and leave the "
+            f"the lead would drive {dist:.0f} m from {lead_start_m:.0f} m and leave the "
             f"{road_length_m:.0f} m road",
         )
 
@@ -275,14 +298,16 @@ def run_cosim(
     road = load_road(sc)
     net = network_for(sc, road)
     road_len = float(net.length_m)
-    check_against_road(sc, road_len, sc.road.speed_limit_mps)
-
     time_s = np.arange(n_steps + 1) * dt
     prof = lead_profile(sc, time_s)
     v_lead0 = sc.lead.initial_speed_mps if sc.lead.initial_speed_mps >= 0 else float(prof.speed_mps[0])
     n_ego = sc.ego.count
     plant_ctrl = sc.ego.controller in PLANT_CONTROLLERS
     ego_p = _ego_vehicle_params(sc, rng)
+    check_against_road(
+        sc, road_len, sc.road.speed_limit_mps,
+        lead_start_pos_m(sc, v_lead0, float(np.mean(ego_p.length_m))),
+    )
     route_file = work_dir / "routes.rou.xml"
     ids, depart_pos = write_routes(sc, route_file, net.edge_ids, ego_p, rng, road_len, v_lead0)
     n = len(ids)

@@ -146,7 +146,7 @@ class ProfileConfig:
 class LeadConfig:
     """The SUMO lead vehicle: SUMO's own car-following keeps it safe."""
 
-    start_pos_m: float = 400.0
+    start_pos_m: float = -1.0  # < 0: just far enough along the road for the string behind it
     initial_speed_mps: float = -1.0  # < 0: the profile's value at t = 0
     lane: int = 0
     accel_mps2: float = 2.6
@@ -156,7 +156,7 @@ class LeadConfig:
     profile: ProfileConfig = field(default_factory=ProfileConfig)
 
     def validate(self, p: str) -> None:
-        _nonneg(p, "start_pos_m", self.start_pos_m)
+        _finite(p, "start_pos_m", self.start_pos_m)
         _finite(p, "initial_speed_mps", self.initial_speed_mps)
         if self.lane < 0:
             raise ConfigError(f"{p}.lane", self.lane, "must be >= 0")
