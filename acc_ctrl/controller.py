@@ -33,6 +33,9 @@ class Observation:
         Measured acceleration dv/dt in m/s^2.
     grade_rad : ndarray
         Road grade angle theta in rad (positive uphill) at the vehicle.
+    grade_rate_radps : ndarray or float
+        d theta / dt in rad/s as the vehicle drives on (from the road map ahead; 0 if
+        unknown).  The SMC's ``dR/dt`` uses it.
     """
 
     speed_mps: np.ndarray
@@ -42,6 +45,7 @@ class Observation:
     traction_force_n: np.ndarray
     accel_mps2: np.ndarray
     grade_rad: np.ndarray
+    grade_rate_radps: np.ndarray | float = 0.0
 
     @staticmethod
     def simple(
@@ -52,6 +56,7 @@ class Observation:
         desired_accel_mps2: np.ndarray | float = 0.0,
         desired_jerk_mps3: np.ndarray | float = 0.0,
         accel_mps2: np.ndarray | float = 0.0,
+        grade_rate_radps: np.ndarray | float = 0.0,
     ) -> Observation:
         """Build an observation, broadcasting scalars to the batch size."""
         v = np.asarray(speed_mps, dtype=float)
@@ -68,6 +73,7 @@ class Observation:
             traction_force_n=b(0.0 if traction_force_n is None else traction_force_n),
             accel_mps2=b(accel_mps2),
             grade_rad=b(grade_rad),
+            grade_rate_radps=b(grade_rate_radps),
         )
 
 

@@ -13,12 +13,13 @@ Backstepping with two surfaces::
 so that on the design model ``ds1/dt = -k1 s1 + s2/M_eq`` (Eq. 42) and
 ``ds2/dt = -k2 s2 - eta sat(s2/phi)`` (Eq. 46; with ``eta = 0`` exactly the paper's law).
 
-``dx2d/dt = M_eq (d2v_d/dt2 - k1 (dv/dt - dv_d/dt)) + 2 c_d |v| dv/dt`` needs ``dv/dt``.
+``dx2d/dt = M_eq (d2v_d/dt2 - k1 (dv/dt - dv_d/dt)) + dR/dt`` needs ``dv/dt``.
 By default it is the model estimate ``(F_d - R)/M_eq`` from the measured force, which
 is noise free and exact on the design model; ``accel_source="measured"`` uses
-``Observation.accel_mps2`` instead.  The grade rate ``d theta/dt`` is neglected in
-``dR/dt`` (road grade changes over hundreds of metres; at 30 m/s a 1 %/100 m grade
-change gives about 4.4 N/s, small against ``k2 |s2|``).
+``Observation.accel_mps2`` instead.  ``dR/dt = 2 c_d |v| dv/dt + M g (cos theta -
+C_rr sin theta) d theta/dt``, the grade rate from ``Observation.grade_rate_radps`` (the
+road map ahead of the car; 0 when unknown).  Without it a climb that steepens at
+1 %/100 m at 23 m/s leaves ``s2`` at about 30 N and the speed ~0.04 m/s off while it lasts.
 
 What the switching term can and cannot do: it acts on ``s2``, so it rejects errors
 in ``dx2d/dt`` (a wrong mass or an unknown grade make the model ``dv/dt`` wrong, a
@@ -181,7 +182,12 @@ class SmcController:
         else:
             accel = np.asarray(obs.accel_mps2, float)
         ds1 = accel - obs.desired_accel_mps2
-        dres = 2.0 * veh.drag_coeff_ns2pm2 * np.abs(v) * accel  # grade rate neglected
+        # dR/dt: aero through dv/dt, rolling and grade through the grade rate seen ahead.
+        th = np.asarray(obs.grade_rad, float)
+        mg = veh.mass_kg * veh.gravity_mps2
+        dres = 2.0 * veh.drag_coeff_ns2pm2 * np.abs(v) * accel + mg * (
+            np.cos(th) - veh.rolling_coeff * np.sin(th)
+        ) * obs.grade_rate_radps
         dx2d = m_eq * (obs.desired_jerk_mps3 - p.k1_per_s * ds1) + dres
         switch = p.eta_n_per_s * np.clip(s2 / p.boundary_layer_n, -1.0, 1.0)
         u_raw = (veh.actuator_lag_s * (dx2d - p.k2_per_s * s2 - switch) + force) / (

@@ -12,7 +12,8 @@ the egos for ``overall``):
 ``max_abs_jerk_mps3``        largest |d accel / dt|.
 ``overshoot_pct``            largest overshoot of the ego's speed over the steps of
                              the reference profile (lead's, or the set speed's),
-                             in percent of each step (`analysis.metrics.step_metrics`);
+                             in percent of each step (`analysis.metrics.step_metrics`),
+                             each step judged until the profile next changes;
                              null when the profile has no steps.
 """
 
@@ -25,14 +26,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.metrics import max_abs_jerk_mps3, profile_step_metrics, time_to_collision_s
+from analysis.metrics import max_abs_jerk_mps3, step_metrics, time_to_collision_s
 
-
-def _finite_or_none(x: float) -> float | None:
-    """JSON has no inf/NaN: inf becomes a large sentinel-free ``None`` only for NaN."""
-    if x is None or (isinstance(x, float) and math.isnan(x)):
-        return None
-    return float(x)
+#: A step of a reference profile: (t_start_s, t_end_s, v_from, v_to).
+StepWindow = tuple[float, float, float, float]
 
 
 def _json_float(x: float) -> float | str | None:
@@ -44,9 +41,21 @@ def _json_float(x: float) -> float | str | None:
     return float(x)
 
 
+def max_overshoot_pct(time_s: np.ndarray, speed_mps: np.ndarray, windows: Sequence[StepWindow]) -> float | None:
+    """Largest step overshoot (%) of ``speed_mps`` over the step windows; None if none."""
+    best: float | None = None
+    for t0, t1, v0, v1 in windows:
+        m = (time_s >= t0) & (time_s < t1)
+        if m.sum() < 3 or abs(v1 - v0) < 1e-6:
+            continue
+        ov = step_metrics(time_s[m], speed_mps[m], v0, v1).overshoot_pct
+        best = ov if best is None else max(best, ov)
+    return best
+
+
 def ego_metrics(
     g: pd.DataFrame,
-    steps: Sequence[tuple[float, float, float]],
+    steps: Sequence[StepWindow],
     collisions: int,
 ) -> dict[str, Any]:
     """Metrics of one ego from its rows of the tidy table (sorted by time)."""
@@ -65,11 +74,7 @@ def ego_metrics(
     sp_err = (v - vref)[np.isfinite(vref)]
     acc = g["accel_mps2"].to_numpy()
     ok = np.isfinite(acc)
-    overshoot = None
-    if steps and t.size > 2:
-        df = profile_step_metrics(t, v, steps=steps)
-        if len(df):
-            overshoot = float(np.nanmax(df["overshoot_pct"].to_numpy()))
+    overshoot = max_overshoot_pct(t, v, steps)
     return {
         "collisions": int(collisions),
         "min_gap_m": float(np.nanmin(gap)) if following.any() else math.inf,
@@ -85,7 +90,7 @@ def ego_metrics(
 def run_metrics(
     tidy: pd.DataFrame,
     ego_ids: Sequence[str],
-    steps: Sequence[tuple[float, float, float]],
+    steps: Sequence[StepWindow],
     collisions: Sequence[dict[str, Any]],
     energy: dict[str, np.ndarray] | None = None,
 ) -> dict[str, Any]:

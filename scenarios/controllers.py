@@ -60,6 +60,7 @@ class PlantController:
         traction_force_n: np.ndarray,
         accel_mps2: np.ndarray,
         grade_rad: np.ndarray,
+        grade_rate_radps: np.ndarray,
         dt_s: float,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Control signal ``u`` and the SMC surfaces (NaN for PID) for the string."""
@@ -67,6 +68,7 @@ class PlantController:
             speed_mps=speed_mps, desired_speed_mps=desired_speed_mps,
             desired_accel_mps2=desired_accel_mps2, desired_jerk_mps3=desired_jerk_mps3,
             traction_force_n=traction_force_n, accel_mps2=accel_mps2, grade_rad=grade_rad,
+            grade_rate_radps=grade_rate_radps,
         )
         if self._state is None:
             self._state = self._ctl.reset(self._n, obs)

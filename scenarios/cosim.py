@@ -461,9 +461,12 @@ def run_cosim(
                 row["gap_mode"][1:] = mode
                 if plant_ctrl:
                     assert plant is not None and controller is not None and powertrain is not None
+                    # Grade rate from the road map just ahead (what the car will drive onto).
+                    ahead = grade_under_rad(road, dist_m + speed * dt, lengths, smoothing)
                     u, s1, s2 = controller.step(
                         speed[1:], ref_v, ref_a, np.where(mode, 0.0, set_jerk[k]),
-                        plant.traction_force_n, plant.accel_mps2, grade[1:], dt,
+                        plant.traction_force_n, plant.accel_mps2, grade[1:],
+                        (ahead[1:] - grade[1:]) / dt, dt,
                     )
                     row["control_u"][1:] = u
                     row["traction_force_n"][1:] = plant.traction_force_n

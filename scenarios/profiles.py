@@ -64,6 +64,27 @@ class SampledProfile:
         jumps = np.flatnonzero(np.abs(np.diff(raw)) > 0.05)
         return [(float(self.time_s[i + 1]), float(raw[i]), float(raw[i + 1])) for i in jumps]
 
+    def step_windows(self) -> list[tuple[float, float, float, float]]:
+        """Each step as ``(t_start_s, t_end_s, v_from, v_to)``.
+
+        A window ends where the raw profile next changes (another step, or the start of
+        a ramp), so a response is judged against its own step only.
+        """
+        raw = self.raw_speed_mps
+        t = self.time_s
+        d = np.diff(raw)
+        jump = np.abs(d) > 0.05
+        # Slope changes (ramp starts/ends) that are not jumps.
+        slope = np.where(jump, 0.0, d)
+        bend = np.abs(np.diff(slope)) > 1e-9
+        change_t = np.union1d(t[1:][jump], t[1:-1][bend])
+        out = []
+        for t0, v0, v1 in self.steps():
+            later = change_t[change_t > t0 + 1e-9]
+            t1 = float(later[0]) if later.size else float(t[-1]) + 1e-9
+            out.append((t0, t1, v0, v1))
+        return out
+
 
 def paper_raw(time_s: np.ndarray, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """Unfiltered paper profile and its slope at ``time_s`` (scale stretches deviations)."""

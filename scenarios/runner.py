@@ -49,6 +49,8 @@ def tidy_frame(run: RunData) -> pd.DataFrame:
     }
     for c in STRING_COLUMNS:
         frame[c] = run.signals[c].reshape(-1)
+    # No leader within radar range: no gap measurement (NaN, not inf).
+    frame["gap_m"] = np.where(np.isinf(frame["gap_m"]), np.nan, frame["gap_m"])
     df = pd.DataFrame(frame)
     if run.background and len(run.background.get("time_s", [])):
         b = run.background
@@ -88,7 +90,7 @@ def write_outputs(run: RunData, out_dir: Path, recording: bool = True, plots: bo
     df = tidy_frame(run)
     df.to_parquet(out_dir / "timeseries.parquet", index=False)
     prof = sample_profile(sc.lead.profile, run.time_s) if run.time_s.size else None
-    steps = prof.steps() if prof is not None else []
+    steps = prof.step_windows() if prof is not None else []
     metrics = run_metrics(df, run.ego_ids, steps, run.collisions, run.energy or None)
     status = {
         "scenario": sc.name,

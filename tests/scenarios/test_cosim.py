@@ -1,0 +1,162 @@
+"""Real SUMO co-simulation runs, short: physics and safety outcomes, not smoke."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from acc_ctrl.params import PAPER_VEHICLE
+from acc_ctrl.plant import resistive_force_n
+from scenarios.cosim import run_cosim
+from scenarios.runner import run_to_dir, tidy_frame
+from scenarios.schema import apply_overrides, bundled_scenario_path, load_scenario
+from sumo_nets.road import RoadProfile, write_road_csv
+
+pytestmark = pytest.mark.sumo
+
+
+def scenario(name: str, **overrides: object):
+    return apply_overrides(load_scenario(bundled_scenario_path(name)), dict(overrides))
+
+
+def test_realised_speed_equals_plant_speed_every_step(tmp_path: Path) -> None:
+    # Check SUMO's speed against the plant's at every step (not only once a second).
+    sc = scenario(
+        "highway", **{"simulation.duration_s": 40.0, "ego.count": 3, "ego.controller": "pid",
+                      "output.background_every_s": 0.1}
+    )
+    run = run_cosim(sc, tmp_path, progress=False)
+    assert run.complete, run.error
+    assert run.speed_mismatch_mps < 1e-9
+    speeds = run.signals["speed_mps"][:, 1:]
+    assert np.ptp(speeds) > 0.5  # the egos really changed speed under the plant
+
+
+def test_constant_grade_is_what_the_plant_sees(tmp_path: Path) -> None:
+    road = RoadProfile.constant_grade(3000.0, 5.0, step_m=50.0, name="ramp5")
+    csv = write_road_csv(road, tmp_path / "ramp5.csv")
+    sc = scenario(
+        "highway",
+        **{"road.csv": str(csv), "simulation.duration_s": 30.0, "background.count": 0,
+           "background.vehicles_per_hour": 0.0, "lead.profile.kind": "constant",
+           "lead.profile.speed_mps": 20.0, "lead.start_pos_m": 200.0},
+    )
+    run = run_cosim(sc, tmp_path, progress=False)
+    assert run.complete, run.error
+    grade = run.signals["grade_pct"][:, 1]
+    np.testing.assert_allclose(grade, 5.0, atol=1e-6)
+    # In steady state the traction force balances drag + rolling + grade at 5 %.
+    force = run.signals["traction_force_n"][-20:-1, 1]
+    v = run.signals["speed_mps"][-20:-1, 1]
+    expected = resistive_force_n(v, np.arctan(0.05), PAPER_VEHICLE)
+    np.testing.assert_allclose(force, expected, rtol=2e-3)
+
+
+@pytest.fixture(scope="module")
+def set_speed_runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
+    out = {}
+    for ctrl in ("smc", "pid"):
+        d = tmp_path_factory.mktemp(f"setspeed_{ctrl}")
+        sc = scenario("set_speed_paper", **{"ego.controller": ctrl, "simulation.duration_s": 260.0})
+        out[ctrl] = run_to_dir(sc, d / "run", progress=False, recording=False)
+    return out
+
+
+def test_smc_overshoots_under_one_percent_in_sumo(set_speed_runs: dict[str, dict]) -> None:
+    m = set_speed_runs["smc"]
+    assert m["complete"]
+    ego = m["per_ego"]["ego0"]
+    assert ego["time_in_gap_mode_frac"] == 0.0  # really no leader in radar range
+    assert ego["overshoot_pct"] < 1.0
+
+
+def test_pid_overshoots_more_than_smc(set_speed_runs: dict[str, dict]) -> None:
+    smc = set_speed_runs["smc"]["per_ego"]["ego0"]["overshoot_pct"]
+    pid = set_speed_runs["pid"]["per_ego"]["ego0"]["overshoot_pct"]
+    assert pid > smc + 1.0
+
+
+@pytest.mark.parametrize("controller", ["pid", "smc"])
+def test_string_behind_sumo_lead_never_collides(tmp_path: Path, controller: str) -> None:
+    sc = scenario(
+        "highway", **{"simulation.duration_s": 150.0, "ego.count": 5, "ego.controller": controller}
+    )
+    m = run_to_dir(sc, tmp_path / "run", progress=False, recording=False)
+    assert m["complete"], m["error"]
+    assert m["overall"]["collisions"] == 0
+    assert m["overall"]["min_gap_m"] > 10.0
+    df = pd.read_parquet(tmp_path / "run" / "timeseries.parquet")
+    assert set(df["role"].unique()) == {"lead", "ego", "background"}
+
+
+def test_cut_in_is_survived_and_gap_restored(tmp_path: Path) -> None:
+    sc = scenario("cut_in", **{"simulation.duration_s": 110.0})
+    m = run_to_dir(sc, tmp_path / "run", progress=False, recording=False)
+    assert m["complete"], m["error"]
+    assert [e["event"] for e in m["events"]][:2] == ["cut_in_added", "cut_in_lane_change"]
+    assert m["overall"]["collisions"] == 0
+    df = pd.read_parquet(tmp_path / "run" / "timeseries.parquet")
+    ego = df[df["vehicle"] == "ego0"].set_index("time_s")
+    before = ego.loc[30.0:39.0, "gap_m"].mean()
+    during = ego.loc[40.0:45.0, "gap_m"].min()
+    assert during < 0.6 * before  # the cut-in really halved the gap
+    assert during > 5.0
+    tail = ego.loc[100.0:110.0]
+    np.testing.assert_allclose(tail["gap_m"], tail["desired_gap_m"], atol=1.0)
+
+
+@pytest.mark.parametrize("controller", ["sumo-acc", "sumo-cacc"])
+def test_sumo_baselines_run_and_follow(tmp_path: Path, controller: str) -> None:
+    sc = scenario(
+        "highway", **{"simulation.duration_s": 120.0, "ego.count": 4, "ego.controller": controller}
+    )
+    m = run_to_dir(sc, tmp_path / "run", progress=False, recording=False)
+    assert m["complete"], m["error"]
+    assert m["overall"]["collisions"] == 0
+    df = pd.read_parquet(tmp_path / "run" / "timeseries.parquet")
+    last = df[(df["role"] == "ego") & (df["time_s"] == df["time_s"].max())]
+    lead = df[(df["role"] == "lead") & (df["time_s"] == df["time_s"].max())]
+    # SUMO's own models follow the lead: speeds within 1 m/s of it at the end.
+    np.testing.assert_allclose(last["speed_mps"], lead["speed_mps"].iloc[0], atol=1.0)
+
+
+def test_outputs_and_recording_hold_the_run(tmp_path: Path) -> None:
+    from analysis.recording import read_recording_summary, read_scalar_series
+
+    sc = scenario("highway", **{"simulation.duration_s": 20.0, "ego.count": 2})
+    out = tmp_path / "run"
+    m = run_to_dir(sc, out, progress=False)
+    names = {p.name for p in out.iterdir()}
+    assert {"timeseries.parquet", "metrics.json", "recording.rrd", "scenario.toml",
+            "speed_gap.png"} <= names
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temp dir left
+    df = pd.read_parquet(out / "timeseries.parquet")
+    for col in ("time_s", "vehicle", "role", "x_m", "y_m", "z_m", "speed_mps", "accel_mps2",
+                "gap_m", "desired_gap_m", "desired_speed_mps", "grade_pct", "control_u",
+                "traction_force_n", "s1", "s2"):
+        assert col in df.columns
+    # The resolved scenario reloads to the same configuration.
+    again = load_scenario(out / "scenario.toml")
+    assert again.to_dict() | {"base_dir": ""} == sc.to_dict() | {"base_dir": ""}
+    assert json.loads((out / "metrics.json").read_text())["complete"] == m["complete"]
+    summary = read_recording_summary(out / "recording.rrd")
+    ents = summary["entities"]
+    n_steps = int(round(20.0 / 0.1)) + 1
+    assert ents["vehicles/ego/ego0/speed"]["rows"] == n_steps
+    assert "vehicles/ego/ego1/smc/s2" in ents
+    assert ents["world/road"]["static_rows"] >= 1
+    assert summary["has_blueprint"]
+    t, v = read_scalar_series(out / "recording.rrd", "vehicles/ego/ego0/speed")
+    ego = df[df["vehicle"] == "ego0"]
+    np.testing.assert_allclose(v, ego["speed_mps"].to_numpy(), rtol=1e-12)
+
+
+def test_same_seed_same_numbers(tmp_path: Path) -> None:
+    sc = scenario("highway", **{"simulation.duration_s": 30.0, "ego.count": 2})
+    a = tidy_frame(run_cosim(sc, tmp_path, progress=False))
+    b = tidy_frame(run_cosim(sc, tmp_path, progress=False))
+    pd.testing.assert_frame_equal(a, b)
