@@ -35,10 +35,12 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from enum import IntEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import control
 import numpy as np
+
+if TYPE_CHECKING:
+    import control
 from numpy.typing import ArrayLike
 
 from acc_ctrl.errors import ConfigError, check_positive
@@ -544,6 +546,8 @@ def nonlinear_system(
     control.NonlinearIOSystem
         Input ``u``, output ``v``, states ``v``, ``F_d``.
     """
+    import control  # deferred: the co-simulation never needs python-control
+
     return control.NonlinearIOSystem(
         updfcn,
         outfcn,

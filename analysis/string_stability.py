@@ -19,11 +19,13 @@ Imports numpy, pandas and python-control only.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-import control
 import numpy as np
 import pandas as pd
+
+if TYPE_CHECKING:
+    import control
 
 from acc_ctrl.errors import ConfigError
 
