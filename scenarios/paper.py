@@ -847,7 +847,7 @@ def _table_markdown(res: dict[str, Any]) -> str:
     ]
     for r in rows:
         cells = [r["experiment"], r["paper"], r["ours"], r["agree"], r["why"]]
-        lines.append("| " + " | ".join(c.replace("|", "/") for c in cells) + " |")
+        lines.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
     lines += [
         "",
         "Notes:",
