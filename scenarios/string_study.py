@@ -1,0 +1,393 @@
+"""``hev-acc string-stability``: is the string stable at a time gap, by analysis and in SUMO?
+
+For the chosen controller (``pid``, ``smc``, ``sumo-acc``, ``sumo-cacc``; default
+``smc``) and time gap(s) this
+
+1. evaluates ``|Gamma(jw)|`` of the linearised follower (`analysis.string_freq`) with
+   the scenario's vehicle, gains and operating speed (the lead's profile speed), in
+   the continuous form and in the sampled form of the co-simulation, and finds the
+   minimum string-stable time gap of both;
+2. unless ``--no-sumo``, runs the platoon scenario (default ``platoon_sine``) in SUMO
+   once per time gap into ``DIR/runs/h_<gap>``, fits a sinusoid at the lead's
+   excitation frequency to every vehicle's speed over the settled part of the record,
+   and reports the amplitude ratio of every consecutive pair (and their median) next
+   to the analytic ``|Gamma(j w0)|``, with the time-domain verdict of ``metrics.json``;
+3. writes ``DIR/string_stability.json``, ``DIR/gamma.png`` (``|Gamma(jw)|`` per time
+   gap, the line at 1) and ``DIR/string_speeds.png`` (speeds down the string of the
+   first SUMO run).
+
+SUMO's ACC and CACC switch between linear regimes with the sign (and size) of the
+spacing error; their analytic part is given per regime (see `analysis.string_freq`)
+and the SUMO runs decide.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from acc_ctrl.errors import ConfigError
+from acc_ctrl.pid import PidParams
+from acc_ctrl.smc import SmcParams
+from analysis.string_freq import (
+    DEFAULT_OMEGA_RAD_S,
+    PEAK_TOL,
+    gamma_frequency_response,
+    gamma_peak,
+    min_stable_time_gap,
+    min_stable_time_gap_sumo,
+    sumo_acc_gamma,
+    sumo_cacc_gamma,
+)
+from analysis.string_stability import empirical_gain_at_frequency
+from scenarios.schema import Scenario, vehicle_params
+
+#: Regimes of SUMO's models that a string below the speed limit actually visits.
+ACTIVE_REGIMES = {
+    "sumo-acc": ("gap_closing", "collision_avoidance"),
+    "sumo-cacc": ("gap_control", "gap_closing", "collision_avoidance"),
+}
+
+#: Settled part of a sine run for the amplitude fit: from ``start_s`` plus this many
+#: excitation periods (and at least `SETTLE_MIN_S`), to the end of the record.
+SETTLE_PERIODS = 3.0
+SETTLE_MIN_S = 30.0
+
+_NO_MODEL = "no string-stability model (pid, smc, sumo-acc, sumo-cacc)"
+
+
+# ----------------------------------------------------------------------------- model
+def loop_kwargs(sc: Scenario) -> dict[str, Any]:
+    """Keyword arguments of `analysis.string_freq` for a scenario's egos (no time gap)."""
+    e = sc.ego
+    return {
+        "vehicle": vehicle_params(sc),
+        "v0_mps": float(sc.lead.profile.speed_mps),
+        "gap_gain_per_s": float(e.gap_gain_per_s),
+        "v2v_accel_gain_s": float(e.feedforward_gain_s) if e.cooperative else 0.0,
+        "v2v_latency_s": float(sc.v2v.latency_s) if e.cooperative else 0.0,
+    }
+
+
+def controller_params(sc: Scenario) -> PidParams | SmcParams:
+    """The scenario's PID or SMC gains as `acc_ctrl` parameters."""
+    e = sc.ego
+    if e.controller == "pid":
+        g = e.pid
+        return PidParams(kp=g.kp, ki=g.ki, kd=g.kd, derivative_filter_s=g.derivative_filter_s,
+                         derivative_on=g.derivative_on)
+    if e.controller == "smc":
+        s = e.smc
+        return SmcParams(k1_per_s=s.k1_per_s, k2_per_s=s.k2_per_s, eta_n_per_s=s.eta_n_per_s,
+                         boundary_layer_n=s.boundary_layer_n)
+    raise ConfigError("ego.controller", e.controller, "has no HEV plant model (pid or smc only)")
+
+
+def excitation_hz(sc: Scenario) -> float | None:
+    """The lead's sine frequency in Hz, None for other profiles."""
+    p = sc.lead.profile
+    return float(p.frequency_hz) if p.kind == "sine" else None
+
+
+def gamma_curve(sc: Scenario, time_gap_s: float, omega_rad_s: np.ndarray,
+                sampled: bool = True, regime: str | None = None) -> np.ndarray:
+    """``Gamma(jw)`` of the scenario's egos at ``time_gap_s`` (complex)."""
+    ctrl = sc.ego.controller
+    dt = sc.simulation.step_length_s if sampled else None
+    if ctrl in ("pid", "smc"):
+        return gamma_frequency_response(controller_params(sc), omega_rad_s, time_gap_s=time_gap_s,
+                                        sample_time_s=dt, **loop_kwargs(sc))
+    if ctrl == "sumo-acc":
+        return sumo_acc_gamma(omega_rad_s, time_gap_s=time_gap_s, regime=regime or "gap_closing",
+                              sample_time_s=dt)
+    if ctrl == "sumo-cacc":
+        return sumo_cacc_gamma(omega_rad_s, time_gap_s=time_gap_s, regime=regime or "gap_control",
+                               sample_time_s=sc.simulation.step_length_s)
+    raise ConfigError("ego.controller", ctrl, _NO_MODEL)
+
+
+def _peak(mag: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+    i = int(np.argmax(mag))
+    return float(mag[i]), float(w[i])
+
+
+def analytic_report(sc: Scenario, time_gaps_s: list[float]) -> dict[str, Any]:
+    """Peak ``|Gamma|``, verdict, ``|Gamma(j w0)|`` per time gap, and the minimum gap."""
+    ctrl = sc.ego.controller
+    dt = sc.simulation.step_length_s
+    f0 = excitation_hz(sc)
+    out: dict[str, Any] = {"controller": ctrl, "sample_time_s": dt, "excitation_hz": f0,
+                           "peak_tol": PEAK_TOL, "time_gaps": {}}
+    if ctrl in ("pid", "smc"):
+        params = controller_params(sc)
+        kw = loop_kwargs(sc)
+        out["operating_speed_mps"] = kw["v0_mps"]
+        out["gap_gain_per_s"] = kw["gap_gain_per_s"]
+        out["min_stable_time_gap_s"] = {
+            "continuous": min_stable_time_gap(params, **kw),
+            "sampled": min_stable_time_gap(params, sample_time_s=dt, **kw),
+        }
+        for h in time_gaps_s:
+            row: dict[str, Any] = {}
+            for form, st in (("continuous", None), ("sampled", dt)):
+                pk, wpk = gamma_peak(params, time_gap_s=h, sample_time_s=st, **kw)
+                row[form] = {"peak": pk, "omega_peak_rad_s": wpk, "stable": pk <= 1.0 + PEAK_TOL}
+                if f0 is not None:
+                    g0 = gamma_frequency_response(params, 2 * math.pi * f0, time_gap_s=h,
+                                                  sample_time_s=st, **kw)
+                    row[form]["gain_at_excitation"] = float(np.abs(g0[0]))
+            row["stable"] = row["sampled"]["stable"]
+            out["time_gaps"][_key(h)] = row
+        return out
+    # SUMO's switching models: one linear Gamma per regime.
+    regimes = ACTIVE_REGIMES.get(ctrl)
+    if regimes is None:
+        raise ConfigError("ego.controller", ctrl, _NO_MODEL)
+    model = "sumo-acc" if ctrl == "sumo-acc" else "sumo-cacc"
+    w = DEFAULT_OMEGA_RAD_S[DEFAULT_OMEGA_RAD_S < 0.999 * math.pi / dt]
+    out["regimes"] = {r: min_stable_time_gap_sumo(model, r, sample_time_s=dt) for r in regimes}
+    h_min = max(out["regimes"].values())
+    out["min_stable_time_gap_s"] = {"sampled": h_min, "note": (
+        "largest over the regimes the switching law visits; a switching law can be "
+        "unstable (or stable) where every regime is not, so SUMO runs decide")}
+    for h in time_gaps_s:
+        row = {}
+        for r in regimes:
+            mag = np.abs(gamma_curve(sc, h, w, regime=r))
+            pk, wpk = _peak(mag, w)
+            entry = {"peak": pk, "omega_peak_rad_s": wpk, "stable": pk <= 1.0 + PEAK_TOL}
+            if f0 is not None:
+                entry["gain_at_excitation"] = float(np.abs(gamma_curve(
+                    sc, h, np.array([2 * math.pi * f0]), regime=r)[0]))
+            row[r] = entry
+        row["stable"] = all(row[r]["stable"] for r in regimes)
+        out["time_gaps"][_key(h)] = row
+    return out
+
+
+def _key(h: float) -> str:
+    return f"{h:.3f}"
+
+
+def _dirname(h: float) -> str:
+    return f"h_{h:.3f}".rstrip("0").rstrip(".")
+
+
+# ----------------------------------------------------------------------------- SUMO
+def settled_start_s(sc: Scenario) -> float:
+    """Start of the part of a sine run used for the amplitude fit, in s."""
+    p = sc.lead.profile
+    f0 = excitation_hz(sc)
+    settle = SETTLE_MIN_S if f0 is None else max(SETTLE_MIN_S, SETTLE_PERIODS / f0)
+    return float(p.start_s + settle)
+
+
+def empirical_gains(df: pd.DataFrame, order: list[str], freq_hz: float,
+                    t_settled_s: float) -> dict[str, Any]:
+    """Amplitude ratio at ``freq_hz`` of every consecutive pair, and their median.
+
+    Parameters
+    ----------
+    df : pandas.DataFrame
+        Tidy run data (``time_s`` s, ``vehicle``, ``speed_mps`` m/s).
+    order : list of str
+        Lead first, then the egos.
+    freq_hz : float
+        Excitation frequency in Hz.
+    t_settled_s : float
+        Start of the fitted window in s.
+    """
+    speed = df[df["vehicle"].isin(order)].pivot_table(
+        index="time_s", columns="vehicle", values="speed_mps", aggfunc="first")[order].sort_index()
+    t = speed.index.to_numpy(dtype=float)
+    pairs = []
+    for a, b in zip(order[:-1], order[1:], strict=True):
+        g, ph = empirical_gain_at_frequency(
+            t, speed[a].to_numpy(float), speed[b].to_numpy(float), freq_hz,
+            t_settled_s=t_settled_s, return_phase=True)
+        pairs.append({"predecessor": a, "follower": b, "gain": float(g), "phase_rad": float(ph)})
+    gains = np.array([p["gain"] for p in pairs])
+    return {"median_gain": float(np.median(gains)), "max_gain": float(np.max(gains)),
+            "min_gain": float(np.min(gains)), "pairs": pairs, "t_settled_s": t_settled_s}
+
+
+def run_sumo(sc: Scenario, h: float, out_dir: Path) -> dict[str, Any]:
+    """Run ``sc`` at time gap ``h`` (s) into ``out_dir``; return the SUMO part of the report."""
+    from scenarios.runner import run_to_dir
+    from scenarios.schema import apply_overrides
+
+    sc_h = apply_overrides(sc, {"ego.time_gap_s": float(h), "output.recording": False})
+    metrics = run_to_dir(sc_h, out_dir, progress=False, recording=False)
+    res: dict[str, Any] = {
+        "dir": str(out_dir), "complete": bool(metrics.get("complete")),
+        "error": metrics.get("error"),
+        "collisions": len(metrics.get("collision_events", [])),
+        "max_speed_mismatch_mps": metrics.get("max_speed_mismatch_mps"),
+    }
+    ss = metrics.get("string_stability")
+    if isinstance(ss, dict) and "string_stable" in ss:
+        res["time_domain"] = {k: ss.get(k) for k in (
+            "string_stable", "l2_gain_max", "linf_gain_max", "criterion", "speed_reference")}
+    f0 = excitation_hz(sc_h)
+    if f0 is not None and sc_h.ego.count >= 1:
+        df = pd.read_parquet(out_dir / "timeseries.parquet")
+        order = ["lead"] + [f"ego{i}" for i in range(sc_h.ego.count)]
+        try:
+            res["empirical"] = empirical_gains(df, order, f0, settled_start_s(sc_h))
+        except ConfigError as exc:
+            res["empirical"] = {"error": str(exc)}
+    return res
+
+
+# ----------------------------------------------------------------------------- plots
+def plot_gammas(sc: Scenario, time_gaps_s: list[float], out_png: Path) -> None:
+    """``|Gamma(jw)|`` (sampled form) per time gap, the line at 1, the excitation marked."""
+    from analysis.plots import plot_gamma
+
+    dt = sc.simulation.step_length_s
+    w = DEFAULT_OMEGA_RAD_S[DEFAULT_OMEGA_RAD_S < 0.999 * math.pi / dt][::8]
+    ctrl = sc.ego.controller
+    regimes = ACTIVE_REGIMES.get(ctrl, (None,))
+    curves = [(h, r, np.abs(gamma_curve(sc, h, w, regime=r))) for h in time_gaps_s for r in regimes]
+    fig = plot_gamma(w, curves[0][2], out_png)
+    ax = fig.axes[0]
+    ax.lines[0].set_label(_label(ctrl, *curves[0][:2]))
+    for h, r, mag in curves[1:]:
+        ax.loglog(w, mag, label=_label(ctrl, h, r))
+    f0 = excitation_hz(sc)
+    if f0 is not None:
+        ax.axvline(2 * math.pi * f0, color="0.5", linestyle=":", linewidth=1.0, label="excitation")
+    ax.set_ylim(0.05, max(2.0, 1.1 * max(float(np.max(c[2])) for c in curves)))
+    ax.set_title(f"{ctrl}: |Γ(jω)| = |V_i / V_(i-1)|, sampled at {dt:g} s")
+    ax.legend(loc="lower left", fontsize="small")
+    fig.savefig(out_png, format="png", dpi=100)
+
+
+def _label(ctrl: str, h: float, regime: str | None) -> str:
+    return f"h = {h:g} s" + (f" ({regime})" if regime else "")
+
+
+# ----------------------------------------------------------------------------- main
+def _time_gaps(args: argparse.Namespace, sc: Scenario) -> list[float]:
+    gaps = list(getattr(args, "time_gaps", None) or [])
+    if not gaps:
+        gaps = [float(sc.ego.time_gap_s)]
+    for h in gaps:
+        if not (math.isfinite(h) and 1e-3 <= h <= 10.0):
+            raise ConfigError("--time-gaps", h, "must be in [0.001, 10] s")
+    return [float(h) for h in gaps]
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """A short text table of the analytic and SUMO results."""
+    a = report["analysis"]
+    ctrl = a["controller"]
+    hmin = a["min_stable_time_gap_s"]
+    lines = [f"string stability of {report['scenario']} / {ctrl}"]
+    if "continuous" in hmin:
+        lines.append(f"minimum string-stable time gap: {hmin['continuous']:.3f} s (continuous), "
+                     f"{hmin['sampled']:.3f} s (sampled at {a['sample_time_s']:g} s)")
+    else:
+        per = ", ".join(f"{r} {v:.3f} s" for r, v in a["regimes"].items())
+        lines.append(f"minimum string-stable time gap per linear regime: {per}")
+    f0 = a.get("excitation_hz")
+    head = f"{'h s':>7} {'peak|G|':>9} {'verdict':>9}"
+    if f0 is not None:
+        head += f" {'|G(jw0)|':>9} {'SUMO med':>9} {'SUMO max':>9} {'time-dom':>9}"
+    lines.append(f"excitation {f0} Hz" if f0 is not None else "no sine excitation")
+    lines.append(head)
+    for key, row in a["time_gaps"].items():
+        if "sampled" in row:
+            pk = row["sampled"]["peak"]
+            g0 = row["sampled"].get("gain_at_excitation")
+        else:
+            pk = max(v["peak"] for k, v in row.items() if isinstance(v, dict))
+            g0s = [v.get("gain_at_excitation") for v in row.values() if isinstance(v, dict)]
+            g0 = min(g0s) if g0s and None not in g0s else None
+        line = f"{float(key):>7.3f} {pk:>9.4f} {'stable' if row['stable'] else 'UNSTABLE':>9}"
+        s = report.get("sumo", {}).get(key)
+        if f0 is not None:
+            line += f" {g0:>9.4f}" if g0 is not None else f" {'-':>9}"
+            emp = (s or {}).get("empirical", {})
+            if "median_gain" in emp:
+                line += f" {emp['median_gain']:>9.4f} {emp['max_gain']:>9.4f}"
+            else:
+                line += f" {'-':>9} {'-':>9}"
+            td = (s or {}).get("time_domain")
+            line += f" {('stable' if td['string_stable'] else 'UNSTABLE') if td else '-':>9}"
+        lines.append(line)
+    if "regimes" in a:
+        lines.append("(SUMO model: peak and |G(jw0)| over its linear regimes; SUMO runs decide)")
+    return "\n".join(lines)
+
+
+def string_stability_main(args: argparse.Namespace) -> int:
+    """Entry point of ``hev-acc string-stability`` (see the module docstring).
+
+    Returns
+    -------
+    int
+        0, or 1 if a SUMO run ended early.
+    """
+    from scenarios.cli import load_with_overrides
+    from scenarios.schema import bundled_scenario_path
+
+    path = args.scenario if args.scenario is not None else bundled_scenario_path("platoon_sine")
+    sc = load_with_overrides(path, args)
+    if sc.ego.controller not in ("pid", "smc", "sumo-acc", "sumo-cacc"):
+        raise ConfigError("--controller", sc.ego.controller, _NO_MODEL)
+    gaps = _time_gaps(args, sc)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    report: dict[str, Any] = {
+        "scenario": sc.name, "analysis": analytic_report(sc, gaps), "sumo": {},
+    }
+    plot_gammas(sc, gaps, out / "gamma.png")
+    status = 0
+    if not getattr(args, "no_sumo", False):
+        if sc.ego.count < 2:
+            raise ConfigError("ego.count", sc.ego.count, "needs at least 2 egos for a string")
+        for i, h in enumerate(gaps):
+            run_dir = out / "runs" / _dirname(h)
+            res = run_sumo(sc, h, run_dir)
+            report["sumo"][_key(h)] = res
+            if not res["complete"]:
+                status = 1
+            if i == 0 and (run_dir / "timeseries.parquet").is_file():
+                from analysis.plots import plot_string
+
+                df = pd.read_parquet(run_dir / "timeseries.parquet")
+                plot_string(df, ["lead"] + [f"ego{k}" for k in range(sc.ego.count)],
+                            out / "string_speeds.png")
+    (out / "string_stability.json").write_text(json.dumps(_jsonable(report), indent=2))
+    print(format_report(report))
+    print(f"outputs: {out}")
+    if status:
+        print("hev-acc: a SUMO run ended early (see string_stability.json)", file=sys.stderr)
+    return status
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        f = float(x)
+        if math.isnan(f):
+            return None
+        if math.isinf(f):
+            return "inf" if f > 0 else "-inf"
+        return f
+    return x

@@ -1,0 +1,113 @@
+"""String stability in SUMO against the frequency-domain analysis (short runs).
+
+Every run: 5 egos behind the sinusoidal SUMO lead of ``platoon_sine`` (25 +- 1 m/s),
+no background traffic, no recording, 120 s simulated (a few seconds of wall time).
+
+Tolerances
+----------
+* Analytic vs empirical ``|Gamma(j w0)|``: 3 %.  The sampled model of
+  `analysis.string_freq` is the exact linearisation of the co-simulation (ZOH plant,
+  SUMO's Euler positions, backward-difference accelerations), so what is left is the
+  plant's nonlinearity (quadratic drag over +-1 m/s: its slope changes by +-4 %, which
+  moves |Gamma| by a fraction of that at second order), the grade of the bundled road
+  (a disturbance common to all cars, small at the excitation frequency after a fit over
+  several periods) and the start transient of the sine inside the fitted window.
+  Measured: below 0.5 %.  The continuous form differs from the sampled one by up to 2 %
+  for the SMC at 0.08 Hz, so it is not the one tested here.
+* Confirmation of the minimum time gap: SUMO runs at 0.75 h_min (unstable) and
+  1.25 h_min (stable), with the lead excited at the controller's |Gamma| peak
+  frequency; the analytic |Gamma(j w0)| there is about 1.07 and 0.91, far enough from 1
+  that the 3 % model error above cannot flip the verdict.  Closer than +-25 % the
+  margin shrinks with the distance to h_min (|Gamma| - 1 is linear in h - h_min), and
+  at +-10 % it is about as large as the error budget.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis.string_freq import gamma_frequency_response, gamma_peak, min_stable_time_gap
+from scenarios.schema import apply_overrides, bundled_scenario_path, load_scenario
+from scenarios.string_study import controller_params, empirical_gains, loop_kwargs, settled_start_s
+
+pytestmark = pytest.mark.sumo
+
+N_EGOS = 5
+DURATION_S = 120.0
+
+
+def _scenario(controller: str, h: float, freq_hz: float):
+    sc = load_scenario(bundled_scenario_path("platoon_sine"))
+    return apply_overrides(sc, {
+        "ego.controller": controller, "ego.count": N_EGOS, "ego.time_gap_s": h,
+        "background.count": 0, "background.vehicles_per_hour": 0.0,
+        "simulation.duration_s": DURATION_S, "lead.profile.frequency_hz": freq_hz,
+        "output.recording": False, "output.plots": False,
+    })
+
+
+def _run(sc, out: Path) -> tuple[dict, dict]:
+    from scenarios.runner import run_to_dir
+
+    metrics = run_to_dir(sc, out, progress=False, recording=False)
+    assert metrics["complete"], metrics.get("error")
+    assert not metrics["collision_events"]
+    df = pd.read_parquet(out / "timeseries.parquet")
+    order = ["lead"] + [f"ego{i}" for i in range(N_EGOS)]
+    emp = empirical_gains(df, order, sc.lead.profile.frequency_hz, settled_start_s(sc))
+    return metrics, emp
+
+
+def _analytic(sc, h: float, freq_hz: float) -> float:
+    g = gamma_frequency_response(controller_params(sc), 2 * np.pi * freq_hz, time_gap_s=h,
+                                 sample_time_s=sc.simulation.step_length_s, **loop_kwargs(sc))
+    return float(np.abs(g[0]))
+
+
+@pytest.mark.parametrize("controller", ["pid", "smc"])
+def test_empirical_gain_matches_analysis(controller: str, tmp_path: Path) -> None:
+    f_hz, h = 0.08, 1.5
+    sc = _scenario(controller, h, f_hz)
+    _, emp = _run(sc, tmp_path / "run")
+    analytic = _analytic(sc, h, f_hz)
+    assert emp["median_gain"] == pytest.approx(analytic, rel=0.03)
+    # every pair, not only the median (identical followers)
+    for p in emp["pairs"]:
+        assert p["gain"] == pytest.approx(analytic, rel=0.03)
+
+
+def test_time_domain_gains_on_both_sides_of_one(tmp_path: Path) -> None:
+    """SMC, excited near its |Gamma| peak: h = 3 s is stable, h = 0.9 s is not.
+
+    (Below h ~ 0.8 s SUMO refuses to insert the string at 25 m/s: the egos' vType keeps
+    SUMO's default tau = 1 s for its insertion check.)
+    """
+    f_hz = 0.15
+    stable, _ = _run(_scenario("smc", 3.0, f_hz), tmp_path / "big")
+    unstable, _ = _run(_scenario("smc", 0.9, f_hz), tmp_path / "small")
+    assert stable["string_stability"]["l2_gain_max"] < 1.0
+    assert stable["string_stability"]["string_stable"]
+    assert unstable["string_stability"]["l2_gain_max"] > 1.0
+    assert not unstable["string_stability"]["string_stable"]
+
+
+@pytest.mark.parametrize("controller", ["pid", "smc"])
+def test_min_stable_time_gap_confirmed_in_sumo(controller: str, tmp_path: Path) -> None:
+    sc0 = _scenario(controller, 1.5, 0.1)
+    kw = loop_kwargs(sc0)
+    params = controller_params(sc0)
+    dt = sc0.simulation.step_length_s
+    h_min = min_stable_time_gap(params, sample_time_s=dt, **kw)
+    # excite where |Gamma| peaks just below h_min (the most sensitive frequency)
+    w_peak = gamma_peak(params, time_gap_s=0.75 * h_min, sample_time_s=dt, **kw)[1]
+    f_hz = round(w_peak / (2 * np.pi), 3)
+    below, above = 0.75 * h_min, 1.25 * h_min
+    _, emp_lo = _run(_scenario(controller, below, f_hz), tmp_path / "below")
+    _, emp_hi = _run(_scenario(controller, above, f_hz), tmp_path / "above")
+    assert _analytic(sc0, below, f_hz) > 1.03 and _analytic(sc0, above, f_hz) < 0.97
+    assert emp_lo["median_gain"] > 1.0 and emp_lo["min_gain"] > 1.0
+    assert emp_hi["median_gain"] < 1.0 and emp_hi["max_gain"] < 1.0
