@@ -2,10 +2,11 @@
 
 Layout written by :func:`write_recording` (timeline ``sim_time``, a duration in s):
 
-- ``vehicles/<role>/<vehicle>/<signal>``: `rerun.Scalars` series, one per signal that the
-  vehicle has with at least one finite sample (NaN samples are left out). Signals:
-  ``speed, desired_speed, gap, desired_gap, accel, control, smc/s1, smc/s2, grade, soc``.
-  Background vehicles get ``speed`` only.
+- ``vehicles/<role>/<signal>`` for the lead and the egos: `rerun.Scalars` with one
+  instance per vehicle (string order, named ``"<vehicle> <signal>"``), for every signal
+  with at least one finite sample; NaN samples are gaps.  Signals: ``speed,
+  desired_speed, gap, desired_gap, accel, control, smc/s1, smc/s2, grade, soc``.
+- ``vehicles/background/<vehicle>/speed``: one series per background vehicle.
 - ``world/road``: static `rerun.LineStrips3D` of the road centre line with elevation.
 - ``world/vehicles/<role>``: `rerun.Points3D`, all vehicles of a role at each time
   (one row per time, partitioned with ``send_columns``), so vehicles may enter and leave.
@@ -74,30 +75,58 @@ def _check_tidy(tidy: pd.DataFrame) -> None:
     bad = set(tidy["role"].unique()) - set(ROLES)
     if bad:
         raise ConfigError("tidy.role", sorted(bad), f"must be one of {ROLES}")
-    roles_per_vehicle = tidy.groupby("vehicle")["role"].nunique()
-    if (roles_per_vehicle > 1).any():
-        raise ConfigError("tidy.role", list(roles_per_vehicle[roles_per_vehicle > 1].index),
+    pairs = tidy[["vehicle", "role"]].drop_duplicates()
+    dup = pairs["vehicle"].duplicated(keep=False)
+    if dup.any():
+        raise ConfigError("tidy.role", sorted(map(str, pairs.loc[dup, "vehicle"].unique())),
                           "a vehicle must keep one role")
 
 
 def _send_scalars(rec: rr.RecordingStream, tidy: pd.DataFrame) -> list[str]:
-    """One send_columns per (vehicle, signal); returns the entity paths written."""
+    """Scalar series; returns the entity paths written.
+
+    Lead and egos: one entity per (role, signal), ``vehicles/<role>/<signal>``, holding
+    one scalar per vehicle at every time (an instance per vehicle, named by a static
+    `rerun.SeriesLines`; a NaN sample, e.g. no leader in radar range, is a gap).  That
+    is one ``send_columns`` per signal whatever the string length, so the recording
+    costs the same for 5 or 500 egos.  Background vehicles come and go: one entity per
+    vehicle, ``vehicles/background/<vehicle>/speed``.
+    """
     paths: list[str] = []
     present = [c for c in SIGNALS if c in tidy.columns]
-    for (role, vehicle), g in tidy.groupby(["role", "vehicle"], sort=True):
+    by_role = {str(r): g for r, g in tidy.groupby("role", sort=False, observed=True)}
+    for role in ("lead", "ego"):
+        sub = by_role.get(role)
+        if sub is None or sub.empty:
+            continue
+        order = pd.unique(sub["vehicle"])
+        wide = sub.set_index(["time_s", "vehicle"])[present].unstack("vehicle")
+        wide = wide.sort_index()
+        t = wide.index.to_numpy(dtype=float)
+        n = len(order)
+        time_col = rr.TimeColumn(TIMELINE, duration=t)
+        for col in present:
+            block = wide[col].reindex(columns=order).to_numpy(dtype=float)
+            if not np.isfinite(block).any():
+                continue
+            path = f"vehicles/{role}/{SIGNALS[col]}"
+            rec.log(path, rr.SeriesLines(names=[f"{v} {SIGNALS[col]}" for v in order]),
+                    static=True)
+            rec.send_columns(
+                path, indexes=[time_col],
+                columns=rr.Scalars.columns(scalars=block.reshape(-1)).partition([n] * t.size),
+            )
+            paths.append(path)
+    bg = by_role.get("background", tidy.iloc[:0])
+    for vehicle, g in bg.groupby("vehicle", sort=True, observed=True):
         g = g.sort_values("time_s")
         t = g["time_s"].to_numpy(dtype=float)
-        cols = _BACKGROUND_SIGNALS if role == "background" else present
-        base = _vehicle_path(str(role), str(vehicle))
-        for col in cols:
-            if col not in g.columns:
-                continue
-            y = g[col].to_numpy(dtype=float)
+        for col in _BACKGROUND_SIGNALS:
+            y = g[col].to_numpy(dtype=float) if col in g.columns else np.array([])
             ok = np.isfinite(y)
             if not ok.any():
                 continue
-            path = f"{base}/{SIGNALS[col]}"
-            rec.log(path, rr.SeriesLines(names=f"{vehicle} {SIGNALS[col]}"), static=True)
+            path = f"{_vehicle_path('background', str(vehicle))}/{SIGNALS[col]}"
             rec.send_columns(
                 path,
                 indexes=[rr.TimeColumn(TIMELINE, duration=t[ok])],
@@ -325,23 +354,33 @@ def read_scalar_series(
     path : path-like
         A ``.rrd`` file.
     entity_path : str
-        e.g. ``"vehicles/ego/ego_1/speed"`` (with or without leading ``/``).
+        e.g. ``"vehicles/ego/speed"`` (with or without leading ``/``).
+
+    Returns
+    -------
+    time_s : ndarray (T,)
+    values : ndarray (T,) for one instance per time, (T, n) for n (one per vehicle)
     """
     from rerun.chunk import RrdReader
 
     want = "/" + entity_path.lstrip("/")
     times, values = [], []
+    width = 1
     for chunk in RrdReader(Path(path)).stream().to_chunks():
         if chunk.entity_path != want or chunk.is_static:
             continue
         batch = chunk.to_record_batch()
         if "Scalars:scalars" not in batch.schema.names:
             continue
+        col = batch.column("Scalars:scalars")
         times.append(batch.column(TIMELINE).cast("int64").to_numpy() * 1e-9)
-        values.append(batch.column("Scalars:scalars").flatten().to_numpy())
+        flat = col.flatten().to_numpy(zero_copy_only=False)
+        width = max(1, flat.size // max(len(col), 1))
+        values.append(flat.reshape(len(col), width))
     if not times:
         raise KeyError(entity_path)
     t = np.concatenate(times)
     v = np.concatenate(values)
     order = np.argsort(t, kind="stable")
-    return t[order], v[order]
+    v = v[order]
+    return t[order], (v[:, 0] if width == 1 else v)

@@ -61,6 +61,7 @@ class RunData:
     events: list[dict[str, Any]] = field(default_factory=list)
     road_xyz: np.ndarray | None = None
     speed_mismatch_mps: float = 0.0  # max |SUMO speed - plant speed|, sampled each second
+    loop_time_s: float = 0.0  # wall time of the stepping loop alone (no set-up, no outputs)
 
     @property
     def ego_ids(self) -> list[str]:
@@ -342,6 +343,7 @@ def run_cosim(
     mismatch = 0.0
     k_done = 0
     t_sumo = 0.0
+    loop_s = 0.0
     plant = None
     controller = None
     powertrain = None
@@ -390,6 +392,7 @@ def run_cosim(
             from tqdm import tqdm
 
             bar = tqdm(total=n_steps, unit="step", desc=sc.name, leave=False, mininterval=0.5)
+        t_loop0 = time.perf_counter()
         for k in it:
             t = k * dt
             # ---- read SUMO ----------------------------------------------------------------
@@ -506,6 +509,7 @@ def run_cosim(
                 bar.update(10)
         if bar is not None:
             bar.close()
+        loop_s = time.perf_counter() - t_loop0
     except errors as exc:
         error = f"SUMO error at t={k_done * dt:.2f} s: {sumo_io._one_line(exc)}"
     except sumo_io.SumoError as exc:
@@ -532,7 +536,7 @@ def run_cosim(
         collisions=collisions, n_steps_done=kk, complete=error is None and kk == n_steps + 1,
         error=error, wall_time_s=time.perf_counter() - t_wall0, sumo_time_s=t_sumo,
         energy=energy, events=events, road_xyz=np.column_stack([rx, ry, rz]),
-        speed_mismatch_mps=mismatch,
+        speed_mismatch_mps=mismatch, loop_time_s=loop_s,
     )
 
 

@@ -101,6 +101,8 @@ def write_outputs(run: RunData, out_dir: Path, recording: bool = True, plots: bo
         "simulated_s": float(run.time_s[-1]) if run.time_s.size else 0.0,
         "wall_time_s": run.wall_time_s,
         "sumo_time_s": run.sumo_time_s,
+        "loop_time_s": run.loop_time_s,
+        "steps": int(run.n_steps_done),
         "max_speed_mismatch_mps": run.speed_mismatch_mps,
         "collision_events": run.collisions[:1000],
         "events": run.events,
@@ -118,7 +120,10 @@ def write_outputs(run: RunData, out_dir: Path, recording: bool = True, plots: bo
     if recording:
         from analysis.recording import write_recording
 
+        t0 = time.perf_counter()
         write_recording(out_dir / "recording.rrd", df, run.road_xyz, recording_name=sc.name)
+        metrics["recording_time_s"] = time.perf_counter() - t0
+        (out_dir / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2))
     if plots:
         from analysis.plots import plot_speed_gap
 

@@ -26,7 +26,8 @@ DT_S = 0.1
 def _tidy() -> pd.DataFrame:
     t = np.arange(N_STEPS) * DT_S
     frames = []
-    for k, (vid, role) in enumerate([("lead", "lead"), ("ego_1", "ego"), ("bg_0", "background")]):
+    cars = [("lead", "lead"), ("ego_1", "ego"), ("ego_2", "ego"), ("bg_0", "background")]
+    for k, (vid, role) in enumerate(cars):
         x = 200.0 - 30.0 * k + 20.0 * t
         leader = k > 0
         frames.append(pd.DataFrame({
@@ -69,13 +70,14 @@ def test_entity_paths_and_rows(rrd) -> None:
     s = read_recording_summary(path)
     ents = s["entities"]
     assert s["application_id"] == "hev-acc"
-    ego = "vehicles/ego/ego_1/"
+    ego = "vehicles/ego/"  # one entity per signal, one instance per ego
     for sig in ("speed", "desired_speed", "gap", "desired_gap", "accel", "control", "smc/s1",
                 "grade", "soc"):
         assert ents[ego + sig]["rows"] == N_STEPS, sig
         assert ents[ego + sig]["timelines"] == ["sim_time"]
+        assert "SeriesLines:names" in ents[ego + sig]["components"]
     assert ego + "smc/s2" not in ents  # all NaN: not written
-    lead = "vehicles/lead/lead/"
+    lead = "vehicles/lead/"
     assert lead + "speed" in ents and lead + "gap" not in ents and lead + "control" not in ents
     bg = [e for e in ents if e.startswith("vehicles/background/")]
     assert bg == ["vehicles/background/bg_0/speed"]  # background: speed only
@@ -91,14 +93,17 @@ def test_entity_paths_and_rows(rrd) -> None:
 
 def test_series_values_round_trip(rrd) -> None:
     path, tidy = rrd
-    t, v = read_scalar_series(path, "vehicles/ego/ego_1/speed")
-    ref = tidy[tidy["vehicle"] == "ego_1"]
-    assert t.size == N_STEPS
+    t, v = read_scalar_series(path, "vehicles/ego/speed")
+    assert t.size == N_STEPS and v.shape == (N_STEPS, 2)
     assert t[[0, -1]] == pytest.approx([0.0, (N_STEPS - 1) * DT_S], abs=1e-9)
-    assert v[0] == pytest.approx(ref["speed_mps"].iloc[0])
-    assert v[-1] == pytest.approx(ref["speed_mps"].iloc[-1])
-    _, gap = read_scalar_series(path, "/vehicles/ego/ego_1/gap")
-    assert gap == pytest.approx(ref["gap_m"].to_numpy())
+    for col, vid in enumerate(("ego_1", "ego_2")):  # instances in string order
+        ref = tidy[tidy["vehicle"] == vid]
+        np.testing.assert_allclose(v[:, col], ref["speed_mps"].to_numpy(), rtol=1e-12)
+    _, gap = read_scalar_series(path, "/vehicles/ego/gap")
+    ref = tidy[tidy["vehicle"] == "ego_1"]
+    assert gap[:, 0] == pytest.approx(ref["gap_m"].to_numpy())
+    _, lead = read_scalar_series(path, "vehicles/lead/speed")
+    assert lead.shape == (N_STEPS,)
 
 
 def test_vehicles_entering_and_leaving(tmp_path) -> None:

@@ -146,13 +146,14 @@ def test_outputs_and_recording_hold_the_run(tmp_path: Path) -> None:
     summary = read_recording_summary(out / "recording.rrd")
     ents = summary["entities"]
     n_steps = int(round(20.0 / 0.1)) + 1
-    assert ents["vehicles/ego/ego0/speed"]["rows"] == n_steps
-    assert "vehicles/ego/ego1/smc/s2" in ents
+    assert ents["vehicles/ego/speed"]["rows"] == n_steps
+    assert "vehicles/ego/smc/s2" in ents
     assert ents["world/road"]["static_rows"] >= 1
     assert summary["has_blueprint"]
-    t, v = read_scalar_series(out / "recording.rrd", "vehicles/ego/ego0/speed")
-    ego = df[df["vehicle"] == "ego0"]
-    np.testing.assert_allclose(v, ego["speed_mps"].to_numpy(), rtol=1e-12)
+    t, v = read_scalar_series(out / "recording.rrd", "vehicles/ego/speed")
+    for col, vid in enumerate(("ego0", "ego1")):
+        ego = df[df["vehicle"] == vid]
+        np.testing.assert_allclose(v[:, col], ego["speed_mps"].to_numpy(), rtol=1e-12)
 
 
 def test_same_seed_same_numbers(tmp_path: Path) -> None:

@@ -1,0 +1,168 @@
+"""Co-simulation overhead against SUMO alone, measured side by side in one invocation.
+
+For each number of egos N (plus 50 background vehicles on the bundled highway) the
+same scenario runs with ``--controller sumo-acc`` (SUMO's C++ ACC does all the
+car-following; we only read the same signals) and with ``pid`` and ``smc`` (our HEV
+plant and controllers drive the egos). Every run is a fresh process (libsumo is one
+simulation per process), the configurations are interleaved and repeated, and the
+figures are medians with min and max: these machines are noisy.
+
+Also: traci against libsumo, the cost of the Rerun recording, and peak resident memory.
+
+    python benchmarks/bench_cosim.py [--egos 1 10 100] [--repeats 3] [--duration 100]
+
+Writes ``benchmarks/results/cosim.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def one(cfg: dict) -> dict:
+    """Run one configuration in this process and return its timings."""
+    from scenarios.runner import run_to_dir
+    from scenarios.schema import apply_overrides, bundled_scenario_path, load_scenario
+
+    sc = load_scenario(bundled_scenario_path("highway"))
+    over = {
+        "ego.count": cfg["egos"], "ego.controller": cfg["controller"],
+        "simulation.duration_s": cfg["duration"], "background.count": 50,
+        "background.vehicles_per_hour": 0.0, "output.plots": False,
+        "lead.profile.kind": "steps", "lead.profile.speed_mps": 20.0,
+        "lead.profile.times_s": [20.0, 50.0], "lead.profile.speeds_mps": [24.0, 18.0],
+    }
+    sc = apply_overrides(sc, over)
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        m = run_to_dir(
+            sc, Path(d) / "run", progress=False, recording=cfg["recording"],
+            use_traci=cfg.get("traci", False),
+        )
+        total = time.perf_counter() - t0
+    rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return {
+        **cfg, "complete": m["complete"], "error": m["error"], "loop_s": m["loop_time_s"],
+        "sumo_s": m["sumo_time_s"], "steps": m["steps"], "total_s": total,
+        "recording_s": m.get("recording_time_s", 0.0), "peak_rss_mib": rss_mib,
+        "collisions": m["overall"]["collisions"],
+    }
+
+
+def run_child(cfg: dict) -> dict:
+    out = subprocess.run(
+        [sys.executable, __file__, "--one", json.dumps(cfg)],
+        capture_output=True, text=True, check=False,
+    )
+    if out.returncode != 0:
+        raise RuntimeError(f"benchmark child failed: {out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def med(xs: list[float]) -> tuple[float, float, float]:
+    return statistics.median(xs), min(xs), max(xs)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--egos", type=int, nargs="*", default=[1, 10, 100])
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--duration", type=float, default=100.0)
+    ap.add_argument("--traci-egos", type=int, nargs="*", default=[10, 100])
+    ap.add_argument("--one")
+    args = ap.parse_args()
+    if args.one:
+        print(json.dumps(one(json.loads(args.one))))
+        return
+    configs = []
+    for n in args.egos:
+        for c in ("sumo-acc", "pid", "smc"):
+            configs.append({"egos": n, "controller": c, "recording": False})
+        configs.append({"egos": n, "controller": "smc", "recording": True})
+    for n in args.traci_egos:
+        for c in ("sumo-acc", "smc"):
+            configs.append({"egos": n, "controller": c, "recording": False, "traci": True})
+    results: dict[str, list[dict]] = {}
+    for rep in range(args.repeats):
+        for cfg in configs:
+            cfg = {**cfg, "duration": args.duration}
+            key = json.dumps({k: v for k, v in cfg.items() if k != "duration"}, sort_keys=True)
+            r = run_child(cfg)
+            if not r["complete"]:
+                raise RuntimeError(f"run incomplete: {cfg}: {r['error']}")
+            results.setdefault(key, []).append(r)
+            print(f"rep {rep} {cfg}: loop {r['loop_s']:.3f} s", file=sys.stderr)
+
+    def runs(**kw: object) -> list[dict]:
+        kw.setdefault("traci", None)
+        out = []
+        for key, rs in results.items():
+            cfg = json.loads(key)
+            cfg.setdefault("traci", None)
+            if all(cfg.get(k) == v for k, v in kw.items()):
+                out = rs
+        return out
+
+    rows = []
+    print(f"{'N':>5} {'controller':>10} {'api':>8} {'loop s':>8} {'per step us':>12} "
+          f"{'per ego-step us':>16} {'ratio vs sumo-acc (min-max)':>30}")
+    for n in args.egos:
+        base = runs(egos=n, controller="sumo-acc", recording=False)
+        for c in ("sumo-acc", "pid", "smc"):
+            rs = runs(egos=n, controller=c, recording=False)
+            ratio = [r["loop_s"] / b["loop_s"] for r, b in zip(rs, base)]
+            loop = med([r["loop_s"] for r in rs])
+            steps = rs[0]["steps"]
+            row = {
+                "egos": n, "controller": c, "api": "libsumo", "loop_s_median": loop[0],
+                "loop_s_min": loop[1], "loop_s_max": loop[2],
+                "per_step_us": loop[0] / steps * 1e6, "per_ego_step_us": loop[0] / steps / n * 1e6,
+                "ratio_median": med(ratio)[0], "ratio_min": med(ratio)[1], "ratio_max": med(ratio)[2],
+                "peak_rss_mib": max(r["peak_rss_mib"] for r in rs),
+            }
+            rows.append(row)
+            print(f"{n:>5} {c:>10} {'libsumo':>8} {loop[0]:>8.3f} {row['per_step_us']:>12.1f} "
+                  f"{row['per_ego_step_us']:>16.2f} {row['ratio_median']:>10.3f} "
+                  f"({row['ratio_min']:.3f}-{row['ratio_max']:.3f})")
+        rec = runs(egos=n, controller="smc", recording=True)
+        norec = runs(egos=n, controller="smc", recording=False)
+        # Recording cost relative to the whole run without recording (loop + outputs).
+        rc = [r["recording_s"] / nr["total_s"] for r, nr in zip(rec, norec)]
+        rows.append({"egos": n, "controller": "smc", "recording_overhead_median": med(rc)[0],
+                     "recording_overhead_min": med(rc)[1], "recording_overhead_max": med(rc)[2]})
+        print(f"{n:>5} {'smc':>10} recording adds {100 * med(rc)[0]:.2f} % "
+              f"({100 * med(rc)[1]:.2f}-{100 * med(rc)[2]:.2f} %) of the run")
+    for n in args.traci_egos:
+        for c in ("sumo-acc", "smc"):
+            t = runs(egos=n, controller=c, recording=False, traci=True)
+            lib = runs(egos=n, controller=c, recording=False)
+            ratio = [a["loop_s"] / b["loop_s"] for a, b in zip(t, lib)]
+            rows.append({"egos": n, "controller": c, "api": "traci",
+                         "traci_over_libsumo_median": med(ratio)[0],
+                         "min": med(ratio)[1], "max": med(ratio)[2]})
+            print(f"{n:>5} {c:>10} {'traci':>8} traci/libsumo {med(ratio)[0]:.2f}x "
+                  f"({med(ratio)[1]:.2f}-{med(ratio)[2]:.2f})")
+    out = HERE / "results"
+    out.mkdir(exist_ok=True)
+    record = {
+        "date": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": os.uname().machine,
+        "cpus": os.cpu_count(), "repeats": args.repeats, "duration_s": args.duration,
+        "rows": rows,
+    }
+    (out / "cosim.json").write_text(json.dumps(record, indent=2))
+    print(f"wrote {out / 'cosim.json'}")
+
+
+if __name__ == "__main__":
+    main()
