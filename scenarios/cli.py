@@ -30,6 +30,7 @@ def _add_scenario_overrides(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="simulated time, s")
     p.add_argument("--seed", type=int, metavar="N")
     p.add_argument("--cooperative", action="store_true", help="V2V feed-forward of the predecessor's acceleration")
+    p.add_argument("--frequency", type=float, metavar="HZ", help="lead sinusoid frequency (sine profiles)")
 
 
 def scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -49,6 +50,8 @@ def scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
         o["simulation.seed"] = args.seed
     if getattr(args, "cooperative", False):
         o["ego.cooperative"] = True
+    if getattr(args, "frequency", None) is not None:
+        o["lead.profile.frequency_hz"] = args.frequency
     return o
 
 

@@ -127,7 +127,8 @@ def write_routes(
         # SUMO only moves these: the plant owns speed, SUMO's safety model is disabled.
         ET.SubElement(
             root, "vType", id="ego", sigma="0", accel="20", decel="20", emergencyDecel="20",
-            minGap=f"{EGO_MIN_GAP_M}", color="0,0.6,1", **common,
+            minGap=f"{EGO_MIN_GAP_M}", color="0,0.6,1", tau=f"{sc.simulation.step_length_s}",
+            **common,
         )
     else:
         model = {"sumo-acc": "ACC", "sumo-cacc": "CACC", "idm": "IDM", "krauss": "Krauss"}[ctrl]
@@ -276,13 +277,14 @@ def run_cosim(
     gui: bool = False,
     use_traci: bool = False,
     progress: bool = True,
-    stop_check: Any = None,
+    step_hook: Any = None,
 ) -> RunData:
     """Run one scenario in SUMO; return the collected arrays (never raises for SUMO faults).
 
     A SUMO failure mid-run ends the loop: the data up to that step is returned with
     ``complete=False`` and the error text.  Bad input raises `ConfigError` before SUMO
-    starts.
+    starts.  ``step_hook(k, conn)``, if given, is called after every SUMO step (tests
+    use it to remove vehicles or make SUMO raise mid-run).
     """
     from acc_ctrl.plant import HevPlant, NumericalError
     from acc_ctrl.powertrain import Powertrain
@@ -336,6 +338,7 @@ def run_cosim(
     S = conn.simulation
     errors = sumo_io.sumo_exceptions()
     collisions: list[dict[str, Any]] = []
+    in_contact: set[tuple[str, str]] = set()
     events: list[dict[str, Any]] = []
     bg_rows: dict[str, list[Any]] = {k: [] for k in ("time_s", "vehicle", "x_m", "y_m", "z_m", "speed_mps", "lane", "pos_m")}
     bg_every = max(1, int(round(sc.output.background_every_s / dt)))
@@ -344,6 +347,7 @@ def run_cosim(
     k_done = 0
     t_sumo = 0.0
     loop_s = 0.0
+    t_now = 0.0  # SUMO's time, for fault reports
     plant = None
     controller = None
     powertrain = None
@@ -494,24 +498,32 @@ def run_cosim(
             elif cut_state == "changing":
                 cut_state = _follow_cut_in(conn, sc, events, t)
             # ---- advance SUMO ----------------------------------------------------------------
+            k_done = k + 1  # row k is complete (read, recorded, controlled)
             t0 = time.perf_counter()
             S.step()
             t_sumo += time.perf_counter() - t0
+            t_now = t + dt
+            # SUMO reports a contact at every step while it lasts (collision.action warn):
+            # one event per pair and contact episode.
+            touching = set()
             for c in S.getCollisions():
-                collisions.append(
-                    {"time_s": round(t + dt, 6), "collider": c.collider, "victim": c.victim,
-                     "type": c.type, "lane": c.lane, "speed_mps": c.colliderSpeed}
-                )
-            if stop_check is not None and stop_check(k):
-                raise sumo_io.SumoError(f"stopped at t={t + dt:.2f} s by request")
-            k_done = k + 1
+                pair = (c.collider, c.victim)
+                touching.add(pair)
+                if pair not in in_contact:
+                    collisions.append(
+                        {"time_s": round(t + dt, 6), "collider": c.collider, "victim": c.victim,
+                         "type": c.type, "lane": c.lane, "speed_mps": c.colliderSpeed}
+                    )
+            in_contact = touching
+            if step_hook is not None:
+                step_hook(k, conn)  # fault injection and instrumentation (tests)
             if bar is not None and k % 10 == 0:
                 bar.update(10)
         if bar is not None:
             bar.close()
         loop_s = time.perf_counter() - t_loop0
     except errors as exc:
-        error = f"SUMO error at t={k_done * dt:.2f} s: {sumo_io._one_line(exc)}"
+        error = f"SUMO error at t={t_now:.2f} s: {sumo_io._one_line(exc)}"
     except sumo_io.SumoError as exc:
         error = str(exc)
     finally:
