@@ -26,8 +26,8 @@ Choices (documented in the outputs as well)
   `acc_ctrl.pid.PAPER_PID`'s (traction and brake forces over C1) with clamping
   anti-windup; the SMC has `acc_ctrl.smc.SmcParams` defaults and knows the grade.
   Fig. 9's SMC uses Eq. 45 with the full ``dx2d/dt``, including the grade rate
-  ``v d theta/ds`` from the road map (`grade_rate_jerk_term_mps3`);
-  `acc_ctrl.smc.SmcController` alone neglects it, and that variant is reported too.
+  ``v d theta/ds`` from the road map (``Observation.grade_rate_radps``); the variant
+  without it (grade rate withheld) is reported too.
 * Overshoot per step: `analysis.metrics.step_metrics` on the window from the raw
   step to the next breakpoint of the profile (so a following ramp is not counted as
   overshoot), relative to the raw step ``v_from -> v_to``.
@@ -513,24 +513,6 @@ def road_grade_rate_fn(
     return rate
 
 
-def grade_rate_jerk_term_mps3(
-    vehicle: VehicleParams, grade_rad: np.ndarray, grade_rate_radps: np.ndarray
-) -> np.ndarray:
-    """``(dR/d theta)(d theta/dt) / M_eq`` in m/s^3: the grade term of ``dx2d/dt``.
-
-    Eq. 45 needs ``dx2d/dt`` with ``x2d = M_eq (dv_d/dt - k1 s1) + R(v, theta)``, so
-    ``dR/dt`` includes ``M g (cos theta - C_rr sin theta) d theta/dt``.
-    `acc_ctrl.smc.SmcController` neglects it (its docstring: road grade changes slowly);
-    on the bundled road it does not (see ``paper_vs_hevacc.md``).  In that controller the
-    desired jerk enters only ``dx2d/dt = M_eq (d2v_d/dt2 - k1 ds1/dt) + ...``, so adding
-    this term to ``desired_jerk_mps3`` gives exactly Eq. 45 with the full derivative.
-    """
-    th = np.asarray(grade_rad, float)
-    weight_n = vehicle.mass_kg * vehicle.gravity_mps2
-    dr_dth = weight_n * (np.cos(th) - vehicle.rolling_coeff * np.sin(th))
-    return dr_dth * np.asarray(grade_rate_radps, float) / vehicle.equivalent_mass_kg
-
-
 def simulate_nonlinear(
     pid_gains: Sequence[Sequence[float]],
     time_s: np.ndarray,
@@ -544,7 +526,7 @@ def simulate_nonlinear(
 
     The SMC cars are ``smc`` (Eq. 45 with the full ``dx2d/dt``, the grade rate
     ``v d theta/ds`` taken from the road map, as the paper's model knows the road) and
-    ``smc_no_grade_rate`` (`SmcController` as is, grade rate neglected).
+    ``smc_no_grade_rate`` (the same controller with the grade rate withheld, 0).
 
     Parameters
     ----------
@@ -598,10 +580,9 @@ def simulate_nonlinear(
         obs_pid = Observation(v[:n_pid], v_d[k, :n_pid], a_d[k, :n_pid], j_d[k, :n_pid],
                               f[:n_pid], zeros[:n_pid], grade[:n_pid])
         u_pid, pid_state = pid.step(obs_pid, pid_state, dt)
-        jerk_grade = with_rate * grade_rate_jerk_term_mps3(
-            vehicle, grade[n_pid:], v[n_pid:] * grade_rate_fn(x[n_pid:]))
-        obs_smc = Observation(v[n_pid:], v_d[k, n_pid:], a_d[k, n_pid:],
-                              j_d[k, n_pid:] + jerk_grade, f[n_pid:], zeros[n_pid:], grade[n_pid:])
+        obs_smc = Observation(v[n_pid:], v_d[k, n_pid:], a_d[k, n_pid:], j_d[k, n_pid:],
+                              f[n_pid:], zeros[n_pid:], grade[n_pid:],
+                              grade_rate_radps=with_rate * v[n_pid:] * grade_rate_fn(x[n_pid:]))
         u_smc, smc_state = smc.step(obs_smc, smc_state, dt)
         u = np.concatenate([u_pid, u_smc])
         logs["v"][k], logs["x"][k], logs["grade"][k], logs["f"][k], logs["u"][k] = v, x, grade, f, u
@@ -813,8 +794,8 @@ def _table_rows(res: dict[str, Any]) -> list[dict[str, str]]:
             "neglected 0.2 s delay and the sampled grade",
         },
         {
-            "experiment": "Nonlinear plant on the road + SMC as in acc_ctrl/smc.py "
-            "(grade rate neglected in dx2d/dt)",
+            "experiment": "Nonlinear plant on the road + SMC without the road's grade rate "
+            "(grade_rate_radps = 0 in dx2d/dt)",
             "paper": "-",
             "ours": f"{smc_n['overshoot_pct']:.2f} % (max); {_steps_text(smc_n)}",
             "agree": "-",
@@ -979,7 +960,7 @@ def run_paper(
             2, "SMC, default SmcParams, Eq. 45 with the full dx2d/dt (grade rate from the road)",
             None),
         "nonlinear_smc_no_grade_rate": nl_summary(
-            3, "SMC, default SmcParams, acc_ctrl.smc as is (grade rate neglected)", None),
+            3, "SMC, default SmcParams, grade rate withheld", None),
     }
     table = _table_markdown(res)
     res["figures"] = {
@@ -1011,7 +992,7 @@ def run_paper(
         _plot_tracking(
             stage.path("fig9_nonlinear_smc.png"), t_nl, prof_nl.speed_mps,
             [("nonlinear plant + SMC (Eq. 45, full dx2d/dt)", run.speed_mps[:, 2], "b--"),
-             ("SMC, grade rate neglected (acc_ctrl.smc as is)", run.speed_mps[:, 3], "g:")],
+             ("SMC, grade rate withheld", run.speed_mps[:, 3], "g:")],
             f"Fig. 9: nonlinear plant on the road + SMC: max overshoot "
             f"{res['nonlinear_smc']['overshoot_pct']:.2f} % (paper: 0 %)",
             grade_pct[:, 2], elev[:, 2],
