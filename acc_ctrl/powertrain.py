@@ -183,24 +183,50 @@ class Powertrain:
         NumericalError
             If a speed or force is not finite (names the vehicle and the signal).
         """
-        pt = self.pt
-        dt = check_positive("dt_s", dt_s)
         n = self.n_vehicles
         v = np.broadcast_to(np.asarray(speed_mps, dtype=float), (n,))
         f = np.broadcast_to(np.asarray(traction_force_n, dtype=float), (n,))
+        self.step_block(v[None, :], f[None, :], dt_s)
+
+    def step_block(
+        self, speed_mps: np.ndarray, traction_force_n: np.ndarray, dt_s: float
+    ) -> np.ndarray:
+        """Advance ``B`` steps at once: rows of ``(B, n)`` speed (m/s) and force (N) arrays.
+
+        Every rule above is applied per row; the battery's charge window (the energy
+        left above ``soc_min`` / below ``soc_max``) is shared evenly over the block's
+        rows from the SOC at its start, so the window is never overrun.  For ``B = 1`` this
+        is `step`; for larger blocks the result is identical while the window does not
+        bind, and the EV / regeneration limits engage up to one block early near its
+        edges.  The co-simulation calls this once per second of buffered samples, so
+        the powertrain costs a tenth of its per-step price.
+
+        Returns
+        -------
+        ndarray (B, n)
+            SOC at the start of each row's step.
+        """
+        pt = self.pt
+        dt = check_positive("dt_s", dt_s)
+        v = np.asarray(speed_mps, dtype=float)
+        f = np.asarray(traction_force_n, dtype=float)
+        if v.ndim != 2 or v.shape[1] != self.n_vehicles or f.shape != v.shape:
+            raise ConfigError("speed_mps", v.shape, f"must be (B, {self.n_vehicles}) like the force")
         for signal, arr in (("speed_mps", v), ("traction_force_n", f)):
             if not np.isfinite(arr).all():
-                bad = int(np.argmax(~np.isfinite(arr)))
-                raise NumericalError(signal, bad, float(arr[bad]))
+                bad = np.argwhere(~np.isfinite(arr))[0]
+                raise NumericalError(signal, int(bad[1]), float(arr[tuple(bad)]))
+        rows = v.shape[0]
         v = np.maximum(v, 0.0)
         torque_nm, omega = coupling_torque_speed(f, v, pt)
         p_c = torque_nm * omega  # coupling power in W, < 0 when braking
 
         eta_chain = pt.motor_efficiency * pt.battery_efficiency
         capacity = pt.battery_capacity_j
-        # Mechanical power the battery can back over this step without leaving the window.
-        discharge_w = np.maximum(self.soc - pt.soc_min, 0.0) * capacity * eta_chain / dt
-        charge_w = np.maximum(pt.soc_max - self.soc, 0.0) * capacity / eta_chain / dt
+        # Mechanical power the battery can back in each row without leaving the window.
+        span_s = rows * dt
+        discharge_w = np.maximum(self.soc - pt.soc_min, 0.0) * capacity * eta_chain / span_s
+        charge_w = np.maximum(pt.soc_max - self.soc, 0.0) * capacity / eta_chain / span_s
         motor_cap_w = np.minimum(pt.motor_max_power_w, pt.motor_max_torque_nm * omega)
         engine_cap_w = np.minimum(pt.engine_max_power_w, pt.engine_max_torque_nm * omega)
         motor_drive_cap_w = np.minimum(motor_cap_w, discharge_w)
@@ -222,25 +248,28 @@ class Powertrain:
         regen_w = np.where(braking, np.minimum(np.minimum(-p_c, motor_cap_w), charge_w), 0.0)
         friction_w = np.where(braking, -p_c - regen_w, 0.0)
 
-        out_j = motor_drive_w * dt / eta_chain
-        in_j = regen_w * dt * eta_chain
-        self.soc = np.clip(self.soc + (in_j - out_j) / capacity, 0.0, 1.0)
+        out_j = motor_drive_w * (dt / eta_chain)
+        in_j = regen_w * (dt * eta_chain)
+        soc_path = self.soc + np.cumsum((in_j - out_j) / capacity, axis=0)
+        soc_start = np.vstack([self.soc[None, :], soc_path[:-1]])
+        self.soc = np.clip(soc_path[-1], 0.0, 1.0)
         fuel_w = np.where(
             hybrid, (engine_w + pt.engine_friction_power_w) / pt.engine_indicated_efficiency, 0.0
         )
-        self.fuel_kg += fuel_w * dt / pt.fuel_lhv_jpkg
-        self.battery_out_j += out_j
-        self.battery_in_j += in_j
-        self.regen_j += regen_w * dt
-        self.friction_brake_j += friction_w * dt
-        self.unmet_j += unmet_w * dt
-        self.engine_on_s += np.where(hybrid, dt, 0.0)
-        self.distance_m += v * dt
-        self.engine_power_w = engine_w
-        self.motor_power_w = motor_drive_w - regen_w
+        self.fuel_kg += fuel_w.sum(axis=0) * (dt / pt.fuel_lhv_jpkg)
+        self.battery_out_j += out_j.sum(axis=0)
+        self.battery_in_j += in_j.sum(axis=0)
+        self.regen_j += regen_w.sum(axis=0) * dt
+        self.friction_brake_j += friction_w.sum(axis=0) * dt
+        self.unmet_j += unmet_w.sum(axis=0) * dt
+        self.engine_on_s += hybrid.sum(axis=0) * dt
+        self.distance_m += v.sum(axis=0) * dt
+        self.engine_power_w = engine_w[-1]
+        self.motor_power_w = motor_drive_w[-1] - regen_w[-1]
         self.mode = np.select(
-            [ev, hybrid, braking], [Mode.EV, Mode.HYBRID, Mode.BRAKE], Mode.OFF
+            [ev[-1], hybrid[-1], braking[-1]], [Mode.EV, Mode.HYBRID, Mode.BRAKE], Mode.OFF
         ).astype(np.int8)
+        return np.clip(soc_start, 0.0, 1.0)
 
     def summary(self) -> dict[str, np.ndarray]:
         """Per-vehicle totals.

@@ -39,7 +39,8 @@ from scenarios.schema import PLANT_CONTROLLERS, Scenario, vehicle_params
 # vClass of the lead and egos when the platoon lane is reserved for them.
 PLATOON_VCLASS = "custom1"
 EGO_MIN_GAP_M = 0.5
-SUMO_INSERTION_SLACK_M = 0.5  # extra initial gap for SUMO-driven egos, see write_routes  # SUMO's minGap of plant-driven egos (the ACC law owns the spacing)
+SUMO_INSERTION_SLACK_M = 0.5  # extra initial gap for SUMO-driven egos, see write_routes
+PT_BLOCK_STEPS = 10  # the powertrain integrates buffered rows in blocks (it does not feed back)  # SUMO's minGap of plant-driven egos (the ACC law owns the spacing)
 
 
 @dataclass
@@ -351,6 +352,7 @@ def run_cosim(
     plant = None
     controller = None
     powertrain = None
+    pt_done = 0  # rows already given to the powertrain
     try:
         t0 = time.perf_counter()
         S.step()  # insert everything departing at t = 0
@@ -377,7 +379,11 @@ def run_cosim(
             powertrain = Powertrain(PRIUS_POWERTRAIN, n_ego)
         acc = ctl.make_acc(sc)
         v2v = ctl.make_v2v(sc, n, rng) if sc.ego.cooperative else None
-        leader_ids = [''] * n
+        get_leader = V.getLeader
+        get_pos = V.getLanePosition
+        set_speed_fn = V.setSpeed
+        ego_gap = np.zeros(n_ego)
+        ego_rank = np.arange(1, n_ego + 1)  # string index of each ego
 
         speed = np.full(n, v_lead0)
         accel = np.zeros(n)
@@ -404,29 +410,31 @@ def run_cosim(
             accel[0] = V.getAcceleration("lead")
             pos[0] = V.getLanePosition("lead")
             lres = V.getLeader("lead", radar)
-            for j in range(1, n):
-                vid = ids[j]
-                res = V.getLeader(vid, radar)
-                pos[j] = V.getLanePosition(vid)
+            if n_ego:
+                # Two SUMO calls per ego (radar leader, lane position), as list
+                # comprehensions; everything else is vectorised over the string.
+                res_l = [get_leader(v, radar) for v in ego_ids]
+                pos[1:] = [get_pos(v) for v in ego_ids]
                 if not plant_ctrl:
-                    speed[j] = V.getSpeed(vid)
-                    accel[j] = V.getAcceleration(vid)
-                if _no_leader(res) or res[1] + min_gap_sumo > radar:
-                    leader_ids[j] = ""
-                    has_leader[j] = False
-                    gap[j] = np.inf
-                    continue
-                lid, dist = res
-                leader_ids[j] = lid
-                has_leader[j] = True
-                gap[j] = dist + min_gap_sumo
-                li = index_of.get(lid)
-                if li is not None and li < j:
-                    lspeed[j] = speed[li]
-                    laccel[j] = accel[li]
-                else:  # a background vehicle (cut-in) or a SUMO-driven leader
-                    lspeed[j] = V.getSpeed(lid)
-                    laccel[j] = V.getAcceleration(lid)
+                    speed[1:] = [V.getSpeed(v) for v in ego_ids]
+                    accel[1:] = [V.getAcceleration(v) for v in ego_ids]
+                lid_list = [r[0] if r else "" for r in res_l]
+                ego_gap[:] = [r[1] if (r and r[0]) else np.inf for r in res_l]
+                ego_gap += min_gap_sumo
+                seen = ego_gap <= radar
+                ego_gap[~seen] = np.inf
+                gap[1:] = ego_gap
+                has_leader[1:] = seen
+                li = np.fromiter((index_of.get(x, -1) for x in lid_list), np.int64, n_ego)
+                in_string = seen & (li >= 0) & (li < ego_rank)
+                li_safe = np.where(in_string, li, 0)
+                lspeed[1:] = np.where(in_string, speed[li_safe], 0.0)
+                laccel[1:] = np.where(in_string, accel[li_safe], 0.0)
+                # A leader outside the string (a cut-in, background traffic): read it.
+                for j in np.flatnonzero(seen & ~in_string).tolist():
+                    lspeed[j + 1] = V.getSpeed(lid_list[j])
+                    laccel[j + 1] = V.getAcceleration(lid_list[j])
+                predecessor_is_string = in_string & (li == ego_rank - 1)
             if not _no_leader(lres) and lres[1] < radar:
                 gap[0] = lres[1] + 2.5
             else:
@@ -458,8 +466,7 @@ def run_cosim(
                     # Cooperative: the predecessor's acceleration as received over V2V
                     # (only where the radar leader is the string predecessor).
                     rx = v2v.step(k, accel)
-                    pred = np.array([index_of.get(x, -1) == j - 1 for j, x in enumerate(leader_ids)])
-                    laccel[1:] = np.where(pred[1:] & v2v.valid[1:], rx[1:], 0.0)
+                    laccel[1:] = np.where(predecessor_is_string & v2v.valid[1:], rx[1:], 0.0)
                 ref_v, ref_a, mode = ctl.acc_law(
                     acc, gap[1:], lspeed[1:], laccel[1:], has_leader[1:], speed[1:], accel[1:],
                     float(set_speed[k]), float(set_accel[k]),
@@ -479,19 +486,19 @@ def run_cosim(
                     row["traction_force_n"][1:] = plant.traction_force_n
                     row["s1"][1:] = s1
                     row["s2"][1:] = s2
-                    row["soc"][1:] = powertrain.soc
                     try:
                         plant.step(u, grade[1:], dt)
                     except NumericalError as exc:
                         raise sumo_io.SumoError(
                             f"numerical fault: {ego_ids[exc.vehicle]} at t={t:.2f} s: {exc}"
                         ) from None
-                    powertrain.step(plant.speed_mps, plant.traction_force_n, dt)
+                    if (k + 1) % PT_BLOCK_STEPS == 0:
+                        pt_done = _powertrain_block(powertrain, buf, pt_done, k + 1, dt)
                     row["saturated"][1:] = plant.saturated
                     speed[1:] = plant.speed_mps
                     accel[1:] = plant.accel_mps2
-                    for j in range(n_ego):
-                        V.setSpeed(ego_ids[j], float(speed[j + 1]))
+                    for vid, v_mps in zip(ego_ids, speed[1:].tolist()):
+                        set_speed_fn(vid, v_mps)
             # ---- cut-in ----------------------------------------------------------------------
             if cut_state == "pending" and t >= cut.time_s:
                 cut_state = _start_cut_in(conn, sc, ids, pos, speed, gap, events, t)
@@ -528,6 +535,8 @@ def run_cosim(
         error = str(exc)
     finally:
         sumo_io.close(conn)
+    if powertrain is not None:  # the rows not yet integrated (the last row has no control)
+        _powertrain_block(powertrain, buf, pt_done, min(k_done, n_steps), dt)
     # Positions in 3-D from the road geometry (no per-step SUMO call).
     d = buf["pos_m"]
     x, y, z = road.xyz_at(net.dist_m(np.nan_to_num(d, nan=0.0)))
@@ -550,6 +559,15 @@ def run_cosim(
         energy=energy, events=events, road_xyz=np.column_stack([rx, ry, rz]),
         speed_mismatch_mps=mismatch, loop_time_s=loop_s,
     )
+
+
+def _powertrain_block(pt: Any, buf: dict[str, np.ndarray], start: int, stop: int, dt: float) -> int:
+    """Energy of the egos over rows ``[start, stop)``; writes their SOC; returns ``stop``."""
+    if stop > start:
+        buf["soc"][start:stop, 1:] = pt.step_block(
+            buf["speed_mps"][start:stop, 1:], buf["traction_force_n"][start:stop, 1:], dt
+        )
+    return stop
 
 
 def _sample_background(V: Any, t: float, index_of: dict[str, int], rows: dict[str, list[Any]]) -> None:

@@ -154,3 +154,32 @@ def test_bad_powertrain_parameters_name_the_field():
         Powertrain(PT, 1).step(10.0, 100.0, 0.0)
     with pytest.raises(NumericalError, match=r"traction_force_n\[1\]"):
         Powertrain(PT, 2).step(10.0, np.array([100.0, np.nan]), 0.1)
+
+
+def test_block_equals_steps_while_the_charge_window_does_not_bind() -> None:
+    rng = np.random.default_rng(3)
+    b, n, dt = 10, 4, 0.1
+    v = rng.uniform(5.0, 30.0, size=(b, n))
+    f = rng.uniform(-3000.0, 3000.0, size=(b, n))
+    one, blk = Powertrain(PRIUS_POWERTRAIN, n), Powertrain(PRIUS_POWERTRAIN, n)
+    socs = []
+    for k in range(b):
+        socs.append(one.soc.copy())
+        one.step(v[k], f[k], dt)
+    soc_rows = blk.step_block(v, f, dt)
+    np.testing.assert_allclose(soc_rows, np.array(socs), rtol=0, atol=1e-12)
+    for key, val in one.summary().items():
+        np.testing.assert_allclose(blk.summary()[key], val, rtol=1e-12, err_msg=key)
+
+
+def test_block_never_overruns_the_charge_window() -> None:
+    pt = PRIUS_POWERTRAIN
+    n = 3
+    blk = Powertrain(pt, n)
+    blk.reset(soc=pt.soc_min + 1e-4)  # almost empty: 10 s of EV demand cannot be met
+    v = np.full((100, n), 8.0)
+    f = np.full((100, n), 800.0)  # 6.4 kW at the wheels: EV territory
+    soc = blk.step_block(v, f, 0.1)
+    assert soc.min() >= pt.soc_min - 1e-12
+    assert blk.soc.min() >= pt.soc_min - 1e-12
+    assert np.all(blk.fuel_kg > 0)  # the engine took over
