@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     configs = [(iso, w) for iso in isolations for w in (1, 2)]
     elapsed: dict[str, list[float]] = {f"{iso}/{w}": [] for iso, w in configs}
     run_wall: dict[str, list[float]] = {f"{iso}/{w}": [] for iso, w in configs}
+    load_before = os.getloadavg()
     with TemporaryDirectory(prefix="bench_sweep_") as tmp:
         sweep = Path(tmp) / "bench.toml"
         sweep.write_text(SWEEP.format(duration=args.duration, seeds=list(range(args.runs))))
@@ -86,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
 
     result: dict[str, Any] = {
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                    "platform": platform.platform()},
+                    "platform": platform.platform(),
+                    "loadavg_1_5_15_before": load_before, "loadavg_1_5_15_after": os.getloadavg()},
         "runs": args.runs, "simulated_s_per_run": args.duration, "repeats": args.repeats,
         "elapsed": {k: _stats(v) for k, v in elapsed.items()},
         "sum_run_wall": {k: _stats(v) for k, v in run_wall.items()},
@@ -105,6 +107,13 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  {iso:<10}  1 worker {statistics.median(one):6.2f} s "
               f"[{min(one):.2f}, {max(one):.2f}]   2 workers {statistics.median(two):6.2f} s "
               f"[{min(two):.2f}, {max(two):.2f}]   speed-up {ratio:.2f}x")
+        # A run takes as long on either cluster on an idle machine; much longer runs
+        # with 2 workers mean that something else was using the cores.
+        slow = (statistics.median(run_wall[f"{iso}/2"])
+                / statistics.median(run_wall[f"{iso}/1"]))
+        result["speedup_2_vs_1"][iso]["run_time_ratio_2_vs_1"] = slow
+        print(f"  {'':<10}  a run takes {slow:.2f}x as long with 2 workers as with 1 "
+              f"(~1.0 on an idle machine)")
     if len(isolations) == 2:
         per_run = (statistics.median(run_wall["subprocess/1"])
                    - statistics.median(run_wall["worker/1"])) / args.runs
@@ -113,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
               f"(median sum of run wall times, 1 worker, over {args.runs} runs)")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
+    print(f"load average before {load_before[0]:.2f}, after {os.getloadavg()[0]:.2f} "
+          f"on {os.cpu_count()} CPUs")
     print(f"written: {args.out}")
     return 0
 
