@@ -384,6 +384,12 @@ def run_cosim(
         set_speed_fn = V.setSpeed
         ego_gap = np.zeros(n_ego)
         ego_rank = np.arange(1, n_ego + 1)  # string index of each ego
+        # Each ego's string predecessor (its usual radar leader), for a vectorised match.
+        pred_ids = np.array(ids[:-1], dtype=object)
+        pred_rank = ego_rank - 1
+        no_lead = ("", -1.0)  # libsumo's answer without a leader (traci: None)
+        # Grade under the car and just ahead of it, in one call on stacked arrays.
+        lengths2 = np.concatenate([lengths, lengths])
 
         speed = np.full(n, v_lead0)
         accel = np.zeros(n)
@@ -418,22 +424,31 @@ def run_cosim(
                 if not plant_ctrl:
                     speed[1:] = [V.getSpeed(v) for v in ego_ids]
                     accel[1:] = [V.getAcceleration(v) for v in ego_ids]
-                lid_list = [r[0] if r else "" for r in res_l]
-                ego_gap[:] = [r[1] if (r and r[0]) else np.inf for r in res_l]
+                if use_traci or gui:
+                    res_l = [r if r else no_lead for r in res_l]
+                lid_t, dist_t = zip(*res_l)
+                lid_arr = np.array(lid_t, dtype=object)
+                ego_gap[:] = dist_t
+                ego_gap[lid_arr == ""] = np.inf
                 ego_gap += min_gap_sumo
                 seen = ego_gap <= radar
                 ego_gap[~seen] = np.inf
                 gap[1:] = ego_gap
                 has_leader[1:] = seen
-                li = np.fromiter((index_of.get(x, -1) for x in lid_list), np.int64, n_ego)
+                # Usually the leader is the string predecessor: match all at once, look
+                # the others (another ego after a fault, a cut-in, background) up by id.
+                is_pred = lid_arr == pred_ids
+                li = np.where(is_pred, pred_rank, -1)
+                for j in np.flatnonzero(~is_pred & seen).tolist():
+                    li[j] = index_of.get(lid_t[j], -1)
                 in_string = seen & (li >= 0) & (li < ego_rank)
                 li_safe = np.where(in_string, li, 0)
                 lspeed[1:] = np.where(in_string, speed[li_safe], 0.0)
                 laccel[1:] = np.where(in_string, accel[li_safe], 0.0)
                 # A leader outside the string (a cut-in, background traffic): read it.
                 for j in np.flatnonzero(seen & ~in_string).tolist():
-                    lspeed[j + 1] = V.getSpeed(lid_list[j])
-                    laccel[j + 1] = V.getAcceleration(lid_list[j])
+                    lspeed[j + 1] = V.getSpeed(lid_t[j])
+                    laccel[j + 1] = V.getAcceleration(lid_t[j])
                 predecessor_is_string = in_string & (li == ego_rank - 1)
             if not _no_leader(lres) and lres[1] < radar:
                 gap[0] = lres[1] + 2.5
@@ -441,7 +456,13 @@ def run_cosim(
                 gap[0] = np.inf
             # ---- record what SUMO holds at t --------------------------------------------
             dist_m = net.dist_m(pos)
-            grade = grade_under_rad(road, dist_m, lengths, smoothing)
+            if plant_ctrl and n_ego:
+                both = grade_under_rad(
+                    road, np.concatenate([dist_m, dist_m + speed * dt]), lengths2, smoothing
+                )
+                grade, ahead = both[:n], both[n:]
+            else:
+                grade = grade_under_rad(road, dist_m, lengths, smoothing)
             row = {name: arr[k] for name, arr in buf.items()}
             row["pos_m"][:] = pos
             row["speed_mps"][:] = speed
@@ -475,8 +496,8 @@ def run_cosim(
                 row["gap_mode"][1:] = mode
                 if plant_ctrl:
                     assert plant is not None and controller is not None and powertrain is not None
-                    # Grade rate from the road map just ahead (what the car will drive onto).
-                    ahead = grade_under_rad(road, dist_m + speed * dt, lengths, smoothing)
+                    # Grade rate from the road map just ahead (what the car will drive onto),
+                    # computed with ``grade`` above (``speed`` has not changed since).
                     u, s1, s2 = controller.step(
                         speed[1:], ref_v, ref_a, np.where(mode, 0.0, set_jerk[k]),
                         plant.traction_force_n, plant.accel_mps2, grade[1:],
