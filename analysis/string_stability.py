@@ -6,7 +6,10 @@ Time domain
     ``v - v_eq`` with ``v_eq`` chosen by ``speed_reference``; spacing errors are
     ``gap - desired_gap`` (the lead has none, so the first pair has no spacing gain).
     The string is called stable iff every pair's speed gain in the chosen norm is at most
-    ``1 + tol``.
+    ``1 + tol``.  A pair whose predecessor is not excited (its error norm at most
+    :data:`MIN_EXCITATION`, e.g. a lead at constant speed) has no gain (NaN): it is left
+    out of the maxima and the verdict, and with no excited pair at all the verdict is
+    ``None`` (not assessed).
 
 Frequency domain
     :func:`gamma_magnitude` evaluates ``|Gamma(j omega)|`` of a string transfer function
@@ -43,6 +46,11 @@ __all__ = [
 #: keeps neutral pairs "stable" without hiding an amplification of 0.1 % per vehicle.
 DEFAULT_TOL = 1e-3
 
+#: Error norms at or below this (m/s, m/s s^0.5, m or m s^0.5) count as "no excitation":
+#: a gain relative to them is not defined.  Far below any physical disturbance and far
+#: above the rounding of a constant speed (SUMO reports speeds to ~1e-12 m/s).
+MIN_EXCITATION = 1e-6
+
 SpeedReference = Literal["initial", "final", "mean"]
 
 
@@ -67,6 +75,11 @@ def _ratio(num: float, den: float) -> float:
     if den == 0.0:
         return 0.0 if num == 0.0 else float("inf")
     return num / den
+
+
+def _gain(num: float, den: float) -> float:
+    """Follower/predecessor norm ratio; NaN when the predecessor is not excited."""
+    return _ratio(num, den) if den > MIN_EXCITATION else float("nan")
 
 
 def _speed_error(v: np.ndarray, reference: SpeedReference) -> np.ndarray:
@@ -125,7 +138,8 @@ def time_domain_string_stability(
     dict
         ``l2_gain_max``, ``linf_gain_max`` (max over pairs of the speed gains),
         ``spacing_l2_gain_max``, ``spacing_linf_gain_max`` (NaN for fewer than 3
-        vehicles), ``string_stable`` (bool), ``criterion``, ``tol``,
+        vehicles), ``string_stable`` (bool, or None when no pair is excited, see
+        :data:`MIN_EXCITATION`), ``criterion``, ``tol``,
         ``speed_reference`` and ``pairs``: one dict per pair with ``predecessor``,
         ``follower``, the four norms of each vehicle and the gains ``l2_gain``,
         ``linf_gain``, ``spacing_l2_gain``, ``spacing_linf_gain``.
@@ -184,10 +198,10 @@ def time_domain_string_stability(
             "predecessor_spacing_l2": a["spacing_l2"], "follower_spacing_l2": b["spacing_l2"],
             "predecessor_spacing_linf": a["spacing_linf"],
             "follower_spacing_linf": b["spacing_linf"],
-            "l2_gain": _ratio(b["l2"], a["l2"]),
-            "linf_gain": _ratio(b["linf"], a["linf"]),
-            "spacing_l2_gain": _ratio(b["spacing_l2"], a["spacing_l2"]),
-            "spacing_linf_gain": _ratio(b["spacing_linf"], a["spacing_linf"]),
+            "l2_gain": _gain(b["l2"], a["l2"]),
+            "linf_gain": _gain(b["linf"], a["linf"]),
+            "spacing_l2_gain": _gain(b["spacing_l2"], a["spacing_l2"]),
+            "spacing_linf_gain": _gain(b["spacing_linf"], a["spacing_linf"]),
         })
 
     def _max(key: str) -> float:
@@ -197,7 +211,9 @@ def time_domain_string_stability(
 
     l2_max, linf_max = _max("l2_gain"), _max("linf_gain")
     deciding = {"l2": [l2_max], "linf": [linf_max], "both": [l2_max, linf_max]}[criterion]
-    stable = bool(all(np.isfinite(g) and g <= 1.0 + tol for g in deciding))
+    stable: bool | None = None  # no excited pair: not assessed
+    if not any(np.isnan(g) for g in deciding):
+        stable = bool(all(np.isfinite(g) and g <= 1.0 + tol for g in deciding))
     return {
         "l2_gain_max": l2_max,
         "linf_gain_max": linf_max,

@@ -6,6 +6,7 @@ vehicle's actuator limits, and evaluates the ACC law with a time-varying set spe
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -105,14 +106,20 @@ def acc_law(
     accel_mps2: np.ndarray,
     set_speed_mps: float,
     set_accel_mps2: float,
+    feedforward_on: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`acc_reference` with a set speed (and its rate) that may change every step.
 
     The law is evaluated uncapped, then the set speed is applied exactly as
     `acc_reference` would: speed mode wherever the gap law asks for at least the set
     speed (or no leader is seen), with the set speed's own rate as ``a_ref``.
+    ``feedforward_on`` (bool per vehicle) keeps the V2V feed-forward gain only where a
+    V2V message is held; the others run radar-only (gain 0).
     """
     policy, params = acc
+    if feedforward_on is not None:
+        gain_s = np.where(feedforward_on, params.v2v_accel_gain_s, 0.0)
+        params = dataclasses.replace(params, v2v_accel_gain_s=gain_s)
     v_ref, a_ref, mode = acc_reference(
         gap_m, leader_speed_mps, leader_accel_mps2, has_leader, speed_mps, accel_mps2,
         policy, params,

@@ -63,6 +63,8 @@ class RunData:
     road_xyz: np.ndarray | None = None
     speed_mismatch_mps: float = 0.0  # max |SUMO speed - plant speed|, sampled each second
     loop_time_s: float = 0.0  # wall time of the stepping loop alone (no set-up, no outputs)
+    # Per plant-driven ego: the drawn mass_kg, actuator_lag_s, actuator_delay_s.
+    ego_parameters: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @property
     def ego_ids(self) -> list[str]:
@@ -90,7 +92,14 @@ def _ego_vehicle_params(sc: Scenario, rng: np.random.Generator) -> VehicleParams
         lag = lag * (1.0 + het.lag_rel_std * np.clip(rng.standard_normal(n), -3, 3))
     if het.delay_min_s >= 0:
         h = sc.simulation.plant_substep_s
-        lo, hi = round(het.delay_min_s / h), round(het.delay_max_s / h)
+        # Sub-step multiples inside the bounds (round() could step outside them).
+        lo = math.ceil(het.delay_min_s / h - 1e-9)
+        hi = math.floor(het.delay_max_s / h + 1e-9)
+        if hi < lo:
+            raise ConfigError(
+                "ego.heterogeneity.delay_max_s", het.delay_max_s,
+                f"no multiple of plant_substep_s ({h} s) in [delay_min_s, delay_max_s]",
+            )
         delay = rng.integers(lo, hi + 1, size=n) * h
     meq_ratio = float(base.equivalent_mass_kg) / float(base.mass_kg)
     out = base.broadcast(n)
@@ -483,14 +492,19 @@ def run_cosim(
             # ---- control -----------------------------------------------------------------
             V.setSpeed("lead", float(prof.speed_mps[k + 1]))
             if n_ego:
+                ff_on = None
                 if v2v is not None:
-                    # Cooperative: the predecessor's acceleration as received over V2V
-                    # (only where the radar leader is the string predecessor).
+                    # Cooperative: where the radar leader is the string predecessor and a
+                    # message from it has arrived, the acceleration received over V2V
+                    # replaces the radar's and feeds forward; elsewhere (nothing received
+                    # yet, every packet lost, a leader from outside the string) the law
+                    # runs radar-only on the radar's leader acceleration.
                     rx = v2v.step(k, accel)
-                    laccel[1:] = np.where(predecessor_is_string & v2v.valid[1:], rx[1:], 0.0)
+                    ff_on = predecessor_is_string & v2v.valid[1:]
+                    laccel[1:] = np.where(ff_on, rx[1:], laccel[1:])
                 ref_v, ref_a, mode = ctl.acc_law(
                     acc, gap[1:], lspeed[1:], laccel[1:], has_leader[1:], speed[1:], accel[1:],
-                    float(set_speed[k]), float(set_accel[k]),
+                    float(set_speed[k]), float(set_accel[k]), feedforward_on=ff_on,
                 )
                 row["desired_speed_mps"][1:] = ref_v
                 row["gap_mode"][1:] = mode
@@ -579,7 +593,16 @@ def run_cosim(
         error=error, wall_time_s=time.perf_counter() - t_wall0, sumo_time_s=t_sumo,
         energy=energy, events=events, road_xyz=np.column_stack([rx, ry, rz]),
         speed_mismatch_mps=mismatch, loop_time_s=loop_s,
+        ego_parameters=_ego_parameters(ego_p, ego_ids) if plant_ctrl else {},
     )
+
+
+def _ego_parameters(p: VehicleParams, ego_ids: list[str]) -> dict[str, dict[str, float]]:
+    """The drawn per-ego parameters, keyed by ego id (for metrics.json)."""
+    n = len(ego_ids)
+    cols = {name: np.broadcast_to(np.asarray(getattr(p, name), float), (max(n, 1),))
+            for name in ("mass_kg", "actuator_lag_s", "actuator_delay_s")}
+    return {vid: {name: float(c[i]) for name, c in cols.items()} for i, vid in enumerate(ego_ids)}
 
 
 def _powertrain_block(pt: Any, buf: dict[str, np.ndarray], start: int, stop: int, dt: float) -> int:

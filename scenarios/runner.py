@@ -37,34 +37,52 @@ STRING_COLUMNS = (
 )
 
 
-def tidy_frame(run: RunData) -> pd.DataFrame:
-    """The run as a tidy table: ``time_s, vehicle, role`` then the signals."""
+_BACKGROUND_COLUMNS = ("x_m", "y_m", "z_m", "pos_m", "speed_mps")
+_ROLES = ["lead", "ego", "background"]
+
+
+def tidy_frame(run: RunData, *, consume: bool = False) -> pd.DataFrame:
+    """The run as a tidy table: ``time_s, vehicle, role`` then the signals.
+
+    Built column by column into arrays of the final length (string rows, then the
+    background rows), so the table costs one copy of the signals.  ``consume=True``
+    drops each signal from ``run.signals`` once copied (the caller no longer needs
+    them), so the buffers are freed while the table is built.
+    """
     n_t = run.time_s.size
     n = len(run.vehicle_ids)
-    roles = np.array(["lead"] + ["ego"] * (n - 1))
+    n_s = n_t * n
+    b = run.background if run.background and len(run.background.get("time_s", [])) else None
+    n_b = len(b["time_s"]) if b is not None else 0
+
+    def column(string_part: np.ndarray, bg_part: Any = None) -> np.ndarray:
+        out = np.empty(n_s + n_b, dtype=np.float64)
+        out[:n_s] = string_part.reshape(-1)
+        out[n_s:] = np.nan if bg_part is None else np.asarray(bg_part, dtype=np.float64)
+        return out
+
+    vehicle = np.empty(n_s + n_b, dtype=object)
+    vehicle[:n_s] = np.tile(np.array(run.vehicle_ids, dtype=object), n_t)
+    codes = np.empty(n_s + n_b, dtype=np.int8)
+    codes[:n_s] = np.tile(np.array([0] + [1] * (n - 1), dtype=np.int8), n_t)
+    if b is not None:
+        vehicle[n_s:] = np.asarray(b["vehicle"], dtype=object)
+        codes[n_s:] = 2
     frame: dict[str, Any] = {
-        "time_s": np.repeat(run.time_s, n),
-        "vehicle": np.tile(np.array(run.vehicle_ids, dtype=object), n_t),
-        "role": np.tile(roles, n_t),
+        "time_s": column(np.repeat(run.time_s, n), b["time_s"] if b is not None else None),
+        "vehicle": pd.Series(vehicle, copy=False).astype("string"),
+        "role": pd.Categorical.from_codes(codes, categories=_ROLES),
     }
+    del vehicle
     for c in STRING_COLUMNS:
-        frame[c] = run.signals[c].reshape(-1)
+        bg_part = b[c] if (b is not None and c in _BACKGROUND_COLUMNS) else None
+        frame[c] = column(run.signals[c], bg_part)
+        if consume:
+            del run.signals[c]
     # No leader within radar range: no gap measurement (NaN, not inf).
-    frame["gap_m"] = np.where(np.isinf(frame["gap_m"]), np.nan, frame["gap_m"])
-    df = pd.DataFrame(frame)
-    if run.background and len(run.background.get("time_s", [])):
-        b = run.background
-        bg = pd.DataFrame(
-            {
-                "time_s": b["time_s"], "vehicle": b["vehicle"], "role": "background",
-                "x_m": b["x_m"], "y_m": b["y_m"], "z_m": b["z_m"], "pos_m": b["pos_m"],
-                "speed_mps": b["speed_mps"],
-            }
-        )
-        df = pd.concat([df, bg], ignore_index=True)
-    df["vehicle"] = df["vehicle"].astype("string")
-    df["role"] = pd.Categorical(df["role"], categories=["lead", "ego", "background"])
-    return df
+    gap = frame["gap_m"]
+    gap[np.isinf(gap)] = np.nan
+    return pd.DataFrame(frame, copy=False)
 
 
 def _scenario_toml(sc: Scenario) -> str:
@@ -81,13 +99,19 @@ def _drop_none(d: Any) -> Any:
     return d
 
 
-def write_outputs(run: RunData, out_dir: Path, recording: bool = True, plots: bool = True) -> dict[str, Any]:
-    """Write the files of a finished (or ended-early) run into ``out_dir`` (existing)."""
+def write_outputs(
+    run: RunData, out_dir: Path, recording: bool = True, plots: bool = True, *,
+    consume: bool = False,
+) -> dict[str, Any]:
+    """Write the files of a finished (or ended-early) run into ``out_dir`` (existing).
+
+    ``consume=True``: ``run.signals`` is emptied into the tidy table (less memory).
+    """
     from analysis.run_metrics import run_metrics
     from scenarios.profiles import sample_profile
 
     sc = run.scenario
-    df = tidy_frame(run)
+    df = tidy_frame(run, consume=consume)
     df.to_parquet(out_dir / "timeseries.parquet", index=False)
     prof = sample_profile(sc.lead.profile, run.time_s) if run.time_s.size else None
     steps = prof.step_windows() if prof is not None else []
@@ -108,6 +132,8 @@ def write_outputs(run: RunData, out_dir: Path, recording: bool = True, plots: bo
         "events": run.events,
     }
     metrics = {**status, **metrics}
+    if run.ego_parameters:  # the (possibly heterogeneous) plant parameters of each ego
+        metrics["ego_parameters"] = run.ego_parameters
     if sc.ego.count >= 2:
         from analysis.string_stability import time_domain_string_stability
 
@@ -171,7 +197,7 @@ def run_to_dir(
         run = run_cosim(sc, tmp, gui=gui, use_traci=use_traci, progress=progress)
         (tmp / "scenario.toml").write_text(_scenario_toml(sc))
         rec = sc.output.recording if recording is None else recording
-        metrics = write_outputs(run, tmp, recording=rec, plots=sc.output.plots)
+        metrics = write_outputs(run, tmp, recording=rec, plots=sc.output.plots, consume=True)
         if out_dir.exists():
             shutil.rmtree(out_dir)
         tmp.rename(out_dir)

@@ -1,0 +1,284 @@
+"""Platoon features in SUMO, short runs: cooperative V2V mode, heterogeneous strings, SUMO's
+IDM/Krauss egos, a string of 50 egos, and the "not excited" string-stability verdict.
+
+Runs are ``platoon_sine`` / ``platoon_step`` / ``cut_in`` shortened, without background
+traffic (each well under 2 s of wall time).  Measured numbers are in the test docstrings.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from acc_ctrl.errors import ConfigError
+from analysis.string_freq import gamma_frequency_response
+from analysis.string_stability import time_domain_string_stability
+from scenarios.cosim import _ego_vehicle_params, run_cosim
+from scenarios.runner import run_to_dir
+from scenarios.schema import apply_overrides, bundled_scenario_path, load_scenario, vehicle_params
+from scenarios.string_study import controller_params, empirical_gains, loop_kwargs, settled_start_s
+
+N_EGOS = 5
+QUIET = {"background.count": 0, "background.vehicles_per_hour": 0.0,
+         "output.recording": False, "output.plots": False}
+HETERO = {"ego.heterogeneity.mass_rel_std": 0.1, "ego.heterogeneity.lag_rel_std": 0.1,
+          "ego.heterogeneity.delay_min_s": 0.1, "ego.heterogeneity.delay_max_s": 0.3}
+
+
+def _scenario(name: str, **overrides: object):
+    return apply_overrides(load_scenario(bundled_scenario_path(name)), {**QUIET, **overrides})
+
+
+def _sine(controller: str, h: float, **overrides: object):
+    return _scenario("platoon_sine", **{
+        "ego.controller": controller, "ego.count": N_EGOS, "ego.time_gap_s": h,
+        "simulation.duration_s": 120.0, "lead.profile.frequency_hz": 0.08, **overrides})
+
+
+def _run(sc, out: Path) -> tuple[dict, pd.DataFrame]:
+    m = run_to_dir(sc, out, progress=False, recording=False)
+    assert m["complete"], m["error"]
+    assert not m["collision_events"]
+    return m, pd.read_parquet(out / "timeseries.parquet")
+
+
+def _analytic_gain(sc) -> float:
+    f_hz = sc.lead.profile.frequency_hz
+    g = gamma_frequency_response(controller_params(sc), 2 * np.pi * f_hz,
+                                 time_gap_s=sc.ego.time_gap_s,
+                                 sample_time_s=sc.simulation.step_length_s, **loop_kwargs(sc))
+    return float(np.abs(g[0]))
+
+
+def _string_signals(df: pd.DataFrame) -> pd.DataFrame:
+    cols = ["time_s", "vehicle", "speed_mps", "accel_mps2", "gap_m", "control_u"]
+    return df[df["role"] != "background"][cols].reset_index(drop=True)
+
+
+# ------------------------------------------------------------------ cooperative (V2V)
+@pytest.mark.sumo
+@pytest.mark.parametrize(("controller", "coop_better"), [("pid", True), ("smc", False)])
+def test_cooperative_gain_moves_as_the_analysis_predicts(
+    tmp_path: Path, controller: str, coop_better: bool
+) -> None:
+    """h = 1.0 s, lead 25 +- 1 m/s at 0.08 Hz, V2V 0.1 s period and latency, k_a = 1 s.
+
+    Measured (time-domain L2 gain max / analytic |Gamma(j w0)|):
+    PID radar-only 1.134 / 1.105, cooperative 1.064 / 1.029 (V2V helps: the PID has no
+    acceleration feed-forward of its own);
+    SMC radar-only 1.004 / 1.007, cooperative 1.189 / 1.192 (V2V hurts: the SMC already
+    feeds the radar's leader acceleration forward through a_ref; the extra k_a a_l in
+    v_ref is phase lead that amplifies, and the V2V copy of a_l is 0.1 s late).
+    With every packet lost the cooperative run is the radar-only run, sample for sample.
+    """
+    radar_sc = _sine(controller, 1.0)
+    coop_sc = _sine(controller, 1.0, **{"ego.cooperative": True})
+    lost_sc = _sine(controller, 1.0, **{"ego.cooperative": True, "v2v.packet_loss": 1.0})
+    radar, df_radar = _run(radar_sc, tmp_path / "radar")
+    coop, _ = _run(coop_sc, tmp_path / "coop")
+    _, df_lost = _run(lost_sc, tmp_path / "lost")
+    g_radar = radar["string_stability"]["l2_gain_max"]
+    g_coop = coop["string_stability"]["l2_gain_max"]
+    assert g_radar > 1.0 and not radar["string_stability"]["string_stable"]
+    a_radar, a_coop = _analytic_gain(radar_sc), _analytic_gain(coop_sc)
+    assert a_radar > 1.0
+    if coop_better:
+        assert g_coop < g_radar - 0.03 and a_coop < a_radar - 0.03
+    else:
+        assert g_coop > g_radar + 0.03 and a_coop > a_radar + 0.03
+    # the time-domain gains agree with the analysis within 4 %
+    assert g_radar == pytest.approx(a_radar, rel=0.04)
+    assert g_coop == pytest.approx(a_coop, rel=0.04)
+    pd.testing.assert_frame_equal(_string_signals(df_lost), _string_signals(df_radar))
+
+
+@pytest.mark.sumo
+def test_v2v_feedforward_is_the_predecessors_accel_and_outsiders_stay_on_radar(
+    tmp_path: Path,
+) -> None:
+    """Cooperative with zero latency and zero feed-forward gain is radar-only, exactly.
+
+    At zero latency the V2V value must be the string predecessor's acceleration of the
+    same step (what the radar path uses), and a leader from outside the string (the
+    cut-in car, no V2V) must keep its radar acceleration: any index or timing slip, or
+    zeroing the outsider's acceleration, makes the SMC (which uses a_l in a_ref) differ.
+    With a 0.3 s latency the runs differ (the delay is really applied).
+    """
+    base = {"simulation.duration_s": 60.0, "ego.feedforward_gain_s": 0.0, "v2v.latency_s": 0.0}
+    radar = run_cosim(_scenario("cut_in", **base), tmp_path, progress=False)
+    coop = run_cosim(_scenario("cut_in", **base, **{"ego.cooperative": True}), tmp_path,
+                     progress=False)
+    late = run_cosim(_scenario("cut_in", **{**base, "v2v.latency_s": 0.3},
+                               **{"ego.cooperative": True}), tmp_path, progress=False)
+    assert radar.complete and coop.complete and late.complete
+    assert [e["event"] for e in radar.events][:1] == ["cut_in_added"]
+    for name in ("speed_mps", "accel_mps2", "control_u", "gap_m"):
+        np.testing.assert_array_equal(coop.signals[name], radar.signals[name])
+    assert np.max(np.abs(late.signals["speed_mps"] - radar.signals["speed_mps"])) > 1e-3
+
+
+# ------------------------------------------------------------------ heterogeneous strings
+def test_heterogeneous_parameters_are_seeded_spread_and_bounded() -> None:
+    sc = _scenario("platoon_step", **{"ego.count": 20, **HETERO})
+    nom = vehicle_params(sc)
+    a = _ego_vehicle_params(sc, np.random.default_rng(3))
+    b = _ego_vehicle_params(sc, np.random.default_rng(3))
+    c = _ego_vehicle_params(sc, np.random.default_rng(4))
+    h = sc.simulation.plant_substep_s
+    for name, rel in (("mass_kg", 0.1), ("actuator_lag_s", 0.1)):
+        x, x0 = np.asarray(getattr(a, name)), float(getattr(nom, name))
+        np.testing.assert_array_equal(x, getattr(b, name))  # deterministic for a seed
+        assert not np.array_equal(x, getattr(c, name))
+        assert x.shape == (20,) and np.unique(x).size == 20  # every ego its own value
+        assert np.all(np.abs(x / x0 - 1.0) <= 3 * rel + 1e-12)
+        assert 0.03 < np.std(x / x0) < 0.2  # a spread of the asked size (10 %)
+    d = np.asarray(a.actuator_delay_s)
+    np.testing.assert_array_equal(d, b.actuator_delay_s)
+    assert np.all((d >= 0.1 - 1e-12) & (d <= 0.3 + 1e-12))
+    np.testing.assert_allclose(d / h, np.round(d / h), atol=1e-9)  # on the sub-step grid
+    assert np.unique(np.round(d / h)).size == 3  # 0.1, 0.2 and 0.3 s all drawn
+    ratio = np.asarray(a.equivalent_mass_kg) / np.asarray(a.mass_kg)
+    np.testing.assert_allclose(ratio, float(nom.equivalent_mass_kg) / float(nom.mass_kg))
+
+
+def test_delay_bounds_between_grid_points_stay_inside() -> None:
+    """Bounds off the sub-step grid: only the multiples inside them are drawn."""
+    sc = _scenario("platoon_step", **{"ego.count": 50, "ego.heterogeneity.delay_min_s": 0.14,
+                                      "ego.heterogeneity.delay_max_s": 0.36})
+    d = np.asarray(_ego_vehicle_params(sc, np.random.default_rng(0)).actuator_delay_s)
+    assert set(np.round(d, 9).tolist()) == {0.2, 0.3}
+    # no multiple of the sub-step inside the bounds: rejected, naming the field
+    sc = _scenario("platoon_step", **{"ego.heterogeneity.delay_min_s": 0.12,
+                                      "ego.heterogeneity.delay_max_s": 0.18})
+    with pytest.raises(ConfigError, match="ego.heterogeneity.delay_max_s"):
+        _ego_vehicle_params(sc, np.random.default_rng(0))
+
+
+@pytest.mark.sumo
+def test_heterogeneous_string_responds_per_ego(tmp_path: Path) -> None:
+    """Pair gains at the excitation frequency: identical egos all give the same amplitude
+    ratio (measured spread 0.1 %), heterogeneous ones do not (measured spread ~10 %)."""
+    order = ["lead"] + [f"ego{i}" for i in range(N_EGOS)]
+    spreads = {}
+    for label, extra in (("homogeneous", {}), ("heterogeneous", HETERO)):
+        sc = _sine("smc", 1.5, **extra)
+        m, df = _run(sc, tmp_path / label)
+        gains = [p["gain"] for p in empirical_gains(
+            df, order, sc.lead.profile.frequency_hz, settled_start_s(sc))["pairs"]]
+        spreads[label] = max(gains) - min(gains)
+        params = m["ego_parameters"]
+        assert list(params) == order[1:]
+        drawn = _ego_vehicle_params(sc, np.random.default_rng(sc.simulation.seed))
+        for i, vid in enumerate(order[1:]):
+            for name in ("mass_kg", "actuator_lag_s", "actuator_delay_s"):
+                want = np.broadcast_to(np.asarray(getattr(drawn, name), float), (N_EGOS,))[i]
+                assert params[vid][name] == pytest.approx(want, rel=1e-12)
+        masses = {p["mass_kg"] for p in params.values()}
+        assert len(masses) == (1 if label == "homogeneous" else N_EGOS)
+    assert spreads["homogeneous"] < 0.005
+    assert spreads["heterogeneous"] > 0.02
+
+
+# ------------------------------------------------------------------ SUMO's IDM and Krauss
+@pytest.mark.sumo
+def test_idm_and_krauss_egos_follow_the_lead_step(tmp_path: Path) -> None:
+    """platoon_step (22 -> 26 m/s at 20 s), 60 s, 5 egos under SUMO's IDM / Krauss."""
+    finals = {}
+    for ctrl in ("idm", "krauss"):
+        sc = _scenario("platoon_step", **{"ego.controller": ctrl, "ego.count": N_EGOS,
+                                          "simulation.duration_s": 60.0})
+        m, df = _run(sc, tmp_path / ctrl)
+        assert m["overall"]["collisions"] == 0
+        assert m["overall"]["min_gap_m"] > sc.ego.standstill_gap_m
+        assert "ego_parameters" not in m  # SUMO drives these, not our plant
+        egos = df[df["role"] == "ego"]
+        last = egos[egos["time_s"] == egos["time_s"].max()]
+        np.testing.assert_allclose(last["speed_mps"], 26.0, atol=0.5)
+        # Before the step they drive about the lead's 22 m/s (IDM's free-road term makes
+        # it open the gap a little: measured 21.6-22.0 m/s), after it they all speed up.
+        before = egos[egos["time_s"] == 19.0]
+        np.testing.assert_allclose(before["speed_mps"], 22.0, atol=0.6)
+        assert np.all(last["speed_mps"].to_numpy() - before["speed_mps"].to_numpy() > 3.5)
+        finals[ctrl] = egos.pivot(index="time_s", columns="vehicle", values="speed_mps")
+    # two different car-following models really ran
+    assert np.max(np.abs(finals["idm"].to_numpy() - finals["krauss"].to_numpy())) > 0.2
+
+
+# ------------------------------------------------------------------ 50 egos
+@pytest.mark.sumo
+@pytest.mark.parametrize(("controller", "duration_s"), [("smc", 30.0), ("pid", 80.0)])
+def test_string_of_50_egos_carries_a_lead_step_to_the_end(
+    tmp_path: Path, controller: str, duration_s: float
+) -> None:
+    """Lead 22 -> 26 m/s at 1 s.  The 50th ego's speed, minus that of the same run without
+    the step (the bundled road's grade moves every ego a little), changes: measured 0.18
+    m/s for the SMC by 30 s, 2.3 m/s for the PID by 80 s (its wave needs ~1.2 s per car,
+    so it reaches ego 49 after ~60 s)."""
+    n = 50
+    common = {"ego.controller": controller, "ego.count": n, "simulation.duration_s": duration_s}
+    sc = _scenario("platoon_step", **common, **{"lead.profile.times_s": [1.0, 200.0]})
+    ref = _scenario("platoon_step", **common, **{"lead.profile.times_s": [300.0, 400.0]})
+    m, df = _run(sc, tmp_path / "step")
+    assert m["overall"]["collisions"] == 0
+    pairs = m["string_stability"]["pairs"]
+    assert len(pairs) == n  # lead -> ego0, then 49 ego -> ego pairs
+    assert sum(p["predecessor"] != "lead" for p in pairs) == n - 1
+    base = run_cosim(ref, tmp_path, progress=False)
+    assert base.complete and not base.collisions
+    last = df[df["vehicle"] == f"ego{n - 1}"]["speed_mps"].to_numpy()
+    dv = np.abs(last - base.signals["speed_mps"][:, n])
+    assert dv.max() > 0.1
+    assert dv[:20].max() < 1e-9  # and not before the step could have reached it
+
+
+# ------------------------------------------------------------------ no excitation
+def _flat_string(t: np.ndarray, speeds: list[np.ndarray]) -> tuple[pd.DataFrame, list[str]]:
+    ids = [f"v{k}" for k in range(len(speeds))]
+    df = pd.concat([pd.DataFrame({"time_s": t, "vehicle": vid, "speed_mps": v})
+                    for vid, v in zip(ids, speeds, strict=True)], ignore_index=True)
+    return df, ids
+
+
+def test_unexcited_pairs_have_no_gain_and_no_verdict() -> None:
+    t = np.arange(0.0, 60.0, 0.1)
+    flat = np.full_like(t, 25.0)
+    bump = 25.0 - 2.0 * np.exp(-((t - 20.0) / 3.0) ** 2)
+    # Nothing excited at all: no gains, verdict "not assessed".
+    df, ids = _flat_string(t, [flat, flat, flat])
+    res = time_domain_string_stability(df, ids)
+    assert all(math.isnan(p["l2_gain"]) and math.isnan(p["linf_gain"]) for p in res["pairs"])
+    assert math.isnan(res["l2_gain_max"]) and res["string_stable"] is None
+    # Constant lead, a disturbance at the first follower that the next one halves: the
+    # first pair has no gain (not inf), the verdict comes from the excited pair.
+    df, ids = _flat_string(t, [flat, bump, 25.0 + 0.5 * (bump - 25.0)])
+    res = time_domain_string_stability(df, ids, criterion="both")
+    assert math.isnan(res["pairs"][0]["l2_gain"])
+    assert res["l2_gain_max"] == pytest.approx(0.5, rel=1e-9)
+    assert res["linf_gain_max"] == pytest.approx(0.5, rel=1e-9)
+    assert res["string_stable"] is True
+    # ... and amplified instead: unstable.
+    df, ids = _flat_string(t, [flat, bump, 25.0 + 1.5 * (bump - 25.0)])
+    res = time_domain_string_stability(df, ids)
+    assert res["l2_gain_max"] == pytest.approx(1.5, rel=1e-9) and res["string_stable"] is False
+
+
+@pytest.mark.sumo
+def test_cut_in_behind_a_constant_lead_is_judged_on_the_excited_pairs(tmp_path: Path) -> None:
+    """cut_in (constant 25 m/s lead, a car cuts in ahead of ego0 at 40 s), 70 s."""
+    from scenarios.cli import summary_table
+
+    m, _ = _run(_scenario("cut_in", **{"simulation.duration_s": 70.0}), tmp_path / "run")
+    ss = m["string_stability"]
+    assert ss["pairs"][0]["predecessor"] == "lead" and ss["pairs"][0]["l2_gain"] is None
+    assert isinstance(ss["l2_gain_max"], float) and 0.0 < ss["l2_gain_max"] < 1.0
+    assert ss["string_stable"] is True
+    text = summary_table(m)
+    assert f"l2 gain max {ss['l2_gain_max']:.3f}" in text and "stable=True" in text
+    # a run with no excitation anywhere prints "-" and "not assessed"
+    quiet = {**m, "string_stability": {**ss, "l2_gain_max": None, "linf_gain_max": None,
+                                       "string_stable": None}}
+    assert "l2 gain max -, linf gain max -, stable=None" in summary_table(quiet)
