@@ -161,7 +161,9 @@ def test_delay_bounds_between_grid_points_stay_inside() -> None:
 @pytest.mark.sumo
 def test_heterogeneous_string_responds_per_ego(tmp_path: Path) -> None:
     """Pair gains at the excitation frequency: identical egos all give the same amplitude
-    ratio (measured spread 0.1 %), heterogeneous ones do not (measured spread ~10 %)."""
+    ratio (measured 0.9091-0.9099, spread 0.0009), heterogeneous ones do not (masses
+    1420-1596 kg, lags 0.87-1.13 s, delays 0.1-0.3 s: gains 0.893-0.923, spread 0.030;
+    the run is seeded, so the margin to 0.02 is fixed)."""
     order = ["lead"] + [f"ego{i}" for i in range(N_EGOS)]
     spreads = {}
     for label, extra in (("homogeneous", {}), ("heterogeneous", HETERO)):
