@@ -321,7 +321,9 @@ def format_report(report: dict[str, Any]) -> str:
             else:
                 line += f" {'-':>9} {'-':>9}"
             td = (s or {}).get("time_domain")
-            line += f" {('stable' if td['string_stable'] else 'UNSTABLE') if td else '-':>9}"
+            verdict = td.get("string_stable") if td else None
+            word = {True: "stable", False: "UNSTABLE"}.get(verdict, "n/a")  # None: not excited
+            line += f" {word:>9}"
         lines.append(line)
     if "regimes" in a:
         lines.append("(SUMO model: peak and |G(jw0)| over its linear regimes; SUMO runs decide)")

@@ -671,6 +671,8 @@ def plot_stability_boundary(df: Any, out_png: Path) -> bool:
     if "ego.time_gap_s" not in df.columns or "string_stability.string_stable" not in df.columns:
         return False
     d = df[df["status"] == "complete"].copy()
+    # A verdict of None (no pair excited) is not assessed: left out, not counted unstable.
+    d = d[d["string_stability.string_stable"].notna()]
     if d["ego.time_gap_s"].nunique() < 2:
         return False
     by_count = "ego.count" in d.columns and d["ego.count"].nunique() >= 2
