@@ -96,11 +96,13 @@ def run_metrics(
 ) -> dict[str, Any]:
     """Per-ego and overall metrics (``overall``: worst case, energy as the mean)."""
     per: dict[str, dict[str, Any]] = {}
-    egos = tidy[tidy["role"] == "ego"]
-    groups = dict(tuple(egos.groupby("vehicle", sort=False)))
+    # Row positions per vehicle, then one ego's rows at a time: no copy of the table.
+    is_ego = (tidy["role"] == "ego").to_numpy()
+    rows = tidy.groupby("vehicle", sort=False, observed=True).indices
     for i, vid in enumerate(ego_ids):
         n_col = sum(1 for c in collisions if vid in (c.get("collider"), c.get("victim")))
-        g = groups.get(vid)
+        pos = rows.get(vid)
+        g = None if pos is None else tidy.iloc[pos[is_ego[pos]]]
         if g is None or len(g) == 0:
             per[vid] = {"collisions": n_col}
             continue

@@ -7,11 +7,36 @@ plant and controllers drive the egos). Every run is a fresh process (libsumo is 
 simulation per process), the configurations are interleaved and repeated, and the
 figures are medians with min and max: these machines are noisy.
 
-Also: traci against libsumo, the cost of the Rerun recording, and peak resident memory.
+The bench scenario fits the bundled 10 km road for every N (the co-simulation puts the
+whole string in the lead's lane, so it cannot be split over lanes).  The defaults
+(time gap 1.5 s at 20 m/s, ~40 m per ego) would make 500 egos a 20 km string, so the
+same settings are used for every N and every controller:
 
-    python benchmarks/bench_cosim.py [--egos 1 10 100] [--repeats 3] [--duration 100]
+* lead: ``steps`` profile, 8 m/s, 10 m/s from 20 s, 7 m/s from 50 s (810 m in 100 s);
+* egos: time gap 1.0 s, standstill gap 2.0 m (desired gap 10 m at 8 m/s); initial gap
+  12.5 m for every controller: SUMO's ACC refuses to insert a follower closer than
+  about 12 m at 8 m/s (measured: 11.5 m fails, 12.0 m passes; at 10 m/s it needs
+  14 m, which is why the lead is slower than 10 m/s).  With the 4.54 m car that is
+  17.0 m per ego (sumo-acc: +0.5 m insertion slack), 500 egos span 8.8 km;
+* the lead starts at 8850 m for every N (same stretch of road, same grades for the
+  lead) and ends at ~9660 m of the 9988 m road after 100 s;
+* 50 background vehicles on the two other lanes, no inflow.
 
-Writes ``benchmarks/results/cosim.json``.
+Memory (``--memory``): peak resident memory of one 500-ego, 600 s run *including
+writing its outputs* (parquet, metrics, Rerun recording).  In 600 s the lead drives
+4.3 km, beyond the 10 km road, so this run uses a longer synthetic road written into a
+temporary directory: the bundled road's elevation profile against chainage, laid
+straight and mirrored end to end (forward, backward, forward: 30 km, the same
+grades), passed as ``road.csv``.  Peak RSS is ``getrusage(RUSAGE_SELF).ru_maxrss`` of
+the child process.
+
+Also: traci against libsumo, the cost of the Rerun recording.
+
+    python benchmarks/bench_cosim.py [--egos 1 10 100 500] [--repeats 3] [--duration 100]
+    python benchmarks/bench_cosim.py --memory            # only the 600 s memory run
+    python benchmarks/bench_cosim.py --profile 500       # pyinstrument of one smc run
+
+Writes ``benchmarks/results/cosim.json`` (``memory.json`` with ``--memory``).
 """
 
 from __future__ import annotations
@@ -30,33 +55,86 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 
-def one(cfg: dict) -> dict:
-    """Run one configuration in this process and return its timings."""
-    from scenarios.runner import run_to_dir
+# The bench scenario: identical for every N and every controller (see the docstring).
+LEAD_START_M = 8850.0
+BENCH_OVERRIDES: dict[str, object] = {
+    "background.count": 50, "background.vehicles_per_hour": 0.0, "output.plots": False,
+    "ego.time_gap_s": 1.0, "ego.standstill_gap_m": 2.0, "ego.initial_gap_m": 12.5,
+    "lead.start_pos_m": LEAD_START_M,
+    "lead.profile.kind": "steps", "lead.profile.speed_mps": 8.0,
+    "lead.profile.times_s": [20.0, 50.0], "lead.profile.speeds_mps": [10.0, 7.0],
+}
+LONG_ROAD_M = 30_000.0
+
+
+def write_long_road(path: Path, length_m: float = LONG_ROAD_M) -> Path:
+    """The bundled road's elevation against chainage, straight, mirrored end to end."""
+    import numpy as np
+
+    from sumo_nets.road import RoadProfile, bundled_road, write_road_csv
+
+    b = bundled_road()
+    d0 = np.asarray(b.dist_m) - float(b.dist_m[0])
+    z0 = np.asarray(b.z_m)
+    span = float(d0[-1])
+    ds, zs = [d0], [z0]
+    k = 1
+    while ds[-1][-1] < length_m:
+        # Mirror: drive the profile backwards (z continuous at the joint), then forwards.
+        piece_d = d0[1:] + k * span
+        piece_z = (z0[::-1] if k % 2 else z0)[1:]
+        ds.append(piece_d)
+        zs.append(piece_z)
+        k += 1
+    d = np.concatenate(ds)
+    z = np.concatenate(zs)
+    keep = d <= length_m
+    d, z = d[keep], z[keep]
+    road = RoadProfile.from_points(d, np.zeros_like(d), z, d, name=f"bundled_mirrored_{length_m:g}m")
+    return write_road_csv(road, path, comments=["bundled road elevation, mirrored end to end"])
+
+
+def bench_scenario(cfg: dict, road_dir: Path) -> object:
     from scenarios.schema import apply_overrides, bundled_scenario_path, load_scenario
 
     sc = load_scenario(bundled_scenario_path("highway"))
     over = {
-        "ego.count": cfg["egos"], "ego.controller": cfg["controller"],
-        "simulation.duration_s": cfg["duration"], "background.count": 50,
-        "background.vehicles_per_hour": 0.0, "output.plots": False,
-        "lead.profile.kind": "steps", "lead.profile.speed_mps": 20.0,
-        "lead.profile.times_s": [20.0, 50.0], "lead.profile.speeds_mps": [24.0, 18.0],
+        **BENCH_OVERRIDES, "ego.count": cfg["egos"], "ego.controller": cfg["controller"],
+        "simulation.duration_s": cfg["duration"],
     }
-    sc = apply_overrides(sc, over)
+    if cfg.get("long_road"):
+        over["road.csv"] = str(write_long_road(road_dir / "long_road.csv"))
+    return apply_overrides(sc, over)
+
+
+def one(cfg: dict) -> dict:
+    """Run one configuration in this process and return its timings."""
+    from scenarios.runner import run_to_dir
+
     with tempfile.TemporaryDirectory() as d:
+        sc = bench_scenario(cfg, Path(d))
+        prof = None
+        if cfg.get("profile"):
+            from pyinstrument import Profiler
+
+            prof = Profiler(interval=0.0005)
+            prof.start()
         t0 = time.perf_counter()
         m = run_to_dir(
             sc, Path(d) / "run", progress=False, recording=cfg["recording"],
             use_traci=cfg.get("traci", False),
         )
         total = time.perf_counter() - t0
+        if prof is not None:
+            prof.stop()
+            print(prof.output_text(unicode=False, color=False, show_all=False), file=sys.stderr)
+        out_bytes = sum(f.stat().st_size for f in (Path(d) / "run").iterdir())
     rss_mib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return {
         **cfg, "complete": m["complete"], "error": m["error"], "loop_s": m["loop_time_s"],
         "sumo_s": m["sumo_time_s"], "steps": m["steps"], "total_s": total,
         "recording_s": m.get("recording_time_s", 0.0), "peak_rss_mib": rss_mib,
-        "collisions": m["overall"]["collisions"],
+        "collisions": m["overall"]["collisions"], "output_bytes": out_bytes,
     }
 
 

@@ -138,7 +138,9 @@ def write_outputs(
         from analysis.string_stability import time_domain_string_stability
 
         try:
-            ss = time_domain_string_stability(df, order=run.vehicle_ids)
+            # Only the columns it reads: its row filter then copies 5 columns, not 21.
+            cols = ["time_s", "vehicle", "speed_mps", "gap_m", "desired_gap_m"]
+            ss = time_domain_string_stability(df.loc[:, cols], order=run.vehicle_ids)
             metrics["string_stability"] = _jsonable(ss)
         except Exception as exc:  # noqa: BLE001 - reported, not hidden
             metrics["string_stability"] = {"error": str(exc)}
