@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import types
 import typing
@@ -33,6 +34,13 @@ from acc_ctrl.errors import ConfigError
 Controller = Literal["pid", "smc", "sumo-acc", "sumo-cacc", "idm", "krauss"]
 PLANT_CONTROLLERS: tuple[str, ...] = ("pid", "smc")
 ProfileKind = Literal["paper", "constant", "steps", "sine", "brake", "stop_and_go"]
+
+# Bounds that keep a run within what SUMO accepts and the run's arrays fit in memory.
+MIN_STEP_LENGTH_S = 1e-3  # SUMO counts time in milliseconds
+MAX_STEPS = 1e7  # duration_s / step_length_s: ~1.4 GB of signals per vehicle
+MAX_SUBSTEPS = 1000  # plant sub-steps per SUMO step
+MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit int
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
 
 # --------------------------------------------------------------------------- sections
@@ -57,13 +65,24 @@ class SimulationConfig:
         _nonneg(p, "warmup_s", self.warmup_s)
         if self.step_length_s > 1.0:
             raise ConfigError(f"{p}.step_length_s", self.step_length_s, "must be <= 1 s")
+        if self.step_length_s < MIN_STEP_LENGTH_S:
+            raise ConfigError(f"{p}.step_length_s", self.step_length_s,
+                              "must be >= 0.001 s (SUMO's time resolution)")
+        if self.duration_s / self.step_length_s > MAX_STEPS:
+            raise ConfigError(f"{p}.duration_s", self.duration_s,
+                              f"more than {MAX_STEPS:.0e} steps of step_length_s")
         ratio = self.step_length_s / self.plant_substep_s
         if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ConfigError(
                 f"{p}.plant_substep_s", self.plant_substep_s, "must divide step_length_s"
             )
-        if self.seed < 0:
-            raise ConfigError(f"{p}.seed", self.seed, "must be >= 0")
+        if round(ratio) > MAX_SUBSTEPS:
+            raise ConfigError(
+                f"{p}.plant_substep_s", self.plant_substep_s,
+                f"more than {MAX_SUBSTEPS} sub-steps per step_length_s",
+            )
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ConfigError(f"{p}.seed", self.seed, f"must be in [0, {MAX_SEED}] (SUMO's --seed)")
 
 
 @dataclass(frozen=True)
@@ -389,6 +408,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ConfigError("scenario", str(path), f"invalid TOML: {exc}") from None
     except UnicodeDecodeError:
         raise ConfigError("scenario", str(path), "not a UTF-8 text file") from None
+    except ValueError as exc:  # tomllib: an integer longer than int's max str digits
+        raise ConfigError("scenario", str(path), f"invalid TOML: {exc}") from None
     return scenario_from_dict(data, base_dir=path.resolve().parent)
 
 
@@ -429,7 +450,7 @@ def _vehicle_params(sc: Scenario) -> Any:
     kw = dict(sc.ego.vehicle.values)
     for k, v in kw.items():
         if k not in names:
-            raise ConfigError(f"ego.vehicle.{k}", v, "unknown field")
+            raise ConfigError(_dotted("ego.vehicle", k), v, "unknown field")
     try:
         return VehicleParams(**kw)
     except ConfigError as exc:
@@ -448,8 +469,8 @@ def _build(cls: type, data: Any, path: str) -> Any:
         vals = []
         for k, v in data.items():
             if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ConfigError(f"{path}.{k}", v, "must be a number")
-            vals.append((k, float(v)))
+                raise ConfigError(_dotted(path, k), v, "must be a number")
+            vals.append((k, _as_float(v, _dotted(path, k))))
         return VehicleOverrides(values=tuple(vals))
     if not isinstance(data, dict):
         raise ConfigError(path or "scenario", data, "must be a table")
@@ -457,7 +478,7 @@ def _build(cls: type, data: Any, path: str) -> Any:
     names = [f.name for f in dataclasses.fields(cls) if f.name != "base_dir"]
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
-        fp = f"{path}.{key}" if path else key
+        fp = _dotted(path, key)
         if key not in names:
             raise ConfigError(fp, value, "unknown field")
         kwargs[key] = _coerce(hints[key], value, fp)
@@ -486,7 +507,7 @@ def _coerce(tp: Any, value: Any, fp: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(fp, value, "must be a number")
-        x = float(value)
+        x = _as_float(value, fp)
         if not math.isfinite(x):
             raise ConfigError(fp, value, "must be finite")
         return x
@@ -500,6 +521,20 @@ def _coerce(tp: Any, value: Any, fp: str) -> Any:
         (inner, _ell) = get_args(tp)
         return tuple(_coerce(inner, v, f"{fp}[{i}]") for i, v in enumerate(value))
     raise TypeError(f"unsupported type {tp!r} at {fp}")
+
+
+def _dotted(path: str, key: str) -> str:
+    """``path.key``; a key that is not a bare TOML key is quoted (``ego.'a b'``), so an
+    unknown key with a line break still gives a one-line message."""
+    shown = key if _BARE_KEY.fullmatch(key) else repr(key)
+    return f"{path}.{shown}" if path else shown
+
+
+def _as_float(value: int | float, fp: str) -> float:
+    try:
+        return float(value)
+    except OverflowError:  # a TOML integer beyond the float range
+        raise ConfigError(fp, value, "must be finite") from None
 
 
 def _validate_tree(obj: Any, path: str) -> None:

@@ -385,7 +385,10 @@ def _parse_float(text: str, where: str, column: str, scale: int) -> float:
         raise ConfigError(where, text, f"column {column}: not a number") from None
     if not value.is_finite():
         raise ConfigError(where, text, f"column {column}: must be a finite number")
-    return float(value * scale)
+    try:
+        return float(value * scale)
+    except decimal.Overflow:  # beyond the decimal context's exponent range (1e999999)
+        raise ConfigError(where, text, f"column {column}: must be a finite number") from None
 
 
 def read_road_csv(

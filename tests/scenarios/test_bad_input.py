@@ -1,0 +1,638 @@
+"""Bad input, fuzzed: every invalid scenario or road file ends the same way.
+
+``hev-acc run`` on bad input exits with status 2 and prints exactly one line,
+``hev-acc: error: field: value: reason``, naming the dotted field (or the road file's
+``row N``) and the value's ``repr``; no traceback, nothing on stdout, and no output
+directory that looks complete: neither ``--out`` nor a ``.<name>.tmp-*`` sibling is
+left behind.
+
+Inputs are generated with hypothesis: a valid scenario (the bundled ``highway``, with
+a few ``[ego.vehicle]`` entries so that section has fields too) is mutated at a random
+path, or a valid road CSV (both layouts) gets one defect.  Mutations that happen to
+be valid are discarded with ``assume`` *before* the CLI runs, so SUMO never starts:
+all of these fail in validation, most of them before the temporary output directory
+exists, some (road files, road-length checks) after it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import decimal
+import io
+import math
+import re
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+import tomli_w
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+
+import scenarios.runner
+from acc_ctrl.errors import ConfigError
+from scenarios import cli
+from scenarios.schema import (
+    apply_overrides,
+    bundled_scenario_path,
+    load_scenario,
+    scenario_from_dict,
+)
+from sumo_nets.road import RoadProfile, read_road_csv, write_road_csv
+
+FUZZ = settings(max_examples=50, deadline=None)
+FEW = settings(max_examples=20, deadline=None)
+RUN_FLAGS = ("--no-progress", "--no-recording")
+SHORT = ("--duration", "5")
+ERROR_PREFIX = "hev-acc: error: "
+# A bare TOML key: shown as is in field names (others are quoted, repr-style).
+BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+
+
+# ----------------------------------------------------------------------- the CLI
+@dataclass(frozen=True)
+class Outcome:
+    """What one ``hev-acc run`` did."""
+
+    code: int
+    stdout: str
+    stderr: str
+    out: Path
+
+    @property
+    def line(self) -> str:
+        """The error line without its prefix (after checking there is exactly one)."""
+        lines = self.stderr.splitlines()
+        assert len(lines) == 1, f"expected one line on stderr, got {self.stderr!r}"
+        assert lines[0].startswith(ERROR_PREFIX), lines[0]
+        return lines[0][len(ERROR_PREFIX):]
+
+
+def run_cli(workdir: Path, *args: str) -> Outcome:
+    """``hev-acc run ARGS --out WORKDIR/out`` in-process, stdout and stderr captured."""
+    out_dir = workdir / "out"
+    so, se = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(so), contextlib.redirect_stderr(se):
+        code = cli.main(["run", *args, "--out", str(out_dir), *RUN_FLAGS])
+    return Outcome(code, so.getvalue(), se.getvalue(), out_dir)
+
+
+def assert_rejected(
+    res: Outcome, field: str | None = None, value: str | None = None, reason: str | None = None
+) -> str:
+    """Exit 2, one ``hev-acc: error:`` line, no output left; return the line."""
+    assert "Traceback" not in res.stderr, res.stderr
+    line = res.line
+    assert res.code == cli.EXIT_BAD_INPUT, (res.code, line)
+    assert res.stdout == "", res.stdout
+    if field is not None and value is not None:
+        assert line.startswith(f"{field}: {value}: "), line
+    elif field is not None:
+        assert line.startswith(f"{field}: "), line
+    if reason is not None:
+        assert reason in line, line
+    assert not res.out.exists(), "a failed run left its --out directory"
+    left = sorted(res.out.parent.glob(f".{res.out.name}.tmp-*"))
+    assert not left, f"a failed run left its temporary directory: {left}"
+    return line
+
+
+@contextlib.contextmanager
+def workdir() -> Iterator[Path]:
+    """A fresh directory per hypothesis example (pytest's tmp_path is per test)."""
+    with tempfile.TemporaryDirectory(prefix="hev-acc-bad-") as d:
+        yield Path(d).resolve()
+
+
+# ------------------------------------------------------------- scenario strategies
+def _base_scenario() -> dict[str, Any]:
+    d = load_scenario(bundled_scenario_path("highway")).to_dict()
+    d.pop("base_dir")
+    d["ego"]["vehicle"] = {
+        "mass_kg": 1500.0, "actuator_lag_s": 1.0, "actuator_delay_s": 0.2, "length_m": 4.54,
+    }
+    return d
+
+
+BASE = _base_scenario()
+VEHICLE = ("ego", "vehicle")
+
+
+def _walk(d: dict[str, Any], path: tuple[str, ...] = ()) -> Iterator[tuple[tuple[str, ...], Any]]:
+    for k, v in d.items():
+        yield (*path, k), v
+        if isinstance(v, dict):
+            yield from _walk(v, (*path, k))
+
+
+LEAVES = [(p, v) for p, v in _walk(BASE) if not isinstance(v, dict)]
+FLOAT_LEAVES = [(p, v) for p, v in LEAVES if isinstance(v, float)]
+INT_LEAVES = [(p, v) for p, v in LEAVES if isinstance(v, int) and not isinstance(v, bool)]
+SECTIONS = [()] + [p for p, v in _walk(BASE) if isinstance(v, dict)]
+
+
+def dotted(path: tuple[str, ...]) -> str:
+    return ".".join(path)
+
+
+def with_value(path: tuple[str, ...], value: Any) -> dict[str, Any]:
+    """A deep copy of BASE with ``path`` set to ``value``."""
+    d = _deep_copy(BASE)
+    node = d
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    return d
+
+
+def _deep_copy(d: Any) -> Any:
+    if isinstance(d, dict):
+        return {k: _deep_copy(v) for k, v in d.items()}
+    if isinstance(d, list):
+        return [_deep_copy(v) for v in d]
+    return d
+
+
+def write_scenario(d: dict[str, Any], where: Path, name: str = "bad.toml") -> Path:
+    p = where / name
+    p.write_bytes(tomli_w.dumps(d).encode("utf-8"))
+    return p
+
+
+def assume_invalid(path: Path) -> None:
+    """Discard the example if the file (with ``--duration 5``) is valid: SUMO would start."""
+    try:
+        apply_overrides(load_scenario(path), {"simulation.duration_s": 5.0})
+    except ConfigError:
+        return
+    assume(False)
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False)
+scalars = st.one_of(st.integers(), finite, st.text(max_size=8), st.booleans())
+tables = st.dictionaries(st.text(min_size=1, max_size=4), scalars, max_size=2)
+
+
+@st.composite
+def wrong_type(draw: st.DrawFn, original: Any) -> tuple[Any, str]:
+    """A value of the wrong type for a field holding ``original``; and the suffix the
+    error names (``""`` for the field itself, ``"[0]"`` for a list's first entry)."""
+    if isinstance(original, bool):
+        return draw(st.one_of(st.integers(), finite, st.text(max_size=8), tables)), ""
+    if isinstance(original, int):
+        # float for int (3.0 too), string, bool, table
+        return draw(st.one_of(finite, st.text(max_size=8), st.booleans(), tables)), ""
+    if isinstance(original, float):
+        return draw(st.one_of(st.text(max_size=8), st.booleans(), tables)), ""
+    if isinstance(original, str):
+        return draw(st.one_of(st.integers(), finite, st.booleans(), tables)), ""
+    assert isinstance(original, list)  # lists of numbers
+    if draw(st.booleans()):
+        return draw(st.one_of(st.text(max_size=8), finite, st.booleans(), tables)), ""
+    return [draw(st.one_of(st.text(max_size=8), st.booleans(), tables))], "[0]"
+
+
+def shown(path: tuple[str, ...], value: Any) -> str:
+    """The value as the message shows it: ``[ego.vehicle]`` numbers are read as floats."""
+    in_vehicle = len(path) == 3 and path[:2] == VEHICLE
+    if in_vehicle and isinstance(value, int) and not isinstance(value, bool):
+        return repr(float(value))
+    return repr(value)
+
+
+# ----------------------------------------------------------- scenario properties
+def test_base_scenario_is_valid() -> None:
+    """The mutations start from a valid scenario, so each one is the only defect."""
+    sc = scenario_from_dict(BASE)
+    assert sc.ego.vehicle.values
+
+
+@FUZZ
+@given(data=st.data())
+def test_wrong_type_anywhere_is_rejected(data: st.DataObject) -> None:
+    path, original = data.draw(st.sampled_from(LEAVES + [(p, {}) for p in SECTIONS if p]))
+    if isinstance(original, dict):  # a whole section replaced by a scalar
+        value, suffix = data.draw(scalars), ""
+    else:
+        value, suffix = data.draw(wrong_type(original))
+    with workdir() as wd:
+        p = write_scenario(with_value(path, value), wd)
+        assume_invalid(p)
+        shown_value = shown(path, value[0] if suffix else value)
+        assert_rejected(run_cli(wd, str(p), *SHORT), dotted(path) + suffix, shown_value)
+
+
+@FUZZ
+@given(
+    section=st.sampled_from(SECTIONS),
+    key=st.text(min_size=1, max_size=10),
+    value=st.one_of(st.integers(), finite, st.booleans(), st.text(max_size=6)),
+)
+def test_unknown_key_at_any_level_is_rejected(
+    section: tuple[str, ...], key: str, value: Any
+) -> None:
+    node = BASE
+    for k in section:
+        node = node[k]
+    assume(key not in node and not (section == () and key == "base_dir"))
+    d = with_value((*section, key), value) if section else {**_deep_copy(BASE), key: value}
+    with workdir() as wd:
+        p = write_scenario(d, wd)
+        assume_invalid(p)
+        res = run_cli(wd, str(p), *SHORT)
+        if BARE_KEY.fullmatch(key):
+            line = assert_rejected(res, dotted((*section, key)), shown(section + (key,), value))
+            is_number = isinstance(value, (int, float)) and not isinstance(value, bool)
+            if section != VEHICLE or is_number:  # [ego.vehicle] checks the type first
+                assert "unknown field" in line, line
+        else:  # quoted in the message, so it stays one line
+            quoted = (dotted(section) + "." if section else "") + repr(key)
+            assert_rejected(res, quoted, shown(section + (key,), value))
+
+
+@FUZZ
+@given(
+    leaf=st.sampled_from(FLOAT_LEAVES + [(p, v) for p, v in LEAVES if isinstance(v, list)]),
+    bad=st.sampled_from([math.nan, math.inf, -math.inf]),
+)
+def test_nan_and_inf_are_rejected_for_every_number(
+    leaf: tuple[tuple[str, ...], Any], bad: float
+) -> None:
+    path, original = leaf
+    value: Any = [bad] if isinstance(original, list) else bad
+    field = dotted(path) + ("[0]" if isinstance(original, list) else "")
+    with workdir() as wd:
+        p = write_scenario(with_value(path, value), wd)
+        assert_rejected(run_cli(wd, str(p), *SHORT), field, repr(bad), "must be finite")
+
+
+@FUZZ
+@given(
+    leaf=st.sampled_from(FLOAT_LEAVES + INT_LEAVES),
+    magnitude=st.sampled_from([0.0, 1e-300, 1e-3, 1.0, 1e3, 1e300]),
+    negative=st.booleans(),
+)
+def test_out_of_range_numbers_name_their_section(
+    leaf: tuple[tuple[str, ...], Any], magnitude: float, negative: bool
+) -> None:
+    """Extreme values: rejected by name, or (cross-field checks) by a sibling field."""
+    path, original = leaf
+    value: Any = -magnitude if negative else magnitude
+    if isinstance(original, int):
+        value = int(value) if abs(value) < 1e18 else (-1 if negative else 1) * 10**30
+    with workdir() as wd:
+        p = write_scenario(with_value(path, value), wd)
+        assume_invalid(p)
+        line = assert_rejected(run_cli(wd, str(p), *SHORT))
+        field, _, rest = line.partition(": ")
+        if field == dotted(path):
+            assert rest.startswith(shown(path, value) + ": "), line
+        else:  # e.g. step_length_s vs plant_substep_s, delay_min_s vs delay_max_s
+            assert field.rpartition(".")[0] == dotted(path[:-1]), line
+
+
+@FEW
+@given(st.one_of(st.text(max_size=60), st.binary(max_size=40).map(lambda b: b"\xff" + b)))
+def test_garbage_scenario_file_is_rejected(content: str | bytes) -> None:
+    with workdir() as wd:
+        p = wd / "garbage.toml"
+        if isinstance(content, str):
+            p.write_text(content, encoding="utf-8")
+        else:
+            p.write_bytes(content)
+        assume_invalid(p)
+        assert_rejected(run_cli(wd, str(p), *SHORT))
+
+
+def test_huge_integers_are_rejected(tmp_path: Path) -> None:
+    """Beyond the float range, and beyond what int() parses from text (tomllib's ValueError)."""
+    p = tmp_path / "big.toml"
+    p.write_text(f"[ego.vehicle]\nmass_kg = {10**400}\n")
+    assert_rejected(run_cli(tmp_path, str(p), *SHORT), "ego.vehicle.mass_kg", repr(10**400))
+    p.write_text(f"[ego]\ntime_gap_s = {10**400}\n")
+    assert_rejected(run_cli(tmp_path, str(p), *SHORT), "ego.time_gap_s", repr(10**400))
+    p.write_text("[ego]\ncount = 1" + "0" * 5000 + "\n")
+    assert_rejected(run_cli(tmp_path, str(p), *SHORT), "scenario", repr(str(p)), "invalid TOML")
+
+
+@pytest.mark.parametrize(
+    ("simulation", "key", "reason"),
+    [
+        ({"step_length_s": 1e-300, "plant_substep_s": 1e-300}, "step_length_s", "resolution"),
+        ({"plant_substep_s": 1e-5}, "plant_substep_s", "sub-steps"),
+        ({"duration_s": 1e300}, "duration_s", "steps"),
+        ({"seed": 2**40}, "seed", "--seed"),
+    ],
+    ids=["tiny-step", "substeps", "duration", "seed"],
+)
+def test_values_sumo_or_memory_cannot_take(
+    tmp_path: Path, simulation: dict[str, Any], key: str, reason: str
+) -> None:
+    """Valid-looking numbers that used to crash (arrays of 1e301 steps), hang (1e4 plant
+    sub-steps per step) or fail in SUMO (exit 1)."""
+    p = write_scenario({"simulation": simulation}, tmp_path)
+    assert_rejected(run_cli(tmp_path, str(p)), f"simulation.{key}", repr(simulation[key]), reason)
+
+
+# -------------------------------------------------------------- physics properties
+nonpositive = st.floats(max_value=0.0, allow_nan=False)  # -inf included
+
+
+@FUZZ
+@given(mass=nonpositive, lag=nonpositive)
+def test_nonpositive_mass_and_lag(mass: float, lag: float) -> None:
+    with workdir() as wd:
+        for key, v in (("mass_kg", mass), ("actuator_lag_s", lag)):
+            p = write_scenario(with_value((*VEHICLE, key), v), wd)
+            reason = "must be finite" if math.isinf(v) else "must be > 0"
+            assert_rejected(run_cli(wd, str(p), *SHORT), f"ego.vehicle.{key}", repr(v), reason)
+
+
+@FUZZ
+@given(gap=nonpositive, as_flag=st.booleans())
+def test_nonpositive_time_gap(gap: float, as_flag: bool) -> None:
+    """In the file or as ``--time-gap`` (checked like the file)."""
+    with workdir() as wd:
+        if as_flag:
+            res = run_cli(wd, f"--time-gap={gap!r}", *SHORT)
+        else:
+            p = write_scenario(with_value(("ego", "time_gap_s"), gap), wd)
+            res = run_cli(wd, str(p), *SHORT)
+        assert_rejected(res, "ego.time_gap_s", repr(gap), "must be")
+
+
+@FEW
+@given(
+    limit=st.sampled_from([15.0, 33.33]),
+    excess=st.floats(min_value=1e-3, max_value=1.0),
+    kind=st.sampled_from(["constant", "brake"]),
+)
+def test_lead_faster_than_the_road_allows(limit: float, excess: float, kind: str) -> None:
+    """``speed_mps`` above 1.3 x the limit: rejected by `check_against_road`, before SUMO."""
+    speed = min(1.3 * limit + excess * (70.0 - 1.3 * limit), 70.0)
+    d = with_value(("road", "speed_limit_mps"), limit)
+    d["lead"]["profile"].update(kind=kind, speed_mps=speed)
+    with workdir() as wd:
+        p = write_scenario(d, wd)
+        scenario_from_dict(d)  # valid as a file: the road check catches it
+        assert_rejected(
+            run_cli(wd, str(p), *SHORT), "lead.profile", repr(round(speed, 2)),
+            "faster than the road allows",
+        )
+
+
+def _flat_road_csv(where: Path, length_m: float, name: str = "road.csv") -> Path:
+    return write_road_csv(RoadProfile.constant_grade(length_m, 1.0), where / name)
+
+
+@FEW
+@given(
+    length_m=st.sampled_from([500.0, 800.0]),
+    speed=st.floats(min_value=5.0, max_value=30.0),
+    extra_s=st.floats(min_value=2.0, max_value=1000.0),
+)
+def test_duration_that_drives_the_lead_off_the_road(
+    length_m: float, speed: float, extra_s: float
+) -> None:
+    """The lead starts at 300 m (one ego behind it) and must stay 20 m short of the end."""
+    with workdir() as wd:
+        _flat_road_csv(wd, length_m)
+        d = with_value(("road", "csv"), "road.csv")
+        d["lead"]["profile"].update(kind="constant", speed_mps=speed, filter_time_s=0.0)
+        p = write_scenario(d, wd)
+        duration = round((length_m - 20.0 - 300.0) / speed + extra_s, 3)
+        res = run_cli(wd, str(p), "--duration", repr(duration))
+        assert_rejected(res, "simulation.duration_s", repr(duration), "leave the")
+
+
+def test_failure_after_the_temporary_directory_leaves_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The road reads fine but is too short for the lead: raised inside the run.
+
+    The temporary directory did exist (seen from inside `run_cosim`); afterwards neither
+    it nor ``--out`` exists, and an ``--out`` left by an earlier run is untouched.
+    """
+    seen: list[bool] = []
+    real = scenarios.runner.run_cosim
+
+    def spy(sc: Any, work_dir: Path, **kw: Any) -> Any:
+        seen.append(work_dir.is_dir() and work_dir.name.startswith(".out.tmp-"))
+        return real(sc, work_dir, **kw)
+
+    monkeypatch.setattr(scenarios.runner, "run_cosim", spy)
+    road = _flat_road_csv(tmp_path, 200.0)
+    assert_rejected(run_cli(tmp_path, "--road", str(road), *SHORT),
+                    "lead.start_pos_m", "300.0", "beyond the 200 m road")
+    assert seen == [True]
+
+    earlier = tmp_path / "out"
+    earlier.mkdir()
+    (earlier / "metrics.json").write_text("{}")
+    res = run_cli(tmp_path, "--road", str(road), *SHORT)
+    assert res.code == cli.EXIT_BAD_INPUT and len(res.stderr.splitlines()) == 1
+    assert (earlier / "metrics.json").read_text() == "{}"
+    assert not list(tmp_path.glob(".out.tmp-*"))
+
+
+# ------------------------------------------------------------------ missing files
+def test_missing_scenario_file(tmp_path: Path) -> None:
+    for missing in (tmp_path / "nope.toml", tmp_path):  # absent, or a directory
+        res = run_cli(tmp_path, str(missing), *SHORT)
+        assert_rejected(res, "scenario", repr(str(missing)), "no such file")
+
+
+def test_missing_road_file(tmp_path: Path) -> None:
+    p = write_scenario(with_value(("road", "csv"), "roads/nope.csv"), tmp_path)
+    res = run_cli(tmp_path, str(p), *SHORT)
+    assert_rejected(res, "road.csv", repr("roads/nope.csv"), "no such file")
+    missing = tmp_path.resolve() / "gone.csv"  # --road is resolved to an absolute path
+    res = run_cli(tmp_path, "--road", str(missing), *SHORT)
+    assert_rejected(res, "road.csv", repr(str(missing)), "no such file")
+
+
+# ---------------------------------------------------------------- road CSV fuzzing
+@dataclass
+class CsvDoc:
+    """A road file as lines, with the file line number of every data row."""
+
+    lines: list[str]
+    header_line: int
+    row_lines: list[int]
+    columns: list[str]
+    scale: int  # metres per file unit
+
+    def text(self) -> str:
+        return "".join(line + "\n" for line in self.lines)
+
+    def row(self, i: int) -> list[str]:
+        return self.lines[self.row_lines[i] - 1].split(",")
+
+    def set_row(self, i: int, cells: list[str]) -> None:
+        self.lines[self.row_lines[i] - 1] = ",".join(cells)
+
+
+LAYOUTS = ("metres+dist", "metres", "table1")
+
+
+@st.composite
+def valid_csv(draw: st.DrawFn) -> CsvDoc:
+    layout = draw(st.sampled_from(LAYOUTS))
+    road = RoadProfile.constant_grade(
+        draw(st.sampled_from([300.0, 1000.0])), draw(st.floats(-8.0, 8.0)),
+        heading_rad=draw(st.floats(-math.pi, math.pi)), step_m=draw(st.sampled_from([50.0, 100.0])),
+    )
+    if layout == "metres+dist":
+        with tempfile.TemporaryDirectory() as d:
+            body = write_road_csv(road, Path(d) / "r.csv").read_text().splitlines()
+        scale = 1
+    elif layout == "metres":
+        body = ["x_m,y_m,z_m"] + [
+            f"{x:.4f},{y:.4f},{z:.4f}" for x, y, z in zip(road.x_m, road.y_m, road.z_m, strict=True)
+        ]
+        scale = 1
+    else:
+        body = [",".join(("location", "dist_km", "east_km", "north_km", "alt_km"))] + [
+            f"p{i},{s / 1e3:.7f},{x / 1e3:.7f},{y / 1e3:.7f},{z / 1e3:.7f}"
+            for i, (s, x, y, z) in enumerate(
+                zip(road.dist_m, road.x_m, road.y_m, road.z_m, strict=True)
+            )
+        ]
+        scale = 1000
+    # Comments and blank lines before and between rows: row numbers are file lines.
+    lines: list[str] = draw(st.lists(st.sampled_from(["# a comment", ""]), max_size=2))
+    header_line = len(lines) + 1
+    lines.append(body[0])
+    row_lines = []
+    for row in body[1:]:
+        lines.extend(draw(st.lists(st.sampled_from(["# between", ""]), max_size=1)))
+        lines.append(row)
+        row_lines.append(len(lines))
+    return CsvDoc(lines, header_line, row_lines, body[0].split(","), scale)
+
+
+# Non-finite as a decimal, or finite but beyond the float (and decimal context) range.
+NON_FINITE = ("nan", "NaN", "inf", "-Infinity", "snan", "1e1000000", "-1e999999999")
+NUMERIC = {"x_m", "y_m", "z_m", "dist_m", "dist_km", "east_km", "north_km", "alt_km"}
+DEFECTS = (
+    "non-finite", "non-numeric", "repeated", "decreasing", "few", "grade", "missing column",
+    "short row", "empty",
+)
+not_a_number = st.text(
+    # No separators, quotes, comment marks, spaces or line breaks: one cell, as written.
+    alphabet=st.characters(
+        blacklist_categories=["Cs", "Cc", "Zs", "Zl", "Zp"], blacklist_characters=',"#'
+    ),
+    max_size=6,
+).filter(lambda t: not _is_decimal(t))
+
+
+def _is_decimal(text: str) -> bool:
+    try:
+        decimal.Decimal(text.strip())
+    except decimal.InvalidOperation:
+        return False
+    return True
+
+
+@st.composite
+def bad_csv(draw: st.DrawFn) -> tuple[CsvDoc, str, str, str | None, str]:
+    """A road file with one defect: (doc, defect, field suffix, value repr or None, reason)."""
+    doc = draw(valid_csv())
+    defect = draw(st.sampled_from(DEFECTS))
+    n = len(doc.row_lines)
+    num_cols = [j for j, c in enumerate(doc.columns) if c in NUMERIC]
+    dist_col = next((j for j, c in enumerate(doc.columns) if c.startswith("dist_")), None)
+    z_col = next(j for j, c in enumerate(doc.columns) if c in ("z_m", "alt_km"))
+    if defect == "decreasing" and dist_col is None:
+        defect = "repeated"  # no distance column: chainage is computed, always increasing
+    i = draw(st.integers(1 if defect in ("repeated", "decreasing", "grade") else 0, n - 1))
+    row = doc.row(i)
+    where = f"row {doc.row_lines[i]}"
+    if defect in ("non-finite", "non-numeric"):
+        j = draw(st.sampled_from(num_cols))
+        if defect == "non-finite":
+            text = draw(st.sampled_from(NON_FINITE))
+        else:
+            text = draw(not_a_number)
+        row[j] = text
+        doc.set_row(i, row)
+        reason = f"column {doc.columns[j]}"
+        return doc, defect, where, repr(text.strip()), reason
+    if defect == "repeated":
+        prev = doc.row(i - 1)
+        if dist_col is not None:
+            prev_d = decimal.Decimal(prev[dist_col])
+            prev[dist_col] = str(prev_d + (decimal.Decimal(row[dist_col]) - prev_d) / 2)
+        doc.set_row(i, prev)  # same x, y as the row before
+        return doc, defect, where, None, "repeats the previous point"
+    if defect == "decreasing":
+        assert dist_col is not None
+        back = draw(st.sampled_from(["0", "1", "50"]))
+        prev_d = decimal.Decimal(doc.row(i - 1)[dist_col])
+        row[dist_col] = str(prev_d - decimal.Decimal(back) / doc.scale)
+        doc.set_row(i, row)
+        return doc, defect, where, None, "must increase"
+    if defect == "grade":
+        # (Horizontal) step to the previous row; z raised so the grade exceeds 30 %.
+        prev = doc.row(i - 1)
+        dist_m = read_road_csv_text(doc).dist_m
+        step_m = float(dist_m[i] - dist_m[i - 1])
+        grade = draw(st.floats(31.0, 500.0)) * draw(st.sampled_from([1, -1]))
+        z = float(decimal.Decimal(prev[z_col])) + grade / 100.0 * step_m / doc.scale
+        row[z_col] = f"{z:.9f}"
+        doc.set_row(i, row)
+        return doc, defect, where, None, "grade (%)"
+    if defect == "few":
+        keep = draw(st.integers(0, 1))
+        drop = set(doc.row_lines[keep:])
+        doc.lines = [ln for k, ln in enumerate(doc.lines, start=1) if k not in drop]
+        return doc, defect, "", repr(keep), "at least 2 data rows"
+    if defect == "missing column":
+        required = [j for j, c in enumerate(doc.columns) if c in NUMERIC and c != "dist_m"]
+        j = draw(st.sampled_from(required))
+        for k in [doc.header_line, *doc.row_lines]:
+            cells = doc.lines[k - 1].split(",")
+            del cells[j]
+            doc.lines[k - 1] = ",".join(cells)
+        header = ",".join(c for k, c in enumerate(doc.columns) if k != j)
+        reason = f"missing column(s) {doc.columns[j]}"
+        return doc, defect, f"row {doc.header_line}", repr(header), reason
+    if defect == "short row":
+        j = draw(st.sampled_from([j for j in num_cols if j > 0]))  # keep a cell: not a blank line
+        cut = row[:j]
+        doc.set_row(i, cut)
+        return doc, defect, where, repr(",".join(cut)), "too few cells"
+    assert defect == "empty"
+    doc.lines = draw(st.lists(st.sampled_from(["# only comments", "", "   "]), max_size=3))
+    return doc, defect, "", repr(""), "empty road file"
+
+
+def read_road_csv_text(doc: CsvDoc) -> RoadProfile:
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "r.csv"
+        p.write_text(doc.text())
+        return read_road_csv(p)
+
+
+@FUZZ
+@given(case=bad_csv(), via_scenario=st.booleans())
+def test_bad_road_csv_is_rejected_naming_the_row(
+    case: tuple[CsvDoc, str, str, str | None, str], via_scenario: bool
+) -> None:
+    """``--road CSV`` or ``road.csv = "road.csv"`` (relative to the scenario file)."""
+    doc, _defect, where, value, reason = case
+    with workdir() as wd:
+        csv_path = wd / "road.csv"
+        csv_path.write_text(doc.text(), encoding="utf-8")
+        with pytest.raises(ConfigError):  # never a valid road: SUMO must not start
+            read_road_csv(csv_path)
+        if via_scenario:
+            args: tuple[str, ...] = (str(write_scenario({"road": {"csv": "road.csv"}}, wd)),)
+        else:
+            args = ("--road", str(csv_path))
+        field = f"{csv_path} {where}" if where else str(csv_path)
+        assert_rejected(run_cli(wd, *args, *SHORT), field, value, reason)
