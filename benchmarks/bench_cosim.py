@@ -148,20 +148,46 @@ def run_child(cfg: dict) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def memory(repeats: int) -> None:
+    """Peak RSS of a 500-ego, 600 s smc run with every output (recording included)."""
+    cfg = {"egos": 500, "controller": "smc", "recording": True, "duration": 600.0,
+           "long_road": True}
+    rs = [run_child(cfg) for _ in range(repeats)]
+    peak = [r["peak_rss_mib"] for r in rs]
+    m = med(peak)
+    rec = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "config": cfg, "road_m": LONG_ROAD_M,
+           "peak_rss_mib_median": m[0], "peak_rss_mib_min": m[1], "peak_rss_mib_max": m[2],
+           "target_mib": 1024.0, "runs": rs}
+    out = HERE / "results"
+    out.mkdir(exist_ok=True)
+    (out / "memory.json").write_text(json.dumps(rec, indent=2))
+    print(f"500 egos, 600 s, outputs included: peak RSS {m[0]:.0f} MiB ({m[1]:.0f}-{m[2]:.0f}), "
+          f"target 1024 MiB; wrote {out / 'memory.json'}")
+
+
 def med(xs: list[float]) -> tuple[float, float, float]:
     return statistics.median(xs), min(xs), max(xs)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--egos", type=int, nargs="*", default=[1, 10, 100])
+    ap.add_argument("--egos", type=int, nargs="*", default=[1, 10, 100, 500])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--duration", type=float, default=100.0)
     ap.add_argument("--traci-egos", type=int, nargs="*", default=[10, 100])
     ap.add_argument("--one")
+    ap.add_argument("--memory", action="store_true", help="only the 500-ego, 600 s memory run")
+    ap.add_argument("--profile", type=int, help="pyinstrument profile of one smc run with N egos")
     args = ap.parse_args()
     if args.one:
         print(json.dumps(one(json.loads(args.one))))
+        return
+    if args.profile:
+        one({"egos": args.profile, "controller": "smc", "recording": False,
+             "duration": args.duration, "profile": True})
+        return
+    if args.memory:
+        memory(args.repeats)
         return
     configs = []
     for n in args.egos:
@@ -236,6 +262,7 @@ def main() -> None:
     record = {
         "date": time.strftime("%Y-%m-%d %H:%M:%S"), "machine": os.uname().machine,
         "cpus": os.cpu_count(), "repeats": args.repeats, "duration_s": args.duration,
+        "steps": int(round(args.duration / 0.1)) + 1,
         "rows": rows,
     }
     (out / "cosim.json").write_text(json.dumps(record, indent=2))
