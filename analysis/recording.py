@@ -6,7 +6,8 @@ Layout written by :func:`write_recording` (timeline ``sim_time``, a duration in 
   instance per vehicle (string order, named ``"<vehicle> <signal>"``), for every signal
   with at least one finite sample; NaN samples are gaps.  Signals: ``speed,
   desired_speed, gap, desired_gap, accel, control, smc/s1, smc/s2, grade, soc``.
-- ``vehicles/background/<vehicle>/speed``: one series per background vehicle.
+- Background vehicles: positions only (``world/vehicles/background``); their speeds are
+  in the tidy table.
 - ``world/road``: static `rerun.LineStrips3D` of the road centre line with elevation.
 - ``world/vehicles/<role>``: `rerun.Points3D`, all vehicles of a role at each time
   (one row per time, partitioned with ``send_columns``), so vehicles may enter and leave.
@@ -22,7 +23,8 @@ import shutil
 import subprocess
 import sys
 import uuid
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +42,9 @@ __all__ = [
     "rerun_cli",
     "verify_recording",
     "view_main",
+    "StringSignals",
     "write_recording",
+    "write_recording_arrays",
 ]
 
 TIMELINE = "sim_time"
@@ -59,7 +63,6 @@ SIGNALS: dict[str, str] = {
     "soc": "soc",
 }
 ROLES = ("lead", "ego", "background")
-_BACKGROUND_SIGNALS = ("speed_mps",)
 _ROLE_COLORS = {"lead": (230, 80, 60), "ego": (40, 140, 240), "background": (150, 150, 150)}
 _ROLE_RADII_M = {"lead": 1.5, "ego": 1.5, "background": 0.8}
 
@@ -82,90 +85,122 @@ def _check_tidy(tidy: pd.DataFrame) -> None:
                           "a vehicle must keep one role")
 
 
-def _send_scalars(rec: rr.RecordingStream, tidy: pd.DataFrame) -> list[str]:
-    """Scalar series; returns the entity paths written.
+@dataclass(frozen=True)
+class StringSignals:
+    """Signals of the vehicles of one role (lead or egos) on a common time grid.
 
-    Lead and egos: one entity per (role, signal), ``vehicles/<role>/<signal>``, holding
-    one scalar per vehicle at every time (an instance per vehicle, named by a static
-    `rerun.SeriesLines`; a NaN sample, e.g. no leader in radar range, is a gap).  That
-    is one ``send_columns`` per signal whatever the string length, so the recording
-    costs the same for 5 or 500 egos.  Background vehicles come and go: one entity per
-    vehicle, ``vehicles/background/<vehicle>/speed``.
+    ``signals`` maps tidy column names (``speed_mps``, ...; see `SIGNALS`, plus
+    ``x_m, y_m, z_m``) to ``(T, n)`` arrays whose column ``j`` is ``vehicles[j]``.
     """
-    paths: list[str] = []
-    present = [c for c in SIGNALS if c in tidy.columns]
+
+    role: str
+    time_s: np.ndarray
+    vehicles: list[str]
+    signals: dict[str, np.ndarray]
+
+
+def _string_blocks_from_tidy(tidy: pd.DataFrame) -> list[StringSignals]:
+    """Lead and ego rows of a tidy table as wide blocks (one per role)."""
+    cols = [c for c in (*SIGNALS, "x_m", "y_m", "z_m") if c in tidy.columns]
+    blocks = []
     by_role = {str(r): g for r, g in tidy.groupby("role", sort=False, observed=True)}
     for role in ("lead", "ego"):
         sub = by_role.get(role)
         if sub is None or sub.empty:
             continue
-        order = pd.unique(sub["vehicle"])
-        wide = sub.set_index(["time_s", "vehicle"])[present].unstack("vehicle")
-        wide = wide.sort_index()
-        t = wide.index.to_numpy(dtype=float)
-        n = len(order)
-        time_col = rr.TimeColumn(TIMELINE, duration=t)
-        for col in present:
-            block = wide[col].reindex(columns=order).to_numpy(dtype=float)
-            if not np.isfinite(block).any():
-                continue
-            path = f"vehicles/{role}/{SIGNALS[col]}"
-            rec.log(path, rr.SeriesLines(names=[f"{v} {SIGNALS[col]}" for v in order]),
-                    static=True)
+        order = [str(v) for v in pd.unique(sub["vehicle"])]
+        wide = sub.set_index(["time_s", "vehicle"])[cols].unstack("vehicle").sort_index()
+        blocks.append(StringSignals(
+            role, wide.index.to_numpy(dtype=float), order,
+            {c: wide[c].reindex(columns=order).to_numpy(dtype=float) for c in cols},
+        ))
+    return blocks
+
+
+def _send_string(rec: rr.RecordingStream, blk: StringSignals) -> list[str]:
+    """One entity per signal (an instance per vehicle) and the vehicles' 3-D points.
+
+    ``vehicles/<role>/<signal>`` holds one scalar per vehicle at every time, named by a
+    static `rerun.SeriesLines`; a NaN (or inf) sample, e.g. no leader in radar range,
+    is a gap.  That is one ``send_columns`` per signal whatever the string length.
+    """
+    paths: list[str] = []
+    t = np.asarray(blk.time_s, dtype=float)
+    n = len(blk.vehicles)
+    time_col = rr.TimeColumn(TIMELINE, duration=t)
+    for col, sub in SIGNALS.items():
+        block = blk.signals.get(col)
+        if block is None:
+            continue
+        block = np.asarray(block, dtype=float)
+        finite = np.isfinite(block)
+        if not finite.any():
+            continue
+        if not finite.all():
+            block = np.where(finite, block, np.nan)
+        path = f"vehicles/{blk.role}/{sub}"
+        rec.log(path, rr.SeriesLines(names=[f"{v} {sub}" for v in blk.vehicles]), static=True)
+        rec.send_columns(
+            path, indexes=[time_col],
+            columns=rr.Scalars.columns(scalars=block.reshape(-1)).partition([n] * t.size),
+        )
+        paths.append(path)
+    if {"x_m", "y_m"} <= set(blk.signals):
+        x = np.asarray(blk.signals["x_m"], dtype=float)
+        y = np.asarray(blk.signals["y_m"], dtype=float)
+        z = np.asarray(blk.signals.get("z_m", np.zeros_like(x)), dtype=float)
+        xyz = np.stack([x, y, z], axis=-1)  # (T, n, 3)
+        path = f"world/vehicles/{blk.role}"
+        ok = np.isfinite(xyz).all(axis=-1)
+        if ok.all():  # labels once, static; positions per time
+            rec.log(path, rr.Points3D.from_fields(
+                colors=[_ROLE_COLORS[blk.role]], radii=[_ROLE_RADII_M[blk.role]],
+                labels=blk.vehicles), static=True)
+            rec.send_columns(path, indexes=[time_col],
+                             columns=rr.Points3D.columns(positions=xyz.reshape(-1, 3))
+                             .partition([n] * t.size))
+        elif ok.any():
+            rows = ok.any(axis=1)
+            labels = np.broadcast_to(np.array(blk.vehicles, dtype=object), ok.shape)[ok]
+            rec.log(path, rr.Points3D.from_fields(colors=[_ROLE_COLORS[blk.role]],
+                                                  radii=[_ROLE_RADII_M[blk.role]]), static=True)
             rec.send_columns(
-                path, indexes=[time_col],
-                columns=rr.Scalars.columns(scalars=block.reshape(-1)).partition([n] * t.size),
+                path, indexes=[rr.TimeColumn(TIMELINE, duration=t[rows])],
+                columns=rr.Points3D.columns(positions=xyz[ok], labels=labels.astype(str))
+                .partition(ok.sum(axis=1)[rows]),
             )
-            paths.append(path)
-    bg = by_role.get("background", tidy.iloc[:0])
-    for vehicle, g in bg.groupby("vehicle", sort=True, observed=True):
-        g = g.sort_values("time_s")
-        t = g["time_s"].to_numpy(dtype=float)
-        for col in _BACKGROUND_SIGNALS:
-            y = g[col].to_numpy(dtype=float) if col in g.columns else np.array([])
-            ok = np.isfinite(y)
-            if not ok.any():
-                continue
-            path = f"{_vehicle_path('background', str(vehicle))}/{SIGNALS[col]}"
-            rec.send_columns(
-                path,
-                indexes=[rr.TimeColumn(TIMELINE, duration=t[ok])],
-                columns=rr.Scalars.columns(scalars=y[ok]),
-            )
-            paths.append(path)
+        paths.append(path)
     return paths
 
 
-def _send_points(rec: rr.RecordingStream, tidy: pd.DataFrame) -> list[str]:
-    """Vehicle positions, one Points3D entity per role, partitioned per time."""
-    if not {"x_m", "y_m"} <= set(tidy.columns):
-        return []
-    paths = []
-    for role, g in tidy.groupby("role", sort=True):
+def _send_background(rec: rr.RecordingStream, bg: pd.DataFrame) -> list[str]:
+    """Background vehicles come and go: their 3-D points per sample time.
+
+    Their speeds stay in ``timeseries.parquet``: a series per passing car would cost an
+    entity each (a quarter of a millisecond apiece) for data nobody plots.
+    """
+    paths: list[str] = []
+    if bg.empty:
+        return paths
+    if {"x_m", "y_m"} <= set(bg.columns):
         xyz = np.column_stack([
-            g["x_m"].to_numpy(float), g["y_m"].to_numpy(float),
-            g["z_m"].to_numpy(float) if "z_m" in g.columns else np.zeros(len(g)),
+            bg["x_m"].to_numpy(float), bg["y_m"].to_numpy(float),
+            bg["z_m"].to_numpy(float) if "z_m" in bg.columns else np.zeros(len(bg)),
         ])
+        tt = bg["time_s"].to_numpy(float)
         ok = np.isfinite(xyz).all(axis=1)
-        if not ok.any():
-            continue
-        g = g.loc[ok]
-        xyz = xyz[ok]
-        order = np.argsort(g["time_s"].to_numpy(float), kind="stable")
-        t_sorted = g["time_s"].to_numpy(float)[order]
-        times, counts = np.unique(t_sorted, return_counts=True)
-        path = f"world/vehicles/{role}"
-        rec.log(path, rr.Points3D.from_fields(colors=[_ROLE_COLORS[str(role)]],
-                                              radii=[_ROLE_RADII_M[str(role)]]), static=True)
-        fields: dict[str, Any] = {"positions": xyz[order]}
-        if role != "background":  # labels for the few controlled cars only
-            fields["labels"] = g["vehicle"].astype(str).to_numpy()[order]
-        rec.send_columns(
-            path,
-            indexes=[rr.TimeColumn(TIMELINE, duration=times)],
-            columns=rr.Points3D.columns(**fields).partition(counts),
-        )
-        paths.append(path)
+        if ok.any():
+            order = np.argsort(tt[ok], kind="stable")
+            times, counts = np.unique(tt[ok][order], return_counts=True)
+            path = "world/vehicles/background"
+            rec.log(path, rr.Points3D.from_fields(colors=[_ROLE_COLORS["background"]],
+                                                  radii=[_ROLE_RADII_M["background"]]),
+                    static=True)
+            rec.send_columns(
+                path, indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+                columns=rr.Points3D.columns(positions=xyz[ok][order]).partition(counts),
+            )
+            paths.append(path)
     return paths
 
 
@@ -223,6 +258,45 @@ def write_recording(
         The path written.
     """
     _check_tidy(tidy)
+    bg = tidy[tidy["role"] == "background"]
+    return _write(path, _string_blocks_from_tidy(tidy), bg, road_xyz, application_id,
+                  recording_name)
+
+
+def write_recording_arrays(
+    path: str | os.PathLike[str],
+    blocks: Sequence[StringSignals],
+    background: pd.DataFrame | None,
+    road_xyz: np.ndarray | None,
+    application_id: str = "hev-acc",
+    recording_name: str | None = None,
+) -> Path:
+    """`write_recording` from wide arrays (what the co-simulation holds): no table.
+
+    Parameters
+    ----------
+    blocks : sequence of StringSignals
+        The lead and the egos, one block per role.
+    background : pandas.DataFrame or None
+        Tidy rows of the background vehicles (``time_s, vehicle, speed_mps, x_m, y_m,
+        z_m``), sampled at their own rate.
+    """
+    for blk in blocks:
+        if blk.role not in ("lead", "ego"):
+            raise ConfigError("blocks.role", blk.role, "must be lead or ego")
+    bg = background if background is not None else pd.DataFrame(
+        {"time_s": [], "vehicle": [], "speed_mps": []})
+    return _write(path, list(blocks), bg, road_xyz, application_id, recording_name)
+
+
+def _write(
+    path: str | os.PathLike[str],
+    blocks: list[StringSignals],
+    bg: pd.DataFrame,
+    road_xyz: np.ndarray | None,
+    application_id: str,
+    recording_name: str | None,
+) -> Path:
     road = None
     if road_xyz is not None:
         road = np.asarray(road_xyz, dtype=float)
@@ -240,8 +314,10 @@ def write_recording(
         if road is not None:
             rec.log("world/road", rr.LineStrips3D([road], colors=[(90, 90, 90)], radii=[0.5]),
                     static=True)
-        scalar_paths = _send_scalars(rec, tidy)
-        _send_points(rec, tidy)
+        scalar_paths: list[str] = []
+        for blk in blocks:
+            scalar_paths += _send_string(rec, blk)
+        scalar_paths += _send_background(rec, bg)
         rec.send_blueprint(_blueprint(scalar_paths), make_active=True, make_default=True)
         rec.flush()
         rec.disconnect()  # closes the file sink and writes the footer

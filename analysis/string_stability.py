@@ -37,6 +37,7 @@ __all__ = [
     "empirical_gain_at_frequency",
     "gamma_magnitude",
     "is_string_stable",
+    "string_stability_from_arrays",
     "time_domain_string_stability",
 ]
 
@@ -180,10 +181,43 @@ def time_domain_string_stability(
                                 aggfunc="first", dropna=False)
                    .reindex(index=speed.index, columns=order))
 
+    return string_stability_from_arrays(
+        t, speed.to_numpy(dtype=float),
+        spacing.to_numpy(dtype=float) if has_spacing else None, order,
+        speed_reference=speed_reference, criterion=criterion, tol=tol,
+    )
+
+
+def string_stability_from_arrays(
+    time_s: np.ndarray,
+    speed_mps: np.ndarray,
+    spacing_error_m: np.ndarray | None,
+    order: Sequence[str],
+    *,
+    speed_reference: SpeedReference = "initial",
+    criterion: Literal["l2", "linf", "both"] = "l2",
+    tol: float = DEFAULT_TOL,
+) -> dict[str, Any]:
+    """`time_domain_string_stability` on wide arrays (no table, no copies).
+
+    Parameters
+    ----------
+    time_s : ndarray (T,), s
+    speed_mps : ndarray (T, n), m/s
+        Column ``j`` is vehicle ``order[j]``, the lead first.
+    spacing_error_m : ndarray (T, n) or None, m
+        Gap minus desired gap (NaN where there is none, e.g. the lead).
+    order, speed_reference, criterion, tol :
+        As in `time_domain_string_stability`.
+    """
+    order = list(order)
+    t = np.asarray(time_s, dtype=float)
+
     norms = []
-    for veh in order:
-        ev = _speed_error(speed[veh].to_numpy(dtype=float), speed_reference)
-        es = spacing[veh].to_numpy(dtype=float) if has_spacing else np.full_like(t, np.nan)
+    for j in range(len(order)):
+        ev = _speed_error(np.asarray(speed_mps[:, j], dtype=float), speed_reference)
+        es = (np.asarray(spacing_error_m[:, j], dtype=float) if spacing_error_m is not None
+              else np.full_like(t, np.nan))
         norms.append({"l2": _l2(ev, t), "linf": _linf(ev),
                       "spacing_l2": _l2(es, t), "spacing_linf": _linf(es)})
 

@@ -111,6 +111,9 @@ def write_outputs(
     from scenarios.profiles import sample_profile
 
     sc = run.scenario
+    # From the run's own arrays, before the tidy table takes them over.
+    rec_time_s = _write_recording(run, out_dir) if recording else None
+    string_stability = _string_stability(run) if sc.ego.count >= 2 else None
     df = tidy_frame(run, consume=consume)
     df.to_parquet(out_dir / "timeseries.parquet", index=False)
     prof = sample_profile(sc.lead.profile, run.time_s) if run.time_s.size else None
@@ -134,29 +137,53 @@ def write_outputs(
     metrics = {**status, **metrics}
     if run.ego_parameters:  # the (possibly heterogeneous) plant parameters of each ego
         metrics["ego_parameters"] = run.ego_parameters
-    if sc.ego.count >= 2:
-        from analysis.string_stability import time_domain_string_stability
-
-        try:
-            # Only the columns it reads: its row filter then copies 5 columns, not 21.
-            cols = ["time_s", "vehicle", "speed_mps", "gap_m", "desired_gap_m"]
-            ss = time_domain_string_stability(df.loc[:, cols], order=run.vehicle_ids)
-            metrics["string_stability"] = _jsonable(ss)
-        except Exception as exc:  # noqa: BLE001 - reported, not hidden
-            metrics["string_stability"] = {"error": str(exc)}
+    if string_stability is not None:
+        metrics["string_stability"] = string_stability
+    if rec_time_s is not None:
+        metrics["recording_time_s"] = rec_time_s
     (out_dir / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2))
-    if recording:
-        from analysis.recording import write_recording
-
-        t0 = time.perf_counter()
-        write_recording(out_dir / "recording.rrd", df, run.road_xyz, recording_name=sc.name)
-        metrics["recording_time_s"] = time.perf_counter() - t0
-        (out_dir / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2))
     if plots:
         from analysis.plots import plot_speed_gap
 
         plot_speed_gap(df, out_dir / "speed_gap.png")
     return metrics
+
+
+_RECORDED = ("x_m", "y_m", "z_m", "speed_mps", "desired_speed_mps", "gap_m", "desired_gap_m",
+             "accel_mps2", "control_u", "s1", "s2", "grade_pct", "soc")
+
+
+def _write_recording(run: RunData, out_dir: Path) -> float:
+    """The Rerun recording straight from the run's arrays; returns its wall time in s."""
+    from analysis.recording import StringSignals, write_recording_arrays
+
+    t0 = time.perf_counter()
+    ids = run.vehicle_ids
+    blocks = [StringSignals("lead", run.time_s, ids[:1],
+                            {c: run.signals[c][:, :1] for c in _RECORDED})]
+    if len(ids) > 1:
+        blocks.append(StringSignals("ego", run.time_s, ids[1:],
+                                    {c: run.signals[c][:, 1:] for c in _RECORDED}))
+    b = run.background
+    bg = pd.DataFrame({k: b[k] for k in ("time_s", "vehicle", "speed_mps", "x_m", "y_m", "z_m")}) \
+        if b and len(b.get("time_s", [])) else None
+    write_recording_arrays(out_dir / "recording.rrd", blocks, bg, run.road_xyz,
+                           recording_name=run.scenario.name)
+    return time.perf_counter() - t0
+
+
+def _string_stability(run: RunData) -> dict[str, Any]:
+    """Time-domain string stability of the string from the run's arrays."""
+    from analysis.string_stability import string_stability_from_arrays
+
+    try:
+        sp = run.signals["gap_m"] - run.signals["desired_gap_m"]
+        sp[~np.isfinite(sp)] = np.nan
+        ss = string_stability_from_arrays(run.time_s, run.signals["speed_mps"], sp,
+                                          run.vehicle_ids)
+        return dict(_jsonable(ss))
+    except Exception as exc:  # noqa: BLE001 - reported, not hidden
+        return {"error": str(exc)}
 
 
 def _jsonable(x: Any) -> Any:

@@ -79,8 +79,8 @@ def test_entity_paths_and_rows(rrd) -> None:
     assert ego + "smc/s2" not in ents  # all NaN: not written
     lead = "vehicles/lead/"
     assert lead + "speed" in ents and lead + "gap" not in ents and lead + "control" not in ents
-    bg = [e for e in ents if e.startswith("vehicles/background/")]
-    assert bg == ["vehicles/background/bg_0/speed"]  # background: speed only
+    # background: positions only (speeds stay in the tidy table)
+    assert not [e for e in ents if e.startswith("vehicles/background")]
     for role in ("lead", "ego", "background"):
         assert ents[f"world/vehicles/{role}"]["rows"] == N_STEPS
         assert "Points3D:positions" in ents[f"world/vehicles/{role}"]["components"]
