@@ -144,6 +144,7 @@ def _send_string(rec: rr.RecordingStream, blk: StringSignals) -> list[str]:
             path, indexes=[time_col],
             columns=rr.Scalars.columns(scalars=block.reshape(-1)).partition([n] * t.size),
         )
+        rec.flush()  # hand each signal to the file now: memory stays at one signal's worth
         paths.append(path)
     if {"x_m", "y_m"} <= set(blk.signals):
         x = np.asarray(blk.signals["x_m"], dtype=float)
