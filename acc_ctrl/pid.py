@@ -221,6 +221,10 @@ class PidController:
         else:
             integral = state.integral + inc
         n = e.shape
+        if integral.shape == n and deriv.shape == n and u.shape == n:
+            # Every result is a fresh array of the batch shape: no copies needed.
+            new = PidState(integral, deriv, np.asarray(x, float), state.has_prev | True, sat)
+            return u, new
         new = PidState(
             integral=np.broadcast_to(integral, n).astype(float),
             derivative=np.broadcast_to(deriv, n).astype(float),

@@ -292,6 +292,8 @@ class HevPlant:
         self._u_clip = np.empty(n)
         self._sat_now = np.empty(n, dtype=bool)
         self._v_start = np.empty(n)
+        self._last_dt_s = float("nan")
+        self._last_n_sub = 0
         self.reset(0.0)
 
     # -- helpers ----------------------------------------------------------------------
@@ -413,7 +415,10 @@ class HevPlant:
             If ``dt_s`` is not a whole multiple of ``substep_s``, or the grade
             arguments are inconsistent.
         """
-        n_sub = int(whole_substeps("dt_s", dt_s, self.substep_s))
+        if dt_s != self._last_dt_s:  # validated once per step length, not every call
+            self._last_n_sub = int(whole_substeps("dt_s", dt_s, self.substep_s))
+            self._last_dt_s = dt_s
+        n_sub = self._last_n_sub
         if n_sub < 1:
             raise ConfigError("dt_s", dt_s, "must be > 0")
         u_arr = np.asarray(u, dtype=float)

@@ -146,6 +146,8 @@ def acc_reference(
     a_ref = np.where(gap_mode & (v_gap > 0.0), a_gap, 0.0)
     a_ref = np.clip(a_ref, acc.accel_min_mps2, acc.accel_max_mps2)
     shape = np.broadcast(gap, vl, al, lead, v, a).shape
+    if v_ref.shape == shape and a_ref.shape == shape and gap_mode.shape == shape:
+        return v_ref, a_ref, gap_mode  # fresh arrays already (the co-simulation's case)
     return (
         np.broadcast_to(v_ref, shape).astype(float),
         np.broadcast_to(a_ref, shape).astype(float),
