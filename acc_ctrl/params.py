@@ -17,13 +17,13 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, TypeVar, Union
+from typing import Any, TypeVar
 
 import numpy as np
 
 from acc_ctrl.errors import ConfigError
 
-FloatOrArray = Union[float, np.ndarray]
+FloatOrArray = float | np.ndarray
 
 _T = TypeVar("_T")
 

@@ -211,7 +211,9 @@ class Powertrain:
         v = np.asarray(speed_mps, dtype=float)
         f = np.asarray(traction_force_n, dtype=float)
         if v.ndim != 2 or v.shape[1] != self.n_vehicles or f.shape != v.shape:
-            raise ConfigError("speed_mps", v.shape, f"must be (B, {self.n_vehicles}) like the force")
+            raise ConfigError(
+                "speed_mps", v.shape, f"must be (B, {self.n_vehicles}) like the force"
+            )
         for signal, arr in (("speed_mps", v), ("traction_force_n", f)):
             if not np.isfinite(arr).all():
                 bad = np.argwhere(~np.isfinite(arr))[0]

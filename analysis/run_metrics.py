@@ -41,7 +41,9 @@ def _json_float(x: float) -> float | str | None:
     return float(x)
 
 
-def max_overshoot_pct(time_s: np.ndarray, speed_mps: np.ndarray, windows: Sequence[StepWindow]) -> float | None:
+def max_overshoot_pct(
+    time_s: np.ndarray, speed_mps: np.ndarray, windows: Sequence[StepWindow]
+) -> float | None:
     """Largest step overshoot (%) of ``speed_mps`` over the step windows; None if none."""
     best: float | None = None
     for t0, t1, v0, v1 in windows:
@@ -64,7 +66,8 @@ def ego_metrics(
     gap = g["gap_m"].to_numpy()
     des_gap = g["desired_gap_m"].to_numpy()
     vref = g["desired_speed_mps"].to_numpy()
-    lead_v = g["leader_speed_mps"].to_numpy() if "leader_speed_mps" in g else np.full_like(v, np.nan)
+    lead_v = (g["leader_speed_mps"].to_numpy() if "leader_speed_mps" in g
+              else np.full_like(v, np.nan))
     mode = g["gap_mode"].to_numpy() if "gap_mode" in g else np.isfinite(gap)
     following = np.isfinite(gap)
     ttc = time_to_collision_s(np.where(following, gap, np.nan), v, lead_v)

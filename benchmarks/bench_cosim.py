@@ -90,7 +90,9 @@ def write_long_road(path: Path, length_m: float = LONG_ROAD_M) -> Path:
     z = np.concatenate(zs)
     keep = d <= length_m
     d, z = d[keep], z[keep]
-    road = RoadProfile.from_points(d, np.zeros_like(d), z, d, name=f"bundled_mirrored_{length_m:g}m")
+    road = RoadProfile.from_points(
+        d, np.zeros_like(d), z, d, name=f"bundled_mirrored_{length_m:g}m"
+    )
     return write_road_csv(road, path, comments=["bundled road elevation, mirrored end to end"])
 
 
@@ -225,14 +227,15 @@ def main() -> None:
         base = runs(egos=n, controller="sumo-acc", recording=False)
         for c in ("sumo-acc", "pid", "smc"):
             rs = runs(egos=n, controller=c, recording=False)
-            ratio = [r["loop_s"] / b["loop_s"] for r, b in zip(rs, base)]
+            ratio = [r["loop_s"] / b["loop_s"] for r, b in zip(rs, base, strict=False)]
             loop = med([r["loop_s"] for r in rs])
             steps = rs[0]["steps"]
             row = {
                 "egos": n, "controller": c, "api": "libsumo", "loop_s_median": loop[0],
                 "loop_s_min": loop[1], "loop_s_max": loop[2],
                 "per_step_us": loop[0] / steps * 1e6, "per_ego_step_us": loop[0] / steps / n * 1e6,
-                "ratio_median": med(ratio)[0], "ratio_min": med(ratio)[1], "ratio_max": med(ratio)[2],
+                "ratio_median": med(ratio)[0], "ratio_min": med(ratio)[1],
+                "ratio_max": med(ratio)[2],
                 "peak_rss_mib": max(r["peak_rss_mib"] for r in rs),
             }
             rows.append(row)
@@ -242,7 +245,7 @@ def main() -> None:
         rec = runs(egos=n, controller="smc", recording=True)
         norec = runs(egos=n, controller="smc", recording=False)
         # Recording cost relative to the whole run without recording (loop + outputs).
-        rc = [r["recording_s"] / nr["total_s"] for r, nr in zip(rec, norec)]
+        rc = [r["recording_s"] / nr["total_s"] for r, nr in zip(rec, norec, strict=False)]
         rows.append({"egos": n, "controller": "smc", "recording_overhead_median": med(rc)[0],
                      "recording_overhead_min": med(rc)[1], "recording_overhead_max": med(rc)[2]})
         print(f"{n:>5} {'smc':>10} recording adds {100 * med(rc)[0]:.2f} % "
@@ -251,7 +254,7 @@ def main() -> None:
         for c in ("sumo-acc", "smc"):
             t = runs(egos=n, controller=c, recording=False, traci=True)
             lib = runs(egos=n, controller=c, recording=False)
-            ratio = [a["loop_s"] / b["loop_s"] for a, b in zip(t, lib)]
+            ratio = [a["loop_s"] / b["loop_s"] for a, b in zip(t, lib, strict=False)]
             rows.append({"egos": n, "controller": c, "api": "traci",
                          "traci_over_libsumo_median": med(ratio)[0],
                          "min": med(ratio)[1], "max": med(ratio)[2]})

@@ -34,7 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     r = "1" if a.quick else "3"
     wall = {
         "cosim": _run([str(HERE / "bench_cosim.py"), "--repeats", r]),
-        "memory": _run([str(HERE / "bench_cosim.py"), "--memory", "--repeats", "1" if a.quick else "2"]),
+        "memory": _run(
+            [str(HERE / "bench_cosim.py"), "--memory", "--repeats", "1" if a.quick else "2"]
+        ),
         "pso": _run([str(HERE / "bench_pso.py"), "--repeats", "3" if a.quick else "5"]),
         "sweep": _run([str(HERE / "bench_sweep.py"), "--repeats", "1" if a.quick else "2"]),
         "recording": _run([str(HERE / "bench_recording.py")]),

@@ -29,8 +29,10 @@ def _add_scenario_overrides(p: argparse.ArgumentParser) -> None:
     p.add_argument("--road", type=Path, metavar="CSV", help="road file (Table 1 or metres layout)")
     p.add_argument("--duration", type=float, metavar="S", help="simulated time, s")
     p.add_argument("--seed", type=int, metavar="N")
-    p.add_argument("--cooperative", action="store_true", help="V2V feed-forward of the predecessor's acceleration")
-    p.add_argument("--frequency", type=float, metavar="HZ", help="lead sinusoid frequency (sine profiles)")
+    p.add_argument("--cooperative", action="store_true",
+                   help="V2V feed-forward of the predecessor's acceleration")
+    p.add_argument("--frequency", type=float, metavar="HZ",
+                   help="lead sinusoid frequency (sine profiles)")
 
 
 def scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -93,7 +95,8 @@ def summary_table(metrics: dict[str, Any]) -> str:
     ]
     head = f"{'vehicle':<10}" + "".join(f"{c[1]:>15}" for c in cols)
     lines = [f"{metrics.get('scenario')} / {metrics.get('controller')}: "
-             f"{metrics.get('simulated_s', 0):.1f} s simulated in {metrics.get('wall_time_s', 0):.1f} s",
+             f"{metrics.get('simulated_s', 0):.1f} s simulated in "
+             f"{metrics.get('wall_time_s', 0):.1f} s",
              head, "-" * len(head)]
 
     def fmt(v: Any, f: str) -> str:
@@ -174,7 +177,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("run", help="run a scenario in SUMO (default: the bundled highway)")
-    p.add_argument("scenario", nargs="?", type=Path, help="scenario TOML (default: scenarios/highway.toml)")
+    p.add_argument("scenario", nargs="?", type=Path,
+                   help="scenario TOML (default: scenarios/highway.toml)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     _add_scenario_overrides(p)
     p.add_argument("--gui", action="store_true", help="run in sumo-gui over traci")
@@ -208,10 +212,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_view)
 
     p = sub.add_parser("string-stability", help="string stability: analysis and SUMO runs")
-    p.add_argument("scenario", nargs="?", type=Path, help="platoon scenario (default: platoon_sine)")
+    p.add_argument("scenario", nargs="?", type=Path,
+                   help="platoon scenario (default: platoon_sine)")
     p.add_argument("--out", type=Path, required=True)
     _add_scenario_overrides(p)
-    p.add_argument("--time-gaps", type=float, nargs="*", metavar="S", help="time gaps to check in SUMO")
+    p.add_argument("--time-gaps", type=float, nargs="*", metavar="S",
+                   help="time gaps to check in SUMO")
     p.add_argument("--no-sumo", action="store_true", help="frequency-domain analysis only")
     p.set_defaults(func=_cmd_string_stability)
 

@@ -38,9 +38,9 @@ from scenarios.schema import PLANT_CONTROLLERS, Scenario, vehicle_params
 
 # vClass of the lead and egos when the platoon lane is reserved for them.
 PLATOON_VCLASS = "custom1"
-EGO_MIN_GAP_M = 0.5
+EGO_MIN_GAP_M = 0.5  # SUMO's minGap of plant-driven egos (the ACC law owns the spacing)
 SUMO_INSERTION_SLACK_M = 0.5  # extra initial gap for SUMO-driven egos, see write_routes
-PT_BLOCK_STEPS = 10  # the powertrain integrates buffered rows in blocks (it does not feed back)  # SUMO's minGap of plant-driven egos (the ACC law owns the spacing)
+PT_BLOCK_STEPS = 10  # the powertrain integrates buffered rows in blocks (no feedback)
 
 
 @dataclass
@@ -184,7 +184,7 @@ def write_routes(
 
     lane_s = str(lead.lane)
     vehicles: list[tuple[float, ET.Element]] = []
-    for vid, p in zip(ids, pos):
+    for vid, p in zip(ids, pos, strict=False):
         el = ET.Element(
             "vehicle", id=vid, type="lead" if vid == "lead" else "ego", route="road", depart="0",
             departPos=f"{p:.3f}", departSpeed=f"{v0:.4f}", departLane=lane_s,
@@ -197,7 +197,7 @@ def write_routes(
         bg_stop = min(road_length_m - 50.0, bg_start + bg.spread_m + (pos[0] - pos[-1]))
         per_lane = np.array_split(np.arange(bg.count), len(other_lanes))
         k = 0
-        for lane, members in zip(other_lanes, per_lane):
+        for lane, members in zip(other_lanes, per_lane, strict=False):
             n = len(members)
             if n == 0:
                 continue
@@ -229,7 +229,9 @@ def write_routes(
 def initial_gap_m(sc: Scenario, speed_mps: float) -> float:
     """Initial bumper-to-bumper gap of every ego: the scenario's, or the desired gap."""
     e = sc.ego
-    return e.initial_gap_m if e.initial_gap_m >= 0 else e.standstill_gap_m + e.time_gap_s * speed_mps
+    if e.initial_gap_m >= 0:
+        return e.initial_gap_m
+    return e.standstill_gap_m + e.time_gap_s * speed_mps
 
 
 def lead_start_pos_m(sc: Scenario, speed_mps: float, ego_length_m: float) -> float:
@@ -259,7 +261,9 @@ def check_against_road(
         )
     dist = profile_distance_m(sc.lead.profile, sc.simulation.duration_s)
     if lead_start_m >= road_length_m - 20.0:
-        raise ConfigError("lead.start_pos_m", lead_start_m, f"beyond the {road_length_m:.0f} m road")
+        raise ConfigError(
+            "lead.start_pos_m", lead_start_m, f"beyond the {road_length_m:.0f} m road"
+        )
     if lead_start_m + dist > road_length_m - 20.0:
         raise ConfigError(
             "simulation.duration_s", sc.simulation.duration_s,
@@ -296,9 +300,9 @@ def run_cosim(
     starts.  ``step_hook(k, conn)``, if given, is called after every SUMO step (tests
     use it to remove vehicles or make SUMO raise mid-run).
     """
+    from acc_ctrl.params import PRIUS_POWERTRAIN
     from acc_ctrl.plant import HevPlant, NumericalError
     from acc_ctrl.powertrain import Powertrain
-    from acc_ctrl.params import PRIUS_POWERTRAIN
     from scenarios import controllers as ctl
     from scenarios import sumo_io
     from scenarios.roads import grade_under_rad, load_road, network_for
@@ -313,7 +317,9 @@ def run_cosim(
     road_len = float(net.length_m)
     time_s = np.arange(n_steps + 1) * dt
     prof = lead_profile(sc, time_s)
-    v_lead0 = sc.lead.initial_speed_mps if sc.lead.initial_speed_mps >= 0 else float(prof.speed_mps[0])
+    v_lead0 = (
+        sc.lead.initial_speed_mps if sc.lead.initial_speed_mps >= 0 else float(prof.speed_mps[0])
+    )
     n_ego = sc.ego.count
     plant_ctrl = sc.ego.controller in PLANT_CONTROLLERS
     ego_p = _ego_vehicle_params(sc, rng)
@@ -336,7 +342,8 @@ def run_cosim(
         set_accel = set_jerk = np.zeros(n_steps + 1)
 
     buf = _StringState(n_steps + 1, n).data
-    lengths = np.concatenate([[sc.lead.length_m], np.broadcast_to(ego_p.length_m, (max(n_ego, 1),))[:n_ego]])
+    ego_len = np.broadcast_to(ego_p.length_m, (max(n_ego, 1),))[:n_ego]
+    lengths = np.concatenate([[sc.lead.length_m], ego_len])
     smoothing = sc.road.grade_smoothing_m if sc.road.grade_smoothing_m >= 0 else None
 
     cmd = sumo_io.sumo_command(
@@ -350,7 +357,9 @@ def run_cosim(
     collisions: list[dict[str, Any]] = []
     in_contact: set[tuple[str, str]] = set()
     events: list[dict[str, Any]] = []
-    bg_rows: dict[str, list[Any]] = {k: [] for k in ("time_s", "vehicle", "x_m", "y_m", "z_m", "speed_mps", "lane", "pos_m")}
+    bg_rows: dict[str, list[Any]] = {
+        k: [] for k in ("time_s", "vehicle", "x_m", "y_m", "z_m", "speed_mps", "lane", "pos_m")
+    }
     bg_every = max(1, int(round(sc.output.background_every_s / dt)))
     error: str | None = None
     mismatch = 0.0
@@ -370,7 +379,8 @@ def run_cosim(
         missing = [v for v in ids if v not in present]
         if missing:
             raise sumo_io.SumoError(
-                f"vehicles not inserted at t=0: {', '.join(missing[:5])} (positions overlap or off the road?)"
+                f"vehicles not inserted at t=0: {', '.join(missing[:5])} "
+                "(positions overlap or off the road?)"
             )
         for vid in ego_ids:
             if plant_ctrl:
@@ -435,7 +445,7 @@ def run_cosim(
                     accel[1:] = [V.getAcceleration(v) for v in ego_ids]
                 if use_traci or gui:
                     res_l = [r if r else no_lead for r in res_l]
-                lid_t, dist_t = zip(*res_l)
+                lid_t, dist_t = zip(*res_l, strict=False)
                 lid_arr = np.array(lid_t, dtype=object)
                 ego_gap[:] = dist_t
                 ego_gap[lid_arr == ""] = np.inf
@@ -532,7 +542,7 @@ def run_cosim(
                     row["saturated"][1:] = plant.saturated
                     speed[1:] = plant.speed_mps
                     accel[1:] = plant.accel_mps2
-                    for vid, v_mps in zip(ego_ids, speed[1:].tolist()):
+                    for vid, v_mps in zip(ego_ids, speed[1:].tolist(), strict=False):
                         set_speed_fn(vid, v_mps)
             # ---- cut-in ----------------------------------------------------------------------
             if cut_state == "pending" and t >= cut.time_s:
@@ -614,7 +624,9 @@ def _powertrain_block(pt: Any, buf: dict[str, np.ndarray], start: int, stop: int
     return stop
 
 
-def _sample_background(V: Any, t: float, index_of: dict[str, int], rows: dict[str, list[Any]]) -> None:
+def _sample_background(
+    V: Any, t: float, index_of: dict[str, int], rows: dict[str, list[Any]]
+) -> None:
     for vid in V.getIDList():
         if vid in index_of:
             continue
