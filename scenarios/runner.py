@@ -141,7 +141,7 @@ def write_outputs(
         metrics["string_stability"] = string_stability
     if rec_time_s is not None:
         metrics["recording_time_s"] = rec_time_s
-    (out_dir / "metrics.json").write_text(json.dumps(_jsonable(metrics), indent=2))
+    (out_dir / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
     if plots:
         from analysis.plots import plot_speed_gap
 
@@ -181,16 +181,17 @@ def _string_stability(run: RunData) -> dict[str, Any]:
         sp[~np.isfinite(sp)] = np.nan
         ss = string_stability_from_arrays(run.time_s, run.signals["speed_mps"], sp,
                                           run.vehicle_ids)
-        return dict(_jsonable(ss))
+        return dict(jsonable(ss))
     except Exception as exc:  # noqa: BLE001 - reported, not hidden
         return {"error": str(exc)}
 
 
-def _jsonable(x: Any) -> Any:
+def jsonable(x: Any) -> Any:
+    """Plain JSON types: numpy scalars unwrapped, NaN -> null, inf -> "inf"."""
     if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
+        return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
+        return [jsonable(v) for v in x]
     if isinstance(x, (np.bool_, bool)):
         return bool(x)
     if isinstance(x, (np.integer,)):

@@ -401,17 +401,22 @@ def load_scenario(path: str | Path) -> Scenario:
         out of range; the message names the field and the value.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError("scenario", str(path), "no such file")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("scenario", str(path), f"invalid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise ConfigError("scenario", str(path), "not a UTF-8 text file") from None
-    except ValueError as exc:  # tomllib: an integer longer than int's max str digits
-        raise ConfigError("scenario", str(path), f"invalid TOML: {exc}") from None
+    data = read_toml(path, "scenario")
     return scenario_from_dict(data, base_dir=path.resolve().parent)
+
+
+def read_toml(path: Path, what: str) -> dict[str, Any]:
+    """Parse a TOML file; any failure is a `ConfigError` named ``what`` (one line)."""
+    if not path.is_file():
+        raise ConfigError(what, str(path), "no such file")
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(what, str(path), f"invalid TOML: {' '.join(str(exc).split())}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(what, str(path), "not a UTF-8 text file") from None
+    except ValueError as exc:  # tomllib: an integer longer than int's max str digits
+        raise ConfigError(what, str(path), f"invalid TOML: {' '.join(str(exc).split())}") from None
 
 
 def scenario_from_dict(data: dict[str, Any], base_dir: str | Path = ".") -> Scenario:

@@ -47,6 +47,7 @@ from analysis.string_freq import (
     sumo_cacc_gamma,
 )
 from analysis.string_stability import empirical_gain_at_frequency
+from scenarios.runner import jsonable
 from scenarios.schema import Scenario, vehicle_params
 
 #: Regimes of SUMO's models that a string below the speed limit actually visits.
@@ -368,28 +369,9 @@ def string_stability_main(args: argparse.Namespace) -> int:
                 df = pd.read_parquet(run_dir / "timeseries.parquet")
                 plot_string(df, ["lead"] + [f"ego{k}" for k in range(sc.ego.count)],
                             out / "string_speeds.png")
-    (out / "string_stability.json").write_text(json.dumps(_jsonable(report), indent=2))
+    (out / "string_stability.json").write_text(json.dumps(jsonable(report), indent=2))
     print(format_report(report))
     print(f"outputs: {out}")
     if status:
         print("hev-acc: a SUMO run ended early (see string_stability.json)", file=sys.stderr)
     return status
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, (int, np.integer)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        f = float(x)
-        if math.isnan(f):
-            return None
-        if math.isinf(f):
-            return "inf" if f > 0 else "-inf"
-        return f
-    return x

@@ -71,8 +71,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-import tomllib
-
 from acc_ctrl.errors import ConfigError
 
 Isolation = Literal["subprocess", "worker"]
@@ -163,17 +161,10 @@ def load_sweep(path: str | Path) -> SweepSpec:
         non-table ``[overrides]`` / ``[grid]``.  Whether the dotted fields exist is
         checked per run (an unknown field fails every run that uses it).
     """
-    from scenarios.schema import bundled_scenario_path
+    from scenarios.schema import bundled_scenario_path, read_toml
 
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError("sweep", str(path), "no such file")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError("sweep", str(path), f"invalid TOML: {exc}") from None
-    except UnicodeDecodeError:
-        raise ConfigError("sweep", str(path), "not a UTF-8 text file") from None
+    data = read_toml(path, "sweep")
     for key, value in data.items():
         if key not in SWEEP_KEYS:
             raise ConfigError(key, value, "unknown key (have " + ", ".join(SWEEP_KEYS) + ")")
