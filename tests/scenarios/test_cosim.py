@@ -161,3 +161,11 @@ def test_same_seed_same_numbers(tmp_path: Path) -> None:
     a = tidy_frame(run_cosim(sc, tmp_path, progress=False))
     b = tidy_frame(run_cosim(sc, tmp_path, progress=False))
     pd.testing.assert_frame_equal(a, b)
+
+
+def test_traci_gives_the_same_run_as_libsumo(tmp_path: Path) -> None:
+    # --gui runs over traci: the loop must behave the same over the socket.
+    sc = scenario("cut_in", **{"simulation.duration_s": 50.0, "background.count": 4})
+    a = tidy_frame(run_cosim(sc, tmp_path, progress=False))
+    b = tidy_frame(run_cosim(sc, tmp_path, progress=False, use_traci=True))
+    pd.testing.assert_frame_equal(a, b)
