@@ -66,6 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     configs = [(iso, w) for iso in isolations for w in (1, 2)]
     elapsed: dict[str, list[float]] = {f"{iso}/{w}": [] for iso, w in configs}
     run_wall: dict[str, list[float]] = {f"{iso}/{w}": [] for iso, w in configs}
+    peak_rss: dict[str, list[float]] = {f"{iso}/{w}": [] for iso, w in configs}
     load_before = os.getloadavg()
     with TemporaryDirectory(prefix="bench_sweep_") as tmp:
         sweep = Path(tmp) / "bench.toml"
@@ -82,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
                     return 1
                 elapsed[name].append(dt)
                 run_wall[name].append(float(df["wall_time_s"].sum()))
+                peak_rss[name].append(float(df["peak_rss_mib"].max()))
                 print(f"repeat {rep + 1}/{args.repeats}  {name:<13} {dt:6.2f} s "
                       f"(sum of run wall times {run_wall[name][-1]:6.2f} s)", flush=True)
 
@@ -92,6 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         "runs": args.runs, "simulated_s_per_run": args.duration, "repeats": args.repeats,
         "elapsed": {k: _stats(v) for k, v in elapsed.items()},
         "sum_run_wall": {k: _stats(v) for k, v in run_wall.items()},
+        "peak_rss_mib_of_a_run": {k: _stats(v) for k, v in peak_rss.items()},
         "speedup_2_vs_1": {},
     }
     print(f"\n{args.runs} runs x {args.duration:.0f} s simulated, {args.repeats} repeats "
@@ -120,6 +123,9 @@ def main(argv: list[str] | None = None) -> int:
         result["subprocess_overhead_s_per_run"] = per_run
         print(f"  a fresh child process costs {per_run:.2f} s per run "
               f"(median sum of run wall times, 1 worker, over {args.runs} runs)")
+    for name, v in peak_rss.items():
+        print(f"  peak resident memory of a run's process ({name}): "
+              f"{statistics.median(v):.0f} MiB [{min(v):.0f}, {max(v):.0f}]")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
     print(f"load average before {load_before[0]:.2f}, after {os.getloadavg()[0]:.2f} "

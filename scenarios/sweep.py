@@ -364,7 +364,16 @@ def _run_here(job: dict[str, Any]) -> dict[str, Any]:
         "complete": bool(metrics.get("complete")),
         "error": metrics.get("error"),
         "metrics": _flat_metrics(metrics),
+        "peak_rss_mib": _peak_rss_mib(),
     }
+
+
+def _peak_rss_mib() -> float:
+    """Peak resident memory of this process so far, MiB (the run's, in a child)."""
+    import resource
+
+    kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    return float(kib) / 1024.0
 
 
 def _one_line(exc: BaseException | str) -> str:
@@ -465,7 +474,8 @@ def result_record(
 
     Keys: ``key``, ``params``, ``status`` (complete / incomplete / failed), ``error``,
     ``failure`` (None, or ``config``, ``error``, ``crash``, ``timeout``),
-    ``wall_time_s`` (s, of the last attempt, child start-up included), ``attempts``,
+    ``wall_time_s`` (s, of the last attempt, child start-up included), ``peak_rss_mib``
+    (peak resident memory of the process that ran it: the child, or the worker), ``attempts``,
     ``host``, ``pid``, ``finished_at`` (Unix time, s), ``metrics`` (flat).
     """
     if outcome.get("ok"):
@@ -480,6 +490,7 @@ def result_record(
         "error": outcome.get("error"),
         "failure": failure,
         "wall_time_s": float(wall_time_s),
+        "peak_rss_mib": outcome.get("peak_rss_mib"),
         "attempts": int(attempts),
         "host": socket.gethostname(),
         "pid": os.getpid(),
@@ -567,11 +578,12 @@ def summary_frame(
         row.update(
             key=run.key, status=rec["status"], error=rec.get("error"),
             failure=rec.get("failure"), attempts=rec.get("attempts"),
-            wall_time_s=rec.get("wall_time_s"),
+            wall_time_s=rec.get("wall_time_s"), peak_rss_mib=rec.get("peak_rss_mib"),
         )
         row.update(rec.get("metrics") or {})
         rows.append(row)
-    base_cols = [*grid_keys, "key", "status", "error", "failure", "attempts", "wall_time_s"]
+    base_cols = [*grid_keys, "key", "status", "error", "failure", "attempts", "wall_time_s",
+                 "peak_rss_mib"]
     df = pd.DataFrame(rows)
     for c in base_cols:
         if c not in df.columns:

@@ -162,6 +162,8 @@ def test_sweep_runs_reruns_nothing_and_resumes(tmp_path: Path) -> None:
     # a 3-second braking pulse at the head: every string responds, with a finite gain
     assert df["string_stability.l2_gain_max"].between(0.2, 5.0).all()
     assert (df["simulated_s"] > 14.0).all()
+    # each run's process reports its peak memory (a SUMO run: well above Python's own)
+    assert df["peak_rss_mib"].between(100.0, 4096.0).all(), df["peak_rss_mib"]
     for key in df["key"]:
         assert (out / "runs" / key / "metrics.json").is_file()
         assert (out / "runs" / key / "timeseries.parquet").is_file()
