@@ -323,7 +323,7 @@ def format_report(report: dict[str, Any]) -> str:
                 line += f" {'-':>9} {'-':>9}"
             td = (s or {}).get("time_domain")
             verdict = td.get("string_stable") if td else None
-            word = {True: "stable", False: "UNSTABLE"}.get(verdict, "n/a")  # None: not excited
+            word = "-" if not td else {True: "stable", False: "UNSTABLE"}.get(verdict, "n/a")
             line += f" {word:>9}"
         lines.append(line)
     if "regimes" in a:
