@@ -40,6 +40,7 @@ from scenarios.schema import PLANT_CONTROLLERS, Scenario, vehicle_params
 PLATOON_VCLASS = "custom1"
 EGO_MIN_GAP_M = 0.5  # SUMO's minGap of plant-driven egos (the ACC law owns the spacing)
 SUMO_INSERTION_SLACK_M = 0.5  # extra initial gap for SUMO-driven egos, see write_routes
+SUMO_DEFAULT_MIN_GAP_M = 2.5  # the lead's minGap (SUMO's default): getLeader leaves it out
 PT_BLOCK_STEPS = 10  # the powertrain integrates buffered rows in blocks (no feedback)
 
 
@@ -470,7 +471,7 @@ def run_cosim(
                     laccel[j + 1] = V.getAcceleration(lid_t[j])
                 predecessor_is_string = in_string & (li == ego_rank - 1)
             if not _no_leader(lres) and lres[1] < radar:
-                gap[0] = lres[1] + 2.5
+                gap[0] = lres[1] + SUMO_DEFAULT_MIN_GAP_M
             else:
                 gap[0] = np.inf
             # ---- record what SUMO holds at t --------------------------------------------
