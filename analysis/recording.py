@@ -359,7 +359,7 @@ def view_main(run_dir: str | os.PathLike[str]) -> subprocess.Popen[bytes]:
     """
     rrd = Path(run_dir) / "recording.rrd"
     if not rrd.is_file():
-        raise FileNotFoundError(rrd)
+        raise ConfigError("dir", str(run_dir), "has no recording.rrd (run without --no-recording)")
     return subprocess.Popen([rerun_cli(), str(rrd)])
 
 

@@ -138,7 +138,9 @@ def _cmd_net(args: argparse.Namespace) -> int:
 def _cmd_view(args: argparse.Namespace) -> int:
     from analysis.recording import view_main
 
-    return int(view_main(args.dir) or 0)
+    viewer = view_main(args.dir)
+    print(f"Rerun viewer started (pid {viewer.pid}) on {args.dir / 'recording.rrd'}")
+    return int(viewer.wait())
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:
