@@ -576,7 +576,7 @@ def run_cosim(
             bar.close()
         loop_s = time.perf_counter() - t_loop0
     except errors as exc:
-        error = f"SUMO error at t={t_now:.2f} s: {sumo_io._one_line(exc)}"
+        error = f"SUMO error at t={t_now:.2f} s: {sumo_io.one_line(exc)}"
     except sumo_io.SumoError as exc:
         error = str(exc)
     finally:

@@ -28,7 +28,7 @@ import numpy as np
 import pandas as pd
 
 from scenarios.cosim import RunData, run_cosim
-from scenarios.schema import PLANT_CONTROLLERS, Scenario
+from scenarios.schema import Scenario
 
 STRING_COLUMNS = (
     "x_m", "y_m", "z_m", "pos_m", "speed_mps", "accel_mps2", "gap_m", "desired_gap_m",
@@ -236,7 +236,3 @@ def run_to_dir(
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
 
-
-def is_plant_controller(name: str) -> bool:
-    """True for controllers that drive our HEV plant (PID, SMC)."""
-    return name in PLANT_CONTROLLERS

@@ -30,7 +30,13 @@ from typing import Any, Literal, get_args, get_origin
 
 import tomllib
 
-from acc_ctrl.errors import ConfigError
+from acc_ctrl.errors import (
+    ConfigError,
+    check_finite,
+    check_nonnegative,
+    check_positive,
+    check_range,
+)
 
 Controller = Literal["pid", "smc", "sumo-acc", "sumo-cacc", "idm", "krauss"]
 PLANT_CONTROLLERS: tuple[str, ...] = ("pid", "smc")
@@ -562,27 +568,21 @@ def _to_dict(obj: Any) -> Any:
 
 
 # --------------------------------------------------------------------------- checks
+# The shared checks of `acc_ctrl.errors`, with the field named by its dotted path.
 def _finite(p: str, name: str, v: float) -> None:
-    if not math.isfinite(v):
-        raise ConfigError(f"{p}.{name}", v, "must be finite")
+    check_finite(f"{p}.{name}", v)
 
 
 def _positive(p: str, name: str, v: float) -> None:
-    _finite(p, name, v)
-    if v <= 0:
-        raise ConfigError(f"{p}.{name}", v, "must be > 0")
+    check_positive(f"{p}.{name}", v)
 
 
 def _nonneg(p: str, name: str, v: float) -> None:
-    _finite(p, name, v)
-    if v < 0:
-        raise ConfigError(f"{p}.{name}", v, "must be >= 0")
+    check_nonnegative(f"{p}.{name}", v)
 
 
 def _range(p: str, name: str, v: float, lo: float, hi: float) -> None:
-    _finite(p, name, v)
-    if not lo <= v <= hi:
-        raise ConfigError(f"{p}.{name}", v, f"must be in [{lo}, {hi}]")
+    check_range(f"{p}.{name}", v, lo, hi)
 
 
 def bundled_scenario_path(name: str) -> Path:

@@ -96,7 +96,7 @@ def connect(cmd: list[str], use_traci: bool = False) -> Any:
         try:
             libsumo.start(cmd)
         except Exception as exc:  # libsumo raises its own TraCIException / FatalTraCIError
-            raise SumoError(f"SUMO failed to start: {_one_line(exc)}") from None
+            raise SumoError(f"SUMO failed to start: {one_line(exc)}") from None
         return libsumo
     import traci
 
@@ -105,7 +105,7 @@ def connect(cmd: list[str], use_traci: bool = False) -> Any:
     try:
         traci.start(cmd, label=label, stdout=sys.stderr if "--verbose" in cmd else None)
     except Exception as exc:
-        raise SumoError(f"SUMO failed to start: {_one_line(exc)}") from None
+        raise SumoError(f"SUMO failed to start: {one_line(exc)}") from None
     return traci.getConnection(label)
 
 
@@ -138,6 +138,6 @@ def sumo_exceptions() -> tuple[type[BaseException], ...]:
     return tuple(types) or (RuntimeError,)
 
 
-def _one_line(exc: BaseException) -> str:
+def one_line(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return text[:300] or type(exc).__name__

@@ -72,6 +72,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from acc_ctrl.errors import ConfigError
+from scenarios.runner import jsonable
 
 Isolation = Literal["subprocess", "worker"]
 Status = Literal["complete", "incomplete", "failed"]
@@ -499,21 +500,11 @@ def result_record(
     }
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, float) and not math.isfinite(x):
-        return None if math.isnan(x) else ("inf" if x > 0 else "-inf")
-    return x
-
-
 def write_result(run_dir: Path, record: dict[str, Any]) -> None:
     """Write ``run_dir/result.json`` atomically (temporary file, then rename)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     tmp = run_dir / f".{RESULT_FILE}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    tmp.write_text(json.dumps(_jsonable(record), indent=1, default=str))
+    tmp.write_text(json.dumps(jsonable(record), indent=1, default=str))
     os.replace(tmp, run_dir / RESULT_FILE)
 
 
@@ -543,7 +534,7 @@ def _child_main(outcome_file: str) -> int:
     outcome = _run_here(job)
     path = Path(outcome_file)
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_jsonable(outcome)))
+    tmp.write_text(json.dumps(jsonable(outcome)))
     os.replace(tmp, path)
     return 0
 
