@@ -11,8 +11,11 @@ exit status 2, never a traceback.  A SUMO failure or an incomplete run exits 1.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +36,12 @@ def _add_scenario_overrides(p: argparse.ArgumentParser) -> None:
                    help="V2V feed-forward of the predecessor's acceleration")
     p.add_argument("--frequency", type=float, metavar="HZ",
                    help="lead sinusoid frequency (sine profiles)")
+
+
+def _add_overwrite(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a previous output of this command in --out (never a "
+                        "directory holding files hev-acc did not write)")
 
 
 def scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -71,7 +80,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     sc = load_with_overrides(args.scenario, args)
     metrics = run_to_dir(
         sc, args.out, gui=args.gui, use_traci=args.traci, progress=not args.no_progress,
-        recording=False if args.no_recording else None,
+        recording=False if args.no_recording else None, overwrite=args.overwrite,
+        protect=[args.scenario] if args.scenario is not None else [],
     )
     print(summary_table(metrics))
     print(f"outputs: {args.out}")
@@ -128,9 +138,10 @@ def summary_table(metrics: dict[str, Any]) -> str:
 
 
 def _cmd_net(args: argparse.Namespace) -> int:
-    from sumo_nets.netbuild import build_from_csv
+    from scenarios.roads import write_network_file
 
-    out = build_from_csv(args.csv, args.out, lanes=args.lanes, speed_limit_mps=args.speed_limit)
+    out = write_network_file(args.csv, args.out, lanes=args.lanes,
+                             speed_limit_mps=args.speed_limit, overwrite=args.overwrite)
     print(f"network: {out}")
     return 0
 
@@ -146,7 +157,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 def _cmd_paper(args: argparse.Namespace) -> int:
     from scenarios.paper import run_paper
 
-    result = run_paper(args.out, seed=args.seed, quick=args.quick)
+    result = run_paper(args.out, seed=args.seed, quick=args.quick, overwrite=args.overwrite)
     print(result["table_markdown"])
     print(f"outputs: {args.out}")
     return 0
@@ -155,7 +166,8 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 def _cmd_tune(args: argparse.Namespace) -> int:
     from scenarios.paper import run_tune
 
-    res = run_tune(args.out, seed=args.seed, particles=args.particles, iterations=args.iterations)
+    res = run_tune(args.out, seed=args.seed, particles=args.particles, iterations=args.iterations,
+                   overwrite=args.overwrite)
     print(f"Kp={res['kp']:.4f} Ki={res['ki']:.4f} Kd={res['kd']:.4f} cost={res['cost']:.4f} "
           f"({res['elapsed_s']:.2f} s)")
     print(f"outputs: {args.out}")
@@ -182,6 +194,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", nargs="?", type=Path,
                    help="scenario TOML (default: scenarios/highway.toml)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
+    _add_overwrite(p)
     _add_scenario_overrides(p)
     p.add_argument("--gui", action="store_true", help="run in sumo-gui over traci")
     p.add_argument("--traci", action="store_true", help="use traci (socket) instead of libsumo")
@@ -191,12 +204,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("paper", help="reproduce the paper's experiments (no SUMO)")
     p.add_argument("--out", type=Path, required=True)
+    _add_overwrite(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="fewer PSO iterations (for tests)")
     p.set_defaults(func=_cmd_paper)
 
     p = sub.add_parser("tune", help="tune the PID with hybrid chaotic PSO (paper settings)")
     p.add_argument("--out", type=Path, required=True)
+    _add_overwrite(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--particles", type=int, default=30)
     p.add_argument("--iterations", type=int, default=100)
@@ -205,6 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("net", help="build a SUMO network from a road CSV")
     p.add_argument("csv", type=Path)
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a network file that hev-acc net wrote before")
     p.add_argument("--lanes", type=int, default=3)
     p.add_argument("--speed-limit", type=float, default=33.33, metavar="MPS")
     p.set_defaults(func=_cmd_net)
@@ -217,6 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", nargs="?", type=Path,
                    help="platoon scenario (default: platoon_sine)")
     p.add_argument("--out", type=Path, required=True)
+    _add_overwrite(p)
     _add_scenario_overrides(p)
     p.add_argument("--time-gaps", type=float, nargs="*", metavar="S",
                    help="time gaps to check in SUMO")
@@ -233,21 +251,68 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+class Terminated(BaseException):
+    """SIGTERM or SIGHUP arrived: unwinds like KeyboardInterrupt (files cleaned, SUMO closed)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _terminate(signum: int, _frame: Any) -> None:
+    raise Terminated(signum)
+
+
+@contextlib.contextmanager
+def _terminate_like_interrupt() -> Iterator[None]:
+    """SIGTERM and SIGHUP raise `Terminated` in the main thread while the command runs."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    wanted = [s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s]
+    old = {s: signal.signal(s, _terminate) for s in wanted}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+def _os_error_line(exc: OSError) -> str:
+    from scenarios.outputs.files import os_reason
+
+    where = exc.filename if exc.filename is not None else None
+    reason = os_reason(exc)
+    return f"{where}: {reason}" if where is not None else reason
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of ``hev-acc``; returns the exit status."""
+    """Entry point of ``hev-acc``; returns the exit status.
+
+    0 success; 1 a run or a tool failed (SUMO, netconvert, a write during the run);
+    2 bad input (a scenario, a flag, an output path); 128 + N when signal N (SIGINT,
+    SIGTERM, SIGHUP) ended it.  Every failure is one line on stderr.
+    """
     ap = build_parser()
     args = ap.parse_args(argv)
     try:
-        return int(args.func(args))
+        with _terminate_like_interrupt():
+            return int(args.func(args))
     except ConfigError as exc:
         print(f"hev-acc: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("hev-acc: interrupted", file=sys.stderr)
-        return 130
-    except Exception as exc:  # SUMO / netconvert / IO failures: one line, not a traceback
+        print("hev-acc: interrupted (SIGINT)", file=sys.stderr)
+        return 128 + signal.SIGINT
+    except Terminated as exc:
+        print(f"hev-acc: terminated ({signal.Signals(exc.signum).name})", file=sys.stderr)
+        return 128 + exc.signum
+    except OSError as exc:  # a write failed during the run: disk full, I/O error
+        print(f"hev-acc: failed: {_os_error_line(exc)}", file=sys.stderr)
+        return EXIT_FAILED
+    except Exception as exc:  # SUMO / netconvert / numerical failures: one line
         name = type(exc).__name__
-        if name in ("SumoError", "NetBuildError", "NumericalError", "OSError", "FileNotFoundError"):
+        if name in ("SumoError", "NetBuildError", "NumericalError"):
             print(f"hev-acc: failed: {' '.join(str(exc).split())}", file=sys.stderr)
             return EXIT_FAILED
         raise

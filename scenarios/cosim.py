@@ -21,6 +21,7 @@ collected in preallocated arrays and turned into a tidy table at the end.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import time
@@ -351,7 +352,10 @@ def run_cosim(
         net.path, route_file, dt, sim.seed, gui=gui,
         extra=["--step-method.ballistic", "false"],
     )
-    conn = sumo_io.connect(cmd, use_traci=use_traci or gui)
+    # SIGINT/SIGTERM/SIGHUP are held for the session and end the loop between two
+    # steps (``held``), so that SUMO is closed in step, then they are delivered.
+    sumo_session = contextlib.ExitStack()
+    conn, held = sumo_session.enter_context(sumo_io.session(cmd, use_traci=use_traci or gui))
     V = conn.vehicle
     S = conn.simulation
     errors = sumo_io.sumo_exceptions()
@@ -572,6 +576,8 @@ def run_cosim(
                 step_hook(k, conn)  # fault injection and instrumentation (tests)
             if bar is not None and k % 10 == 0:
                 bar.update(10)
+            if held:
+                raise sumo_io.StopRequested()
         if bar is not None:
             bar.close()
         loop_s = time.perf_counter() - t_loop0
@@ -580,7 +586,7 @@ def run_cosim(
     except sumo_io.SumoError as exc:
         error = str(exc)
     finally:
-        sumo_io.close(conn)
+        sumo_session.close()  # closes SUMO, then delivers a held signal
     if powertrain is not None:  # the rows not yet integrated (the last row has no control)
         _powertrain_block(powertrain, buf, pt_done, min(k_done, n_steps), dt)
     # Positions in 3-D from the road geometry (no per-step SUMO call).

@@ -40,7 +40,6 @@ import dataclasses
 import json
 import os
 import shutil
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,6 +56,7 @@ from acc_ctrl.plant import HevPlant
 from acc_ctrl.pso import FitnessConfig, PsoConfig, batch_cost, pid_tf, reference_cost, tune_pid
 from acc_ctrl.smc import SmcController, SmcParams
 from analysis.metrics import step_metrics
+from scenarios.outputs.files import StagedOutput
 from scenarios.profiles import PAPER_BREAKPOINTS, PAPER_DURATION_S, SampledProfile, sample_profile
 from scenarios.schema import ProfileConfig
 from sumo_nets.road import RoadProfile, bundled_road
@@ -111,31 +111,6 @@ def _finite_or_none(x: float) -> float | None:
 def _gains_dict(gains: Sequence[float]) -> dict[str, float]:
     kp, ki, kd = (float(g) for g in gains)
     return {"kp": kp, "ki": ki, "kd": kd}
-
-
-class _StagedDir:
-    """Write files into a hidden temp dir next to ``out_dir``, then move them in.
-
-    Nothing appears in ``out_dir`` until `commit`; on failure call `discard`.
-    Each file is moved with `os.replace`, so a reader never sees a half-written file.
-    """
-
-    def __init__(self, out_dir: str | os.PathLike[str]) -> None:
-        self.out = Path(out_dir)
-        self.out.parent.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}-", dir=self.out.parent))
-
-    def path(self, name: str) -> Path:
-        return self.tmp / name
-
-    def commit(self) -> None:
-        self.out.mkdir(parents=True, exist_ok=True)
-        for f in sorted(self.tmp.iterdir()):
-            os.replace(f, self.out / f.name)
-        self.tmp.rmdir()
-
-    def discard(self) -> None:
-        shutil.rmtree(self.tmp, ignore_errors=True)
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -202,11 +177,11 @@ def _tune(seed: int, particles: int, iterations: int) -> dict[str, Any]:
     }
 
 
-def _write_tune_outputs(stage: _StagedDir, tune: dict[str, Any]) -> None:
+def _write_tune_outputs(stage: StagedOutput, tune: dict[str, Any]) -> None:
     """gains.json, convergence.csv and convergence.png into the staging dir."""
     history = tune["history"]
-    _write_json(stage.path("gains.json"), {k: v for k, v in tune.items() if k != "history"})
-    with open(stage.path("convergence.csv"), "w", newline="", encoding="utf-8") as fh:
+    _write_json(stage.path / "gains.json", {k: v for k, v in tune.items() if k != "history"})
+    with open(stage.path / "convergence.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(["iteration", "best_cost"])
         for i, c in enumerate(history):
@@ -226,11 +201,12 @@ def _write_tune_outputs(stage: _StagedDir, tune: dict[str, Any]) -> None:
     )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
-    fig.savefig(stage.path("convergence.png"), format="png")
+    fig.savefig(stage.path / "convergence.png", format="png")
 
 
 def run_tune(
-    out_dir: str | os.PathLike[str], seed: int = 0, particles: int = 30, iterations: int = 100
+    out_dir: str | os.PathLike[str], seed: int = 0, particles: int = 30, iterations: int = 100,
+    *, overwrite: bool = False,
 ) -> dict[str, Any]:
     """Tune ``[Kp, Ki, Kd]`` by hybrid chaotic PSO on ``H(s)`` at 20 m/s (Fig. 6).
 
@@ -250,14 +226,10 @@ def run_tune(
         The content of ``gains.json`` (kp, ki, kd, cost, paper_gains_cost,
         reference_cost, elapsed_s in s of tune time, seed, settings).
     """
-    tune = _tune(seed, particles, iterations)
-    stage = _StagedDir(out_dir)
-    try:
+    with StagedOutput(Path(out_dir), "tune", overwrite=overwrite) as stage:
+        tune = _tune(seed, particles, iterations)
         _write_tune_outputs(stage, tune)
         stage.commit()
-    except BaseException:
-        stage.discard()
-        raise
     return {k: v for k, v in tune.items() if k != "history"}
 
 
@@ -856,7 +828,8 @@ def _table_markdown(res: dict[str, Any]) -> str:
 
 
 def run_paper(
-    out_dir: str | os.PathLike[str], seed: int = 0, quick: bool = False
+    out_dir: str | os.PathLike[str], seed: int = 0, quick: bool = False, *,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Reproduce the paper's experiments (Figs. 6-9) and write the results.
 
@@ -877,6 +850,13 @@ def run_paper(
     dict
         The content of ``paper.json`` plus ``table_markdown``.
     """
+    with StagedOutput(Path(out_dir), "paper", overwrite=overwrite) as stage:
+        res, table = _run_paper_into(stage, seed, quick)
+        stage.commit()
+    return {**res, "table_markdown": table}
+
+
+def _run_paper_into(stage: StagedOutput, seed: int, quick: bool) -> tuple[dict[str, Any], str]:
     iterations = QUICK_ITERATIONS if quick else 100
     tune = _tune(seed, 30, iterations)
     pso_gains = (tune["kp"], tune["ki"], tune["kd"])
@@ -970,37 +950,31 @@ def run_paper(
         "fig9": "fig9_nonlinear_smc.png",
     }
 
-    stage = _StagedDir(out_dir)
-    try:
-        _write_tune_outputs(stage, tune)
-        shutil.copyfile(stage.path("convergence.png"), stage.path("fig6_convergence.png"))
-        _plot_tracking(
-            stage.path("fig7_linear_pid.png"), t_lin, prof_lin.speed_mps,
-            [("linear model + PID, paper gains", y_lin, "b--"),
-             ("linear model + PID, our PSO gains", y_lin_pso, "g:")],
-            "Fig. 7: linear model H(s) + PID (derivative on the error)",
-        )
-        grade_pct = 100 * np.tan(run.grade_rad)
-        elev = road.elevation_m(run.position_m)
-        _plot_tracking(
-            stage.path("fig8_nonlinear_pid.png"), t_nl, prof_nl.speed_mps,
-            [("nonlinear plant + PID, paper gains", run.speed_mps[:, 0], "b--")],
-            f"Fig. 8: nonlinear plant on the road + PID: max overshoot "
-            f"{res['nonlinear_pid']['overshoot_pct']:.1f} % (paper: 225 %)",
-            grade_pct[:, 0], elev[:, 0],
-        )
-        _plot_tracking(
-            stage.path("fig9_nonlinear_smc.png"), t_nl, prof_nl.speed_mps,
-            [("nonlinear plant + SMC (Eq. 45, full dx2d/dt)", run.speed_mps[:, 2], "b--"),
-             ("SMC, grade rate withheld", run.speed_mps[:, 3], "g:")],
-            f"Fig. 9: nonlinear plant on the road + SMC: max overshoot "
-            f"{res['nonlinear_smc']['overshoot_pct']:.2f} % (paper: 0 %)",
-            grade_pct[:, 2], elev[:, 2],
-        )
-        _write_json(stage.path("paper.json"), res)
-        stage.path("paper_vs_hevacc.md").write_text(table, encoding="utf-8")
-        stage.commit()
-    except BaseException:
-        stage.discard()
-        raise
-    return {**res, "table_markdown": table}
+    _write_tune_outputs(stage, tune)
+    shutil.copyfile(stage.path / "convergence.png", stage.path / "fig6_convergence.png")
+    _plot_tracking(
+        stage.path / "fig7_linear_pid.png", t_lin, prof_lin.speed_mps,
+        [("linear model + PID, paper gains", y_lin, "b--"),
+         ("linear model + PID, our PSO gains", y_lin_pso, "g:")],
+        "Fig. 7: linear model H(s) + PID (derivative on the error)",
+    )
+    grade_pct = 100 * np.tan(run.grade_rad)
+    elev = road.elevation_m(run.position_m)
+    _plot_tracking(
+        stage.path / "fig8_nonlinear_pid.png", t_nl, prof_nl.speed_mps,
+        [("nonlinear plant + PID, paper gains", run.speed_mps[:, 0], "b--")],
+        f"Fig. 8: nonlinear plant on the road + PID: max overshoot "
+        f"{res['nonlinear_pid']['overshoot_pct']:.1f} % (paper: 225 %)",
+        grade_pct[:, 0], elev[:, 0],
+    )
+    _plot_tracking(
+        stage.path / "fig9_nonlinear_smc.png", t_nl, prof_nl.speed_mps,
+        [("nonlinear plant + SMC (Eq. 45, full dx2d/dt)", run.speed_mps[:, 2], "b--"),
+         ("SMC, grade rate withheld", run.speed_mps[:, 3], "g:")],
+        f"Fig. 9: nonlinear plant on the road + SMC: max overshoot "
+        f"{res['nonlinear_smc']['overshoot_pct']:.2f} % (paper: 0 %)",
+        grade_pct[:, 2], elev[:, 2],
+    )
+    _write_json(stage.path / "paper.json", res)
+    (stage.path / "paper_vs_hevacc.md").write_text(table, encoding="utf-8")
+    return res, table

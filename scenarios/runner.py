@@ -18,9 +18,8 @@ run that SUMO ends early (an error mid-step) still writes what it recorded, with
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +27,8 @@ import numpy as np
 import pandas as pd
 
 from scenarios.cosim import RunData, run_cosim
+from scenarios.outputs.files import StagedOutput
+from scenarios.outputs.jsonable import jsonable
 from scenarios.schema import Scenario
 
 STRING_COLUMNS = (
@@ -186,26 +187,6 @@ def _string_stability(run: RunData) -> dict[str, Any]:
         return {"error": str(exc)}
 
 
-def jsonable(x: Any) -> Any:
-    """Plain JSON types: numpy scalars unwrapped, NaN -> null, inf -> "inf"."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [jsonable(v) for v in x]
-    if isinstance(x, (np.bool_, bool)):
-        return bool(x)
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        f = float(x)
-        if np.isnan(f):
-            return None
-        if np.isinf(f):
-            return "inf" if f > 0 else "-inf"
-        return f
-    return x
-
-
 def run_to_dir(
     sc: Scenario,
     out_dir: Path,
@@ -214,25 +195,22 @@ def run_to_dir(
     use_traci: bool = False,
     progress: bool = True,
     recording: bool | None = None,
+    overwrite: bool = False,
+    protect: Sequence[Path] = (),
 ) -> dict[str, Any]:
     """Run ``sc`` and write its outputs to ``out_dir``; return the metrics dict.
 
-    Raises `ConfigError` (before anything is written) for bad input.
+    The outputs are staged and moved into place at the end (`StagedOutput`): an
+    existing ``out_dir`` must be empty or a previous run (replaced only with
+    ``overwrite``); ``protect`` names inputs (the scenario file) whose directory is
+    never a target.  Raises `ConfigError` (before anything is written) for bad input,
+    `OutputPathError` (a `ConfigError`) for an output path that is refused.
     """
-    out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_dir.parent / f".{out_dir.name}.tmp-{os.getpid()}-{time.monotonic_ns()}"
-    tmp.mkdir()
-    try:
+    with StagedOutput(Path(out_dir), "run", overwrite=overwrite, protect=protect) as stage:
+        tmp = stage.path
         run = run_cosim(sc, tmp, gui=gui, use_traci=use_traci, progress=progress)
         (tmp / "scenario.toml").write_text(_scenario_toml(sc))
         rec = sc.output.recording if recording is None else recording
         metrics = write_outputs(run, tmp, recording=rec, plots=sc.output.plots, consume=True)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
-        return metrics
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-
+        stage.commit()
+    return metrics

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 import types
 import typing
@@ -423,6 +424,9 @@ def read_toml(path: Path, what: str) -> dict[str, Any]:
         raise ConfigError(what, str(path), "not a UTF-8 text file") from None
     except ValueError as exc:  # tomllib: an integer longer than int's max str digits
         raise ConfigError(what, str(path), f"invalid TOML: {' '.join(str(exc).split())}") from None
+    except OSError as exc:  # permission denied, an I/O error
+        reason = os.strerror(exc.errno).lower() if exc.errno else str(exc)
+        raise ConfigError(what, str(path), f"cannot read: {reason}") from None
 
 
 def scenario_from_dict(data: dict[str, Any], base_dir: str | Path = ".") -> Scenario:

@@ -47,7 +47,8 @@ from analysis.string_freq import (
     sumo_cacc_gamma,
 )
 from analysis.string_stability import empirical_gain_at_frequency
-from scenarios.runner import jsonable
+from scenarios.outputs.files import StagedOutput
+from scenarios.outputs.jsonable import jsonable
 from scenarios.schema import Scenario, vehicle_params
 
 #: Regimes of SUMO's models that a string below the speed limit actually visits.
@@ -331,6 +332,34 @@ def format_report(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _study_into(
+    out: Path, sc: Scenario, gaps: list[float], sumo: bool
+) -> tuple[dict[str, Any], int]:
+    """The study's files written into ``out`` (a staging directory); (report, status)."""
+    report: dict[str, Any] = {
+        "scenario": sc.name, "analysis": analytic_report(sc, gaps), "sumo": {},
+    }
+    plot_gammas(sc, gaps, out / "gamma.png")
+    status = 0
+    if sumo:
+        for i, h in enumerate(gaps):
+            rel = Path("runs") / _dirname(h)
+            run_dir = out / rel
+            res = run_sumo(sc, h, run_dir)
+            res["dir"] = rel.as_posix()
+            report["sumo"][_key(h)] = res
+            if not res["complete"]:
+                status = 1
+            if i == 0 and (run_dir / "timeseries.parquet").is_file():
+                from analysis.plots import plot_string
+
+                df = pd.read_parquet(run_dir / "timeseries.parquet")
+                plot_string(df, ["lead"] + [f"ego{k}" for k in range(sc.ego.count)],
+                            out / "string_speeds.png")
+    (out / "string_stability.json").write_text(json.dumps(jsonable(report), indent=2))
+    return report, status
+
+
 def string_stability_main(args: argparse.Namespace) -> int:
     """Entry point of ``hev-acc string-stability`` (see the module docstring).
 
@@ -347,31 +376,15 @@ def string_stability_main(args: argparse.Namespace) -> int:
     if sc.ego.controller not in ("pid", "smc", "sumo-acc", "sumo-cacc"):
         raise ConfigError("--controller", sc.ego.controller, _NO_MODEL)
     gaps = _time_gaps(args, sc)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    report: dict[str, Any] = {
-        "scenario": sc.name, "analysis": analytic_report(sc, gaps), "sumo": {},
-    }
-    plot_gammas(sc, gaps, out / "gamma.png")
-    status = 0
-    if not getattr(args, "no_sumo", False):
-        if sc.ego.count < 2:
-            raise ConfigError("ego.count", sc.ego.count, "needs at least 2 egos for a string")
-        for i, h in enumerate(gaps):
-            run_dir = out / "runs" / _dirname(h)
-            res = run_sumo(sc, h, run_dir)
-            report["sumo"][_key(h)] = res
-            if not res["complete"]:
-                status = 1
-            if i == 0 and (run_dir / "timeseries.parquet").is_file():
-                from analysis.plots import plot_string
-
-                df = pd.read_parquet(run_dir / "timeseries.parquet")
-                plot_string(df, ["lead"] + [f"ego{k}" for k in range(sc.ego.count)],
-                            out / "string_speeds.png")
-    (out / "string_stability.json").write_text(json.dumps(jsonable(report), indent=2))
+    if not getattr(args, "no_sumo", False) and sc.ego.count < 2:
+        raise ConfigError("ego.count", sc.ego.count, "needs at least 2 egos for a string")
+    protect = [Path(path)] if args.scenario is not None else []
+    with StagedOutput(Path(args.out), "string-stability",
+                      overwrite=getattr(args, "overwrite", False), protect=protect) as stage:
+        report, status = _study_into(stage.path, sc, gaps, sumo=not getattr(args, "no_sumo", False))
+        stage.commit()
     print(format_report(report))
-    print(f"outputs: {out}")
+    print(f"outputs: {args.out}")
     if status:
         print("hev-acc: a SUMO run ended early (see string_stability.json)", file=sys.stderr)
     return status

@@ -9,13 +9,19 @@ SUMO.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 _LABEL_COUNTER = [0]
+#: Signals that end a run like Ctrl-C; held while SUMO starts and while outputs move.
+DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 class SumoError(RuntimeError):
@@ -83,6 +89,24 @@ def sumo_command(
     return cmd
 
 
+@contextlib.contextmanager
+def session(cmd: list[str], use_traci: bool = False) -> Iterator[tuple[Any, list[int]]]:
+    """A SUMO connection for the length of a block: ``(conn, held_signals)``.
+
+    SIGINT, SIGTERM and SIGHUP are held for the whole session (see
+    `signals_deferred`): a loop checks ``held_signals`` between steps and raises
+    `StopRequested`; SUMO is closed (in step with the stream) before the held
+    signals are delivered, so a signal never leaves a SUMO process or a half-read
+    socket behind.
+    """
+    with signals_deferred() as held:
+        conn = connect(cmd, use_traci=use_traci)
+        try:
+            yield conn, held
+        finally:
+            close(conn)
+
+
 def connect(cmd: list[str], use_traci: bool = False) -> Any:
     """Start SUMO and return a connection object with ``.vehicle``, ``.simulation``...
 
@@ -109,12 +133,67 @@ def connect(cmd: list[str], use_traci: bool = False) -> Any:
     return traci.getConnection(label)
 
 
-def close(conn: Any) -> None:
-    """Close a connection, ignoring errors from an already dead SUMO."""
+class StopRequested(KeyboardInterrupt):
+    """Raised at a step boundary when a held signal asks the run to stop."""
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[list[int]]:
+    """Hold SIGINT, SIGTERM and SIGHUP until the block ends, then deliver them.
+
+    Yields the list of held signals: a loop checks it at safe points (between SUMO
+    steps) and raises `StopRequested` to end early.  Python runs signal handlers in
+    the main thread, so a handler that only records the signal holds it whatever
+    thread the kernel picked; at the end of the block the original handlers are back
+    and each held signal is raised again (``hev-acc`` turns SIGTERM into an exit with
+    status 143, Python's default SIGINT into `KeyboardInterrupt`).  Outside the main
+    thread (where handlers cannot be set) nothing is held.
+    """
+    held: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield held
+        return
+
+    def hold(signum: int, _frame: Any) -> None:
+        held.append(signum)
+
+    old = {}
+    for sig in DEFERRED_SIGNALS:
+        current = signal.getsignal(sig)
+        if current not in (signal.SIG_IGN, None):
+            old[sig] = signal.signal(sig, hold)
     try:
-        conn.close()
-    except Exception:  # noqa: BLE001 - closing a dead simulation must not mask the cause
-        pass
+        yield held
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(held):
+            signal.raise_signal(sig)
+
+
+def close(conn: Any) -> None:
+    """Close a connection, ignoring errors from an already dead SUMO.
+
+    Over traci, a run interrupted inside a call (a signal in the middle of a socket
+    read) leaves the stream out of step, and the close command may fail: the SUMO
+    process is then ended here, so it never outlives the run.
+    """
+    with signals_deferred():
+        try:
+            conn.close()
+            return
+        except Exception:  # noqa: BLE001 - closing a dead simulation must not mask the cause
+            pass
+        # The stream is out of step: end SUMO first (it would report the lost peer on
+        # its stderr otherwise), then drop the socket.
+        proc = getattr(conn, "_process", None)
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        sock = getattr(conn, "_socket", None)
+        if sock is not None:
+            with contextlib.suppress(OSError):
+                sock.close()
 
 
 def sumo_exceptions() -> tuple[type[BaseException], ...]:

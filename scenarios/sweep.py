@@ -72,7 +72,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 from acc_ctrl.errors import ConfigError
-from scenarios.runner import jsonable
+from scenarios.outputs.files import atomic_write, atomic_write_text, prepare_sweep_dir
+from scenarios.outputs.jsonable import from_json_number, jsonable
 
 Isolation = Literal["subprocess", "worker"]
 Status = Literal["complete", "incomplete", "failed"]
@@ -329,23 +330,18 @@ def expand_runs(spec: SweepSpec) -> list[RunSpec]:
 
 # --------------------------------------------------------------------------- one run
 def _flat_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
-    flat: dict[str, Any] = {"simulated_s": _num(metrics.get("simulated_s"))}
+    flat: dict[str, Any] = {"simulated_s": from_json_number(metrics.get("simulated_s"))}
     for k, v in (metrics.get("overall") or {}).items():
         if v is None or isinstance(v, (bool, int, float, str)):
-            flat[f"overall.{k}"] = _num(v) if not isinstance(v, bool) else v
+            flat[f"overall.{k}"] = from_json_number(v) if not isinstance(v, bool) else v
     ss = metrics.get("string_stability")
     if isinstance(ss, dict):
         for k in STRING_STABILITY_COLUMNS:
             v = ss.get(k)
-            flat[f"string_stability.{k}"] = v if isinstance(v, bool) or v is None else _num(v)
+            if not (isinstance(v, bool) or v is None):
+                v = from_json_number(v)
+            flat[f"string_stability.{k}"] = v
     return flat
-
-
-def _num(v: Any) -> Any:
-    # metrics.json spells infinities as strings
-    if isinstance(v, str) and v in ("inf", "-inf"):
-        return float(v)
-    return v
 
 
 def _run_here(job: dict[str, Any]) -> dict[str, Any]:
@@ -355,7 +351,8 @@ def _run_here(job: dict[str, Any]) -> dict[str, Any]:
 
     try:
         sc = scenario_from_dict(job["scenario"], base_dir=job["scenario"].get("base_dir", "."))
-        metrics = run_to_dir(sc, Path(job["run_dir"]), progress=False)
+        # the run directory is the sweep's own: a previous attempt's output is replaced
+        metrics = run_to_dir(sc, Path(job["run_dir"]), progress=False, overwrite=True)
     except ConfigError as exc:  # e.g. the string does not fit on the road: a bad combination
         return {"ok": False, "failure": "config", "error": str(exc)}
     except Exception as exc:  # noqa: BLE001 - recorded as the run's error
@@ -449,6 +446,9 @@ def execute_run(
         The result record (see `result_record`).
     """
     run_dir = Path(job["run_dir"])
+    # A failed attempt of an earlier sweep left its result.json (the sweep's own file):
+    # remove it so that the run directory is empty or a previous run again.
+    (run_dir / RESULT_FILE).unlink(missing_ok=True)
     cmd = list(command) if command is not None else _child_command()
     outcome: dict[str, Any] = {}
     t0 = time.perf_counter()
@@ -503,9 +503,7 @@ def result_record(
 def write_result(run_dir: Path, record: dict[str, Any]) -> None:
     """Write ``run_dir/result.json`` atomically (temporary file, then rename)."""
     run_dir.mkdir(parents=True, exist_ok=True)
-    tmp = run_dir / f".{RESULT_FILE}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-    tmp.write_text(json.dumps(jsonable(record), indent=1, default=str))
-    os.replace(tmp, run_dir / RESULT_FILE)
+    atomic_write_text(run_dir / RESULT_FILE, json.dumps(jsonable(record), indent=1, default=str))
 
 
 def read_result(run_dir: Path) -> dict[str, Any] | None:
@@ -516,7 +514,7 @@ def read_result(run_dir: Path) -> dict[str, Any] | None:
         return None
     if not isinstance(rec, dict) or rec.get("status") not in ("complete", "incomplete", "failed"):
         return None
-    rec["metrics"] = {k: _num(v) for k, v in (rec.get("metrics") or {}).items()}
+    rec["metrics"] = {k: from_json_number(v) for k, v in (rec.get("metrics") or {}).items()}
     return rec
 
 
@@ -532,10 +530,7 @@ def _child_main(outcome_file: str) -> int:
     _die_with_parent()
     job = json.loads(sys.stdin.read())
     outcome = _run_here(job)
-    path = Path(outcome_file)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(jsonable(outcome)))
-    os.replace(tmp, path)
+    atomic_write_text(Path(outcome_file), json.dumps(jsonable(outcome)))
     return 0
 
 
@@ -597,11 +592,7 @@ def write_summary(df: Any, out_dir: Path) -> Path:
                 pa.array(df[c].tolist())
             except (pa.ArrowInvalid, pa.ArrowTypeError):
                 df[c] = df[c].map(lambda v: None if v is None else json.dumps(v))
-    out = out_dir / "summary.parquet"
-    tmp = out_dir / f".summary.parquet.tmp-{os.getpid()}"
-    df.to_parquet(tmp, index=False)
-    os.replace(tmp, out)
-    return out
+    return atomic_write(out_dir / "summary.parquet", lambda tmp: df.to_parquet(tmp, index=False))
 
 
 # --------------------------------------------------------------------------- plots
@@ -800,7 +791,7 @@ def run_sweep(
     if isolation not in ("subprocess", "worker"):
         raise ConfigError("isolation", isolation, "must be subprocess or worker")
     runs = expand_runs(spec)
-    out = Path(out_dir).resolve()
+    out = prepare_sweep_dir(Path(out_dir), protect=[spec.path])
     runs_dir = out / "runs"
     runs_dir.mkdir(parents=True, exist_ok=True)
     _write_sweep_toml(spec, out)
@@ -886,9 +877,7 @@ def _execute(
 def _write_sweep_toml(spec: SweepSpec, out: Path) -> None:
     import tomli_w
 
-    tmp = out / ".sweep.toml.tmp"
-    tmp.write_text(tomli_w.dumps(spec.to_dict()))
-    os.replace(tmp, out / "sweep.toml")
+    atomic_write_text(out / "sweep.toml", tomli_w.dumps(spec.to_dict()))
 
 
 def _remove_stale(runs_dir: Path, keys: Sequence[str]) -> None:

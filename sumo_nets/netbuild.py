@@ -17,15 +17,12 @@ Nothing here imports SUMO at module import time.
 
 from __future__ import annotations
 
-import argparse
 import functools
 import hashlib
 import json
 import os
 import re
-import shutil
 import subprocess
-import sys
 import tempfile
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
@@ -35,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from acc_ctrl.errors import ConfigError, check_positive
-from sumo_nets.road import RoadProfile, read_road_csv
+from sumo_nets.road import RoadProfile
 
 __all__ = [
     "EDGE_ID",
@@ -51,10 +48,6 @@ __all__ = [
     "verify_network",
     "network_info",
     "route_edges",
-    "build_from_csv",
-    "add_net_arguments",
-    "run_net",
-    "net_main",
 ]
 
 EDGE_ID = "road"
@@ -458,68 +451,3 @@ def verify_network(
 
 
 # ------------------------------------------------------------------------------- CLI
-def build_from_csv(
-    csv_path: str | Path,
-    out_path: str | Path,
-    lanes: int = 3,
-    speed_limit_mps: float = 27.78,
-) -> Path:
-    """Read a road CSV, build its network (cached) and copy it to ``out_path`` atomically.
-
-    Returns the written path.
-    """
-    road = read_road_csv(csv_path)
-    built = build_network(road, lanes=lanes, speed_limit_mps=speed_limit_mps)
-    out = Path(out_path)
-    if out.parent and not out.parent.is_dir():
-        raise ConfigError("--out", str(out), "directory does not exist")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
-    os.close(fd)
-    try:
-        shutil.copyfile(built, tmp_name)
-        os.replace(tmp_name, out)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    return out
-
-
-def add_net_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the ``hev-acc net`` arguments to ``parser`` (for a subcommand parser)."""
-    parser.add_argument("road_csv", type=Path, metavar="ROAD.csv",
-                        help="road profile (Table 1 layout in km, or x_m,y_m,z_m[,dist_m])")
-    parser.add_argument("--out", type=Path, required=True, metavar="NET.net.xml",
-                        help="network file to write")
-    parser.add_argument("--lanes", type=int, default=3, help="number of lanes (default 3)")
-    parser.add_argument("--speed-limit", type=float, default=27.78, metavar="MPS",
-                        help="speed limit, m/s (default 27.78)")
-
-
-def run_net(args: argparse.Namespace) -> int:
-    """Run ``hev-acc net`` with parsed arguments; print errors; return the exit status.
-
-    0 on success, 2 for bad input (`ConfigError`), 1 when netconvert fails.
-    """
-    try:
-        out = build_from_csv(args.road_csv, args.out, args.lanes, args.speed_limit)
-    except ConfigError as exc:
-        print(f"hev-acc net: {exc}", file=sys.stderr)
-        return 2
-    except NetBuildError as exc:
-        print(f"hev-acc net: {exc}", file=sys.stderr)
-        return 1
-    info = network_info(out)
-    print(f"wrote {out}: edges {' '.join(info.edge_ids)}, {info.lanes} lanes, "
-          f"{info.length_m:.1f} m, speed limit {info.speed_limit_mps:g} m/s")
-    return 0
-
-
-def net_main(argv: Sequence[str] | None = None) -> int:
-    """``hev-acc net ROAD.csv --out NET.net.xml [--lanes N] [--speed-limit MPS]``.
-
-    ``argv`` are the arguments after ``net``.
-    """
-    parser = argparse.ArgumentParser(prog="hev-acc net",
-                                     description="Build a SUMO network from a road CSV.")
-    add_net_arguments(parser)
-    return run_net(parser.parse_args(None if argv is None else list(argv)))

@@ -12,9 +12,7 @@ from acc_ctrl.errors import ConfigError
 from sumo_nets import netbuild
 from sumo_nets.netbuild import (
     NetBuildError,
-    build_from_csv,
     build_network,
-    net_main,
     netconvert_path,
     route_edges,
     verify_network,
@@ -99,11 +97,15 @@ def test_bad_options_are_config_errors(cache: Path) -> None:
             build_network(road, **kwargs)  # type: ignore[arg-type]
 
 
-def test_build_from_csv_and_cli(cache: Path, tmp_path: Path) -> None:
+def test_net_command_writes_a_checked_network(cache: Path, tmp_path: Path) -> None:
+    from scenarios import cli
+
     assert netconvert_path().is_file()
     csv = write_road_csv(RoadProfile.constant_grade(600.0, -2.0), tmp_path / "r.csv")
-    out = build_from_csv(csv, tmp_path / "a.net.xml", lanes=2, speed_limit_mps=30.0)
-    assert out.is_file() and route_edges(out) == ["road"]
-    assert net_main([str(csv), "--out", str(tmp_path / "b.net.xml"), "--lanes", "1"]) == 0
-    assert (tmp_path / "b.net.xml").is_file()
-    assert net_main([str(tmp_path / "missing.csv"), "--out", str(tmp_path / "c.net.xml")]) == 2
+    out = tmp_path / "b.net.xml"
+    assert cli.main(["net", str(csv), "--out", str(out), "--lanes", "1"]) == 0
+    assert route_edges(out) == ["road"]
+    verify_network(out, RoadProfile.constant_grade(600.0, -2.0), lanes=1)
+    missing = tmp_path / "missing.csv"
+    assert cli.main(["net", str(missing), "--out", str(tmp_path / "c.net.xml")]) == 2
+    assert not (tmp_path / "c.net.xml").exists()

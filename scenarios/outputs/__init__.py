@@ -1,0 +1,1 @@
+"""What the tool writes: staged, marked output directories and plain-JSON values."""
