@@ -120,7 +120,7 @@ __all__ = [
 
 ControllerSpec = Union[Literal["pid", "smc"], PidParams, SmcParams]  # noqa: UP007 (alias at runtime)
 
-#: The scenario schema's PID (``scenarios.schema.PidConfig``: the paper's gains, a
+#: The scenario schema's PID (``scenarios.config.schema.PidConfig``: the paper's gains, a
 #: 0.1 s derivative filter, derivative on the measurement).  Output limits do not
 #: enter the linear analysis.
 SCENARIO_PID = PidParams(kp=2.14, ki=0.08, kd=1.81, derivative_filter_s=0.1)

@@ -64,8 +64,8 @@ def fingerprint(name: str) -> dict[str, Any]:
     """The fingerprint of one bundled scenario (its full duration, its seed)."""
     import pandas as pd
 
-    from scenarios.runner import run_to_dir
-    from scenarios.schema import bundled_scenario_path, load_scenario
+    from scenarios.config.schema import bundled_scenario_path, load_scenario
+    from scenarios.outputs.writer import run_to_dir
 
     sc = load_scenario(bundled_scenario_path(name))
     with tempfile.TemporaryDirectory() as tmp:

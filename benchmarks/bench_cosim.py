@@ -97,7 +97,7 @@ def write_long_road(path: Path, length_m: float = LONG_ROAD_M) -> Path:
 
 
 def bench_scenario(cfg: dict, road_dir: Path) -> object:
-    from scenarios.schema import apply_overrides, bundled_scenario_path, load_scenario
+    from scenarios.config.schema import apply_overrides, bundled_scenario_path, load_scenario
 
     sc = load_scenario(bundled_scenario_path("highway"))
     over = {
@@ -111,7 +111,7 @@ def bench_scenario(cfg: dict, road_dir: Path) -> object:
 
 def one(cfg: dict) -> dict:
     """Run one configuration in this process and return its timings."""
-    from scenarios.runner import run_to_dir
+    from scenarios.outputs.writer import run_to_dir
 
     with tempfile.TemporaryDirectory() as d:
         sc = bench_scenario(cfg, Path(d))

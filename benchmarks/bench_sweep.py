@@ -1,7 +1,7 @@
 """Speed-up of a sweep on a local Dask cluster: 1 worker against 2, side by side.
 
 The sweep is 8 equal runs (the bundled ``time_gap`` setting, PID at 1.5 s, seeds 0-7,
-90 s simulated each), run end to end with `scenarios.sweep.run_sweep` (cluster
+90 s simulated each), run end to end with `scenarios.experiments.sweep.run_sweep` (cluster
 start-up included) into a fresh directory each time, for each worker count and each
 worker isolation (a fresh child process per run, the default, or the run inside the
 worker process), interleaved, ``--repeats`` times.
@@ -23,7 +23,7 @@ from pathlib import Path
 from tempfile import TemporaryDirectory
 from typing import Any
 
-from scenarios.sweep import run_sweep
+from scenarios.experiments.sweep import run_sweep
 
 SWEEP = """\
 base = "highway"

@@ -68,14 +68,14 @@ def scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def load_with_overrides(path: Path | None, args: argparse.Namespace) -> Any:
     """Load a scenario file (default: the bundled ``highway``) and apply the flags."""
-    from scenarios.schema import apply_overrides, bundled_scenario_path, load_scenario
+    from scenarios.config.schema import apply_overrides, bundled_scenario_path, load_scenario
 
     sc = load_scenario(path if path is not None else bundled_scenario_path("highway"))
     return apply_overrides(sc, scenario_overrides(args))
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from scenarios.runner import run_to_dir
+    from scenarios.outputs.writer import run_to_dir
 
     sc = load_with_overrides(args.scenario, args)
     metrics = run_to_dir(
@@ -138,7 +138,7 @@ def summary_table(metrics: dict[str, Any]) -> str:
 
 
 def _cmd_net(args: argparse.Namespace) -> int:
-    from scenarios.roads import write_network_file
+    from scenarios.cosim.roads import write_network_file
 
     out = write_network_file(args.csv, args.out, lanes=args.lanes,
                              speed_limit_mps=args.speed_limit, overwrite=args.overwrite)
@@ -155,7 +155,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:
-    from scenarios.paper import run_paper
+    from scenarios.experiments.paper import run_paper
 
     result = run_paper(args.out, seed=args.seed, quick=args.quick, overwrite=args.overwrite)
     print(result["table_markdown"])
@@ -164,7 +164,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from scenarios.paper import run_tune
+    from scenarios.experiments.paper import run_tune
 
     res = run_tune(args.out, seed=args.seed, particles=args.particles, iterations=args.iterations,
                    overwrite=args.overwrite)
@@ -175,13 +175,13 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_string_stability(args: argparse.Namespace) -> int:
-    from scenarios.string_study import string_stability_main
+    from scenarios.experiments.string_study import string_stability_main
 
     return int(string_stability_main(args))
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from scenarios.sweep import sweep_main
+    from scenarios.experiments.sweep import sweep_main
 
     return int(sweep_main(args))
 

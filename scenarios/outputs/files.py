@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from acc_ctrl.errors import ConfigError
-from scenarios.sumo_io import signals_deferred
+from scenarios.cosim.sumo_io import signals_deferred
 
 #: Marker file of a finished output directory (JSON: tool, kind, version, files).
 MARKER = ".hev-acc-output.json"

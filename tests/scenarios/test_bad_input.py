@@ -32,10 +32,10 @@ import tomli_w
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-import scenarios.runner
+import scenarios.outputs.writer
 from acc_ctrl.errors import ConfigError
 from scenarios import cli
-from scenarios.schema import (
+from scenarios.config.schema import (
     apply_overrides,
     bundled_scenario_path,
     load_scenario,
@@ -417,13 +417,13 @@ def test_failure_after_the_temporary_directory_leaves_nothing(
     it nor ``--out`` exists, and an ``--out`` left by an earlier run is untouched.
     """
     seen: list[bool] = []
-    real = scenarios.runner.run_cosim
+    real = scenarios.outputs.writer.run_cosim
 
     def spy(sc: Any, work_dir: Path, **kw: Any) -> Any:
         seen.append(work_dir.is_dir() and work_dir.name.startswith(".out.tmp-"))
         return real(sc, work_dir, **kw)
 
-    monkeypatch.setattr(scenarios.runner, "run_cosim", spy)
+    monkeypatch.setattr(scenarios.outputs.writer, "run_cosim", spy)
     road = _flat_road_csv(tmp_path, 200.0)
     assert_rejected(run_cli(tmp_path, "--road", str(road), *SHORT),
                     "lead.start_pos_m", "300.0", "beyond the 200 m road")

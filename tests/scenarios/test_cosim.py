@@ -11,9 +11,9 @@ import pytest
 
 from acc_ctrl.params import PAPER_VEHICLE
 from acc_ctrl.plant import resistive_force_n
-from scenarios.cosim import run_cosim
-from scenarios.runner import run_to_dir, tidy_frame
-from scenarios.schema import apply_overrides, bundled_scenario_path, load_scenario
+from scenarios.config.schema import apply_overrides, bundled_scenario_path, load_scenario
+from scenarios.cosim.loop import run_cosim
+from scenarios.outputs.writer import run_to_dir, tidy_frame
 from sumo_nets.road import RoadProfile, write_road_csv
 
 pytestmark = pytest.mark.sumo

@@ -8,7 +8,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from scenarios import sweep as sw
+from scenarios.experiments import sweep as sw
 
 pytestmark = pytest.mark.sumo
 

@@ -16,9 +16,9 @@ import pandas as pd
 import pytest
 
 from scenarios import cli
-from scenarios.cosim import run_cosim
-from scenarios.runner import run_to_dir
-from scenarios.schema import apply_overrides, bundled_scenario_path, load_scenario
+from scenarios.config.schema import apply_overrides, bundled_scenario_path, load_scenario
+from scenarios.cosim.loop import run_cosim
+from scenarios.outputs.writer import run_to_dir
 
 pytestmark = pytest.mark.sumo
 
@@ -42,7 +42,7 @@ def test_netconvert_failure_is_reported_and_nothing_written(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     import sumo_nets.netbuild as nb
-    from scenarios import sumo_io
+    from scenarios.cosim import sumo_io
 
     monkeypatch.setenv("HEV_ACC_CACHE", str(tmp_path / "cache"))  # force a fresh build
     # A real SUMO binary that is not netconvert: it rejects netconvert's options.
@@ -61,7 +61,7 @@ def test_network_without_route_edges(
 ) -> None:
     import dataclasses
 
-    import scenarios.roads as roads
+    import scenarios.cosim.roads as roads
 
     real = roads.network_for
 
@@ -82,7 +82,7 @@ def test_vehicle_removed_mid_run_keeps_data_marked_incomplete(tmp_path: Path) ->
         if k == 99:
             conn.vehicle.remove("lead")
 
-    import scenarios.runner as runner
+    import scenarios.outputs.writer as runner
 
     sc = short()
     orig = runner.run_cosim
@@ -142,7 +142,7 @@ def test_collision_is_a_counted_result(tmp_path: Path) -> None:
 def test_numerical_fault_names_vehicle_time_and_signal(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import scenarios.controllers as ctl
+    import scenarios.cosim.control as ctl
 
     real_step = ctl.PlantController.step
     calls = {"n": 0}

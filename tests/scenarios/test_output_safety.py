@@ -25,8 +25,8 @@ from pathlib import Path
 import pytest
 
 from scenarios import cli
+from scenarios.config.schema import bundled_scenario_path
 from scenarios.outputs.files import MARKER, STAGING_MARKER, clean_leftovers
-from scenarios.schema import bundled_scenario_path
 
 REPO = Path(__file__).resolve().parents[2]
 SHORT_RUN = ("--duration", "3", "--no-progress", "--no-recording")

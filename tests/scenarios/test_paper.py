@@ -1,4 +1,4 @@
-"""Outcome tests of the paper's experiments (`scenarios.paper`), no SUMO."""
+"""Outcome tests of the paper's experiments (`scenarios.experiments.paper`), no SUMO."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import pytest
 
 from acc_ctrl.linear import EQ18_DEN, EQ18_NUM
 from scenarios.cli import main
-from scenarios.paper import PAPER_PROFILE, step_windows
-from scenarios.profiles import PAPER_DURATION_S, sample_profile
+from scenarios.config.profiles import PAPER_DURATION_S, sample_profile
+from scenarios.experiments.paper import PAPER_PROFILE, step_windows
 
 # Decimals Eq. 18 prints for each coefficient (num -74.3, 743; den 150, 1653, 1532, 28.8).
 EQ18_NUM_DECIMALS = (1, 0)

@@ -17,10 +17,20 @@ import pytest
 from acc_ctrl.errors import ConfigError
 from analysis.string_freq import gamma_frequency_response
 from analysis.string_stability import time_domain_string_stability
-from scenarios.cosim import _ego_vehicle_params, run_cosim
-from scenarios.runner import run_to_dir
-from scenarios.schema import apply_overrides, bundled_scenario_path, load_scenario, vehicle_params
-from scenarios.string_study import controller_params, empirical_gains, loop_kwargs, settled_start_s
+from scenarios.config.schema import (
+    apply_overrides,
+    bundled_scenario_path,
+    load_scenario,
+    vehicle_params,
+)
+from scenarios.cosim.loop import _ego_vehicle_params, run_cosim
+from scenarios.experiments.string_study import (
+    controller_params,
+    empirical_gains,
+    loop_kwargs,
+    settled_start_s,
+)
+from scenarios.outputs.writer import run_to_dir
 
 N_EGOS = 5
 QUIET = {"background.count": 0, "background.vehicles_per_hour": 0.0,

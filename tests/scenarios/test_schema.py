@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from acc_ctrl.errors import ConfigError
-from scenarios.schema import (
+from scenarios.config.schema import (
     Scenario,
     apply_overrides,
     bundled_scenario_path,

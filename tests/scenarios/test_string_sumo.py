@@ -31,8 +31,13 @@ import pandas as pd
 import pytest
 
 from analysis.string_freq import gamma_frequency_response, gamma_peak, min_stable_time_gap
-from scenarios.schema import apply_overrides, bundled_scenario_path, load_scenario
-from scenarios.string_study import controller_params, empirical_gains, loop_kwargs, settled_start_s
+from scenarios.config.schema import apply_overrides, bundled_scenario_path, load_scenario
+from scenarios.experiments.string_study import (
+    controller_params,
+    empirical_gains,
+    loop_kwargs,
+    settled_start_s,
+)
 
 pytestmark = pytest.mark.sumo
 
@@ -51,7 +56,7 @@ def _scenario(controller: str, h: float, freq_hz: float):
 
 
 def _run(sc, out: Path) -> tuple[dict, dict]:
-    from scenarios.runner import run_to_dir
+    from scenarios.outputs.writer import run_to_dir
 
     metrics = run_to_dir(sc, out, progress=False, recording=False)
     assert metrics["complete"], metrics.get("error")

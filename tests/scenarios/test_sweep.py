@@ -17,8 +17,8 @@ import pandas as pd
 import pytest
 
 from acc_ctrl.errors import ConfigError
-from scenarios import sweep as sw
 from scenarios.cli import main as cli_main
+from scenarios.experiments import sweep as sw
 
 SHORT = """\
 base = "highway"
@@ -107,7 +107,7 @@ def test_grid_product_keys_and_bad_combinations(tmp_path: Path) -> None:
 
 
 def test_bundled_time_gap_sweep_is_small_and_valid() -> None:
-    path = Path(sw.__file__).resolve().parent / "sweeps" / "time_gap.toml"
+    path = Path(sw.__file__).resolve().parents[1] / "sweeps" / "time_gap.toml"
     runs = sw.expand_runs(sw.load_sweep(path))
     assert 2 <= len(runs) <= 8
     assert all(r.error is None and r.scenario is not None for r in runs)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from acc_ctrl.errors import ConfigError
-from scenarios.schema import Scenario
+from scenarios.config.schema import Scenario
 from sumo_nets.road import RoadProfile, bundled_road, read_road_csv
 
 

@@ -591,7 +591,7 @@ def _range(p: str, name: str, v: float, lo: float, hi: float) -> None:
 
 def bundled_scenario_path(name: str) -> Path:
     """Path of a bundled scenario (``highway`` -> ``scenarios/highway.toml``)."""
-    here = Path(__file__).resolve().parent
+    here = Path(__file__).resolve().parents[1]  # scenarios/: the bundled catalog
     p = here / (name if name.endswith(".toml") else f"{name}.toml")
     if not p.is_file():
         avail = sorted(q.stem for q in here.glob("*.toml"))

@@ -17,7 +17,7 @@ from acc_ctrl.pid import PidController, PidParams
 from acc_ctrl.smc import SmcController, SmcParams
 from acc_ctrl.spacing import AccParams, SpacingPolicy, acc_reference
 from acc_ctrl.v2v import V2VLink
-from scenarios.schema import Scenario
+from scenarios.config.schema import Scenario
 
 _NO_SET_SPEED_MPS = 1e6  # the ACC law is evaluated without its set-speed cap, see acc_law
 

@@ -47,9 +47,9 @@ from analysis.string_freq import (
     sumo_cacc_gamma,
 )
 from analysis.string_stability import empirical_gain_at_frequency
+from scenarios.config.schema import Scenario, vehicle_params
 from scenarios.outputs.files import StagedOutput
 from scenarios.outputs.jsonable import jsonable
-from scenarios.schema import Scenario, vehicle_params
 
 #: Regimes of SUMO's models that a string below the speed limit actually visits.
 ACTIVE_REGIMES = {
@@ -222,8 +222,8 @@ def empirical_gains(df: pd.DataFrame, order: list[str], freq_hz: float,
 
 def run_sumo(sc: Scenario, h: float, out_dir: Path) -> dict[str, Any]:
     """Run ``sc`` at time gap ``h`` (s) into ``out_dir``; return the SUMO part of the report."""
-    from scenarios.runner import run_to_dir
-    from scenarios.schema import apply_overrides
+    from scenarios.config.schema import apply_overrides
+    from scenarios.outputs.writer import run_to_dir
 
     sc_h = apply_overrides(sc, {"ego.time_gap_s": float(h), "output.recording": False})
     metrics = run_to_dir(sc_h, out_dir, progress=False, recording=False)
@@ -369,7 +369,7 @@ def string_stability_main(args: argparse.Namespace) -> int:
         0, or 1 if a SUMO run ended early.
     """
     from scenarios.cli import load_with_overrides
-    from scenarios.schema import bundled_scenario_path
+    from scenarios.config.schema import bundled_scenario_path
 
     path = args.scenario if args.scenario is not None else bundled_scenario_path("platoon_sine")
     sc = load_with_overrides(path, args)

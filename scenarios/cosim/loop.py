@@ -34,8 +34,8 @@ import numpy as np
 
 from acc_ctrl.errors import ConfigError
 from acc_ctrl.params import VehicleParams
-from scenarios.profiles import SampledProfile, sample_profile
-from scenarios.schema import PLANT_CONTROLLERS, Scenario, vehicle_params
+from scenarios.config.profiles import SampledProfile, sample_profile
+from scenarios.config.schema import PLANT_CONTROLLERS, Scenario, vehicle_params
 
 # vClass of the lead and egos when the platoon lane is reserved for them.
 PLATOON_VCLASS = "custom1"
@@ -253,7 +253,7 @@ def check_against_road(
     sc: Scenario, road_length_m: float, speed_limit_mps: float, lead_start_m: float
 ) -> None:
     """Reject scenarios the road cannot hold: too fast for the limit, or too long."""
-    from scenarios.profiles import profile_distance_m, profile_max_speed
+    from scenarios.config.profiles import profile_distance_m, profile_max_speed
 
     vmax = profile_max_speed(sc.lead.profile, sc.simulation.duration_s)
     if vmax > speed_limit_mps * 1.3 + 1e-9:
@@ -305,9 +305,9 @@ def run_cosim(
     from acc_ctrl.params import PRIUS_POWERTRAIN
     from acc_ctrl.plant import HevPlant, NumericalError
     from acc_ctrl.powertrain import Powertrain
-    from scenarios import controllers as ctl
-    from scenarios import sumo_io
-    from scenarios.roads import grade_under_rad, load_road, network_for
+    from scenarios.cosim import control as ctl
+    from scenarios.cosim import sumo_io
+    from scenarios.cosim.roads import grade_under_rad, load_road, network_for
 
     t_wall0 = time.perf_counter()
     sim = sc.simulation

@@ -26,10 +26,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from scenarios.cosim import RunData, run_cosim
+from scenarios.config.schema import Scenario
+from scenarios.cosim.loop import RunData, run_cosim
 from scenarios.outputs.files import StagedOutput
 from scenarios.outputs.jsonable import jsonable
-from scenarios.schema import Scenario
 
 STRING_COLUMNS = (
     "x_m", "y_m", "z_m", "pos_m", "speed_mps", "accel_mps2", "gap_m", "desired_gap_m",
@@ -109,7 +109,7 @@ def write_outputs(
     ``consume=True``: ``run.signals`` is emptied into the tidy table (less memory).
     """
     from analysis.run_metrics import run_metrics
-    from scenarios.profiles import sample_profile
+    from scenarios.config.profiles import sample_profile
 
     sc = run.scenario
     # From the run's own arrays, before the tidy table takes them over.

@@ -21,7 +21,7 @@ that the scenario schema rejects is not an error of the sweep but a failed run.
 
 Outputs (all in ``DIR``):
 
-``runs/<key>/``          one run's outputs (`scenarios.runner.run_to_dir`), where
+``runs/<key>/``          one run's outputs (`scenarios.outputs.writer.run_to_dir`), where
                          ``<key>`` is a short sha256 of the resolved scenario.
 ``runs/<key>/result.json``  the run's status and flat metrics, written atomically when
                          the run ends; a rerun of the sweep skips runs that have one
@@ -37,7 +37,7 @@ Outputs (all in ``DIR``):
 
 Worker isolation: libsumo runs one simulation per process, and a SUMO crash takes its
 process with it.  Each task therefore runs its scenario in a fresh child process
-(``python -m scenarios.sweep --child``) from a single-threaded Dask worker: the child
+(``python -m scenarios.experiments.sweep --child``) from a single-threaded Dask worker: the child
 starts with clean SUMO state, and a segfault, an out-of-memory kill or a hang (with
 ``timeout_s``) costs that run only, which is retried once and then recorded as failed.
 The child dies with its worker (``PR_SET_PDEATHSIG`` on Linux) so that a killed
@@ -163,7 +163,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
         non-table ``[overrides]`` / ``[grid]``.  Whether the dotted fields exist is
         checked per run (an unknown field fails every run that uses it).
     """
-    from scenarios.schema import bundled_scenario_path, read_toml
+    from scenarios.config.schema import bundled_scenario_path, read_toml
 
     path = Path(path)
     data = read_toml(path, "sweep")
@@ -300,7 +300,7 @@ def expand_runs(spec: SweepSpec) -> list[RunSpec]:
     ConfigError
         If the base scenario or ``[overrides]`` is invalid (every run would fail).
     """
-    from scenarios.schema import apply_overrides, load_scenario
+    from scenarios.config.schema import apply_overrides, load_scenario
 
     base = load_scenario(spec.base_path)
     try:
@@ -346,8 +346,8 @@ def _flat_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
 
 def _run_here(job: dict[str, Any]) -> dict[str, Any]:
     """Run ``job`` in this process; the outcome as a JSON-able dict (never raises)."""
-    from scenarios.runner import run_to_dir
-    from scenarios.schema import scenario_from_dict
+    from scenarios.config.schema import scenario_from_dict
+    from scenarios.outputs.writer import run_to_dir
 
     try:
         sc = scenario_from_dict(job["scenario"], base_dir=job["scenario"].get("base_dir", "."))
@@ -379,7 +379,7 @@ def _one_line(exc: BaseException | str) -> str:
 
 
 def _child_command() -> list[str]:
-    return [sys.executable, "-m", "scenarios.sweep", "--child"]
+    return [sys.executable, "-m", "scenarios.experiments.sweep", "--child"]
 
 
 def _run_in_child(
@@ -388,8 +388,8 @@ def _run_in_child(
     """Run ``job`` in a fresh process; a crash or timeout becomes a failure outcome."""
     outcome_file.unlink(missing_ok=True)
     env = dict(os.environ)
-    # the child imports scenarios.sweep from the same tree as this worker
-    tree = str(Path(__file__).resolve().parents[1])
+    # the child imports scenarios.experiments.sweep from the same tree as this worker
+    tree = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (tree, env.get("PYTHONPATH")) if p)
     try:
         proc = subprocess.run(
@@ -438,7 +438,7 @@ def execute_run(
         Wall-clock limit of one attempt in a child process, s.
     command : sequence of str, optional
         The child's command line before the outcome path (default
-        ``python -m scenarios.sweep --child``); the job is sent on its stdin.
+        ``python -m scenarios.experiments.sweep --child``); the job is sent on its stdin.
 
     Returns
     -------

@@ -2,7 +2,7 @@
 
 `run_tune` tunes the PID by hybrid chaotic PSO on ``H(s)`` at 20 m/s (Fig. 6).
 `run_paper` reproduces Figs. 6-9 on the documented paper profile
-(`scenarios.profiles`, steps and ramps through a 2 s first-order filter) and the
+(`scenarios.config.profiles`, steps and ramps through a 2 s first-order filter) and the
 bundled hilly 10 km road, and writes ``paper.json``, the figures and the table
 ``paper_vs_hevacc.md``.  This module never imports libsumo or traci.
 
@@ -56,9 +56,14 @@ from acc_ctrl.plant import HevPlant
 from acc_ctrl.pso import FitnessConfig, PsoConfig, batch_cost, pid_tf, reference_cost, tune_pid
 from acc_ctrl.smc import SmcController, SmcParams
 from analysis.metrics import step_metrics
+from scenarios.config.profiles import (
+    PAPER_BREAKPOINTS,
+    PAPER_DURATION_S,
+    SampledProfile,
+    sample_profile,
+)
+from scenarios.config.schema import ProfileConfig
 from scenarios.outputs.files import StagedOutput
-from scenarios.profiles import PAPER_BREAKPOINTS, PAPER_DURATION_S, SampledProfile, sample_profile
-from scenarios.schema import ProfileConfig
 from sumo_nets.road import RoadProfile, bundled_road
 
 __all__ = [

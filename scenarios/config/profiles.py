@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from scenarios.schema import ProfileConfig
+from scenarios.config.schema import ProfileConfig
 
 #: (time_s, speed_mps, kind) breakpoints of the paper profile; "ramp" ramps linearly
 #: from the previous value to the next breakpoint's value.
