@@ -38,9 +38,10 @@ from acc_ctrl.errors import (
     check_positive,
     check_range,
 )
+from scenarios.config.controllers import CONTROLLERS
 
 Controller = Literal["pid", "smc", "sumo-acc", "sumo-cacc", "idm", "krauss"]
-PLANT_CONTROLLERS: tuple[str, ...] = ("pid", "smc")
+assert set(get_args(Controller)) == set(CONTROLLERS), "the Literal follows the registry"
 ProfileKind = Literal["paper", "constant", "steps", "sine", "brake", "stop_and_go"]
 
 # Bounds that keep a run within what SUMO accepts and the run's arrays fit in memory.

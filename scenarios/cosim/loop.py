@@ -34,8 +34,10 @@ import numpy as np
 
 from acc_ctrl.errors import ConfigError
 from acc_ctrl.params import VehicleParams
+from scenarios.config.controllers import controller_kind
 from scenarios.config.profiles import SampledProfile, sample_profile
-from scenarios.config.schema import PLANT_CONTROLLERS, Scenario, vehicle_params
+from scenarios.config.resolve import initial_gap_m, initial_lead_speed_mps, lead_start_pos_m
+from scenarios.config.schema import Scenario, vehicle_params
 
 # vClass of the lead and egos when the platoon lane is reserved for them.
 PLATOON_VCLASS = "custom1"
@@ -131,11 +133,11 @@ def write_routes(
         decel=f"{lead.decel_mps2}", emergencyDecel=f"{lead.emergency_decel_mps2}",
         length=f"{lead.length_m}", maxSpeed="70", speedFactor="1", color="1,0,0",
     )
-    ctrl = sc.ego.controller
+    kind = controller_kind(sc.ego.controller)
     ego = sc.ego
     ego_len = round(float(np.mean(ego_params.length_m)), 3)
     common = dict(vClass=vclass, length=f"{ego_len}", maxSpeed="70", speedFactor="1")
-    if ctrl in PLANT_CONTROLLERS:
+    if kind.plant_driven:
         # SUMO only moves these: the plant owns speed, SUMO's safety model is disabled.
         ET.SubElement(
             root, "vType", id="ego", sigma="0", accel="20", decel="20", emergencyDecel="20",
@@ -143,11 +145,10 @@ def write_routes(
             **common,
         )
     else:
-        model = {"sumo-acc": "ACC", "sumo-cacc": "CACC", "idm": "IDM", "krauss": "Krauss"}[ctrl]
+        model = kind.sumo_model
         attrs = dict(
             carFollowModel=model, tau=f"{ego.time_gap_s}", minGap=f"{ego.standstill_gap_m}",
-            accel="2.6", decel="4.5", emergencyDecel="9", sigma="0", color="0,0.8,0.3",
-            **common,
+            sigma="0", color="0,0.8,0.3", **kind.vtype, **common,
         )
         if model == "CACC":
             attrs["tauCACCToACC"] = f"{ego.time_gap_s}"
@@ -164,7 +165,7 @@ def write_routes(
     v0 = lead_speed0_mps
     ids = ["lead"]
     gap0 = initial_gap_m(sc, v0)
-    if ctrl not in PLANT_CONTROLLERS:
+    if not kind.plant_driven:
         # SUMO refuses to insert a car-following model at exactly its equilibrium gap
         # (rounding makes the insertion speed look unsafe); a small slack avoids it.
         gap0 += SUMO_INSERTION_SLACK_M
@@ -228,22 +229,6 @@ def write_routes(
 
 
 # ------------------------------------------------------------------------------ helpers
-def initial_gap_m(sc: Scenario, speed_mps: float) -> float:
-    """Initial bumper-to-bumper gap of every ego: the scenario's, or the desired gap."""
-    e = sc.ego
-    if e.initial_gap_m >= 0:
-        return e.initial_gap_m
-    return e.standstill_gap_m + e.time_gap_s * speed_mps
-
-
-def lead_start_pos_m(sc: Scenario, speed_mps: float, ego_length_m: float) -> float:
-    """The lead's departure position: as set, or just ahead of the whole string (+ 100 m)."""
-    if sc.lead.start_pos_m >= 0:
-        return sc.lead.start_pos_m
-    string_m = sc.ego.count * (initial_gap_m(sc, speed_mps) + ego_length_m)
-    return max(300.0, string_m + 100.0)
-
-
 def lead_profile(sc: Scenario, time_s: np.ndarray) -> SampledProfile:
     """The lead's sampled speed profile."""
     return sample_profile(sc.lead.profile, time_s)
@@ -319,11 +304,9 @@ def run_cosim(
     road_len = float(net.length_m)
     time_s = np.arange(n_steps + 1) * dt
     prof = lead_profile(sc, time_s)
-    v_lead0 = (
-        sc.lead.initial_speed_mps if sc.lead.initial_speed_mps >= 0 else float(prof.speed_mps[0])
-    )
+    v_lead0 = initial_lead_speed_mps(sc)
     n_ego = sc.ego.count
-    plant_ctrl = sc.ego.controller in PLANT_CONTROLLERS
+    plant_ctrl = controller_kind(sc.ego.controller).plant_driven
     ego_p = _ego_vehicle_params(sc, rng)
     check_against_road(
         sc, road_len, sc.road.speed_limit_mps,

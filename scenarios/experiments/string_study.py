@@ -34,8 +34,6 @@ import numpy as np
 import pandas as pd
 
 from acc_ctrl.errors import ConfigError
-from acc_ctrl.pid import PidParams
-from acc_ctrl.smc import SmcParams
 from analysis.string_freq import (
     DEFAULT_OMEGA_RAD_S,
     PEAK_TOL,
@@ -47,7 +45,8 @@ from analysis.string_freq import (
     sumo_cacc_gamma,
 )
 from analysis.string_stability import empirical_gain_at_frequency
-from scenarios.config.schema import Scenario, vehicle_params
+from scenarios.config.controllers import controller_params, loop_kwargs
+from scenarios.config.schema import Scenario
 from scenarios.outputs.files import StagedOutput
 from scenarios.outputs.jsonable import jsonable
 
@@ -66,32 +65,6 @@ _NO_MODEL = "no string-stability model (pid, smc, sumo-acc, sumo-cacc)"
 
 
 # ----------------------------------------------------------------------------- model
-def loop_kwargs(sc: Scenario) -> dict[str, Any]:
-    """Keyword arguments of `analysis.string_freq` for a scenario's egos (no time gap)."""
-    e = sc.ego
-    return {
-        "vehicle": vehicle_params(sc),
-        "v0_mps": float(sc.lead.profile.speed_mps),
-        "gap_gain_per_s": float(e.gap_gain_per_s),
-        "v2v_accel_gain_s": float(e.feedforward_gain_s) if e.cooperative else 0.0,
-        "v2v_latency_s": float(sc.v2v.latency_s) if e.cooperative else 0.0,
-    }
-
-
-def controller_params(sc: Scenario) -> PidParams | SmcParams:
-    """The scenario's PID or SMC gains as `acc_ctrl` parameters."""
-    e = sc.ego
-    if e.controller == "pid":
-        g = e.pid
-        return PidParams(kp=g.kp, ki=g.ki, kd=g.kd, derivative_filter_s=g.derivative_filter_s,
-                         derivative_on=g.derivative_on)
-    if e.controller == "smc":
-        s = e.smc
-        return SmcParams(k1_per_s=s.k1_per_s, k2_per_s=s.k2_per_s, eta_n_per_s=s.eta_n_per_s,
-                         boundary_layer_n=s.boundary_layer_n)
-    raise ConfigError("ego.controller", e.controller, "has no HEV plant model (pid or smc only)")
-
-
 def excitation_hz(sc: Scenario) -> float | None:
     """The lead's sine frequency in Hz, None for other profiles."""
     p = sc.lead.profile

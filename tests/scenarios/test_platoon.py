@@ -17,6 +17,7 @@ import pytest
 from acc_ctrl.errors import ConfigError
 from analysis.string_freq import gamma_frequency_response
 from analysis.string_stability import time_domain_string_stability
+from scenarios.config.controllers import controller_params, loop_kwargs
 from scenarios.config.schema import (
     apply_overrides,
     bundled_scenario_path,
@@ -24,12 +25,7 @@ from scenarios.config.schema import (
     vehicle_params,
 )
 from scenarios.cosim.loop import _ego_vehicle_params, run_cosim
-from scenarios.experiments.string_study import (
-    controller_params,
-    empirical_gains,
-    loop_kwargs,
-    settled_start_s,
-)
+from scenarios.experiments.string_study import empirical_gains, settled_start_s
 from scenarios.outputs.writer import run_to_dir
 
 N_EGOS = 5

@@ -31,13 +31,9 @@ import pandas as pd
 import pytest
 
 from analysis.string_freq import gamma_frequency_response, gamma_peak, min_stable_time_gap
+from scenarios.config.controllers import controller_params, loop_kwargs
 from scenarios.config.schema import apply_overrides, bundled_scenario_path, load_scenario
-from scenarios.experiments.string_study import (
-    controller_params,
-    empirical_gains,
-    loop_kwargs,
-    settled_start_s,
-)
+from scenarios.experiments.string_study import empirical_gains, settled_start_s
 
 pytestmark = pytest.mark.sumo
 

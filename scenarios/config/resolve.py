@@ -1,0 +1,60 @@
+"""Values a scenario leaves to the tool, computed from the rest of the scenario.
+
+A scenario file may leave out the lead's start position, its initial speed and the
+egos' initial gap; these functions give the values a run uses.  They are pure (no
+SUMO, no road): the co-simulation and the written ``scenario.toml`` use the same ones.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenarios.config.schema import Scenario, vehicle_params
+
+#: Space left ahead of the whole string when the lead's start is chosen, m.
+LEAD_START_MARGIN_M = 100.0
+#: The lead never starts closer to the road's start than this, m.
+LEAD_START_MIN_M = 300.0
+
+
+def initial_lead_speed_mps(sc: Scenario) -> float:
+    """The lead's speed at t = 0: as set, or its profile's first value (m/s)."""
+    from scenarios.config.profiles import sample_profile
+
+    if sc.lead.initial_speed_mps >= 0:
+        return float(sc.lead.initial_speed_mps)
+    return float(sample_profile(sc.lead.profile, np.zeros(1)).speed_mps[0])
+
+
+def initial_gap_m(sc: Scenario, speed_mps: float | None = None) -> float:
+    """Initial bumper-to-bumper gap of every ego: as set, or the desired gap at ``speed_mps``.
+
+    ``speed_mps`` defaults to the lead's initial speed (the string starts at it).
+    """
+    from acc_ctrl.spacing import SpacingPolicy
+
+    e = sc.ego
+    if e.initial_gap_m >= 0:
+        return float(e.initial_gap_m)
+    v = initial_lead_speed_mps(sc) if speed_mps is None else speed_mps
+    policy = SpacingPolicy(standstill_gap_m=e.standstill_gap_m, time_gap_s=e.time_gap_s)
+    return float(policy.desired_gap_m(v))
+
+
+def ego_length_m(sc: Scenario) -> float:
+    """The egos' (mean) vehicle length in m."""
+    return float(np.mean(vehicle_params(sc).length_m))
+
+
+def lead_start_pos_m(sc: Scenario, speed_mps: float | None = None,
+                     ego_length: float | None = None) -> float:
+    """The lead's departure position: as set, or just ahead of the whole string.
+
+    The automatic position leaves `LEAD_START_MARGIN_M` behind the last ego and is
+    at least `LEAD_START_MIN_M`.
+    """
+    if sc.lead.start_pos_m >= 0:
+        return float(sc.lead.start_pos_m)
+    length = ego_length_m(sc) if ego_length is None else ego_length
+    string_m = sc.ego.count * (initial_gap_m(sc, speed_mps) + length)
+    return max(LEAD_START_MIN_M, string_m + LEAD_START_MARGIN_M)
