@@ -58,3 +58,17 @@ def lead_start_pos_m(sc: Scenario, speed_mps: float | None = None,
     length = ego_length_m(sc) if ego_length is None else ego_length
     string_m = sc.ego.count * (initial_gap_m(sc, speed_mps) + length)
     return max(LEAD_START_MIN_M, string_m + LEAD_START_MARGIN_M)
+
+
+def grade_smoothing_m(sc: Scenario) -> float | None:
+    """Length (m) over which the grade under a car is averaged; None: the car's own length."""
+    v = sc.road.grade_smoothing_m
+    return float(v) if v >= 0 else None
+
+
+def delay_bounds_s(sc: Scenario) -> tuple[float, float] | None:
+    """``[ego.heterogeneity]`` actuator-delay bounds (s), or None for no spread."""
+    het = sc.ego.heterogeneity
+    if het.delay_min_s < 0:
+        return None
+    return float(het.delay_min_s), float(het.delay_max_s)

@@ -36,7 +36,13 @@ from acc_ctrl.errors import ConfigError
 from acc_ctrl.params import VehicleParams
 from scenarios.config.controllers import controller_kind
 from scenarios.config.profiles import SampledProfile, sample_profile
-from scenarios.config.resolve import initial_gap_m, initial_lead_speed_mps, lead_start_pos_m
+from scenarios.config.resolve import (
+    delay_bounds_s,
+    grade_smoothing_m,
+    initial_gap_m,
+    initial_lead_speed_mps,
+    lead_start_pos_m,
+)
 from scenarios.config.schema import Scenario, vehicle_params
 
 # vClass of the lead and egos when the platoon lane is reserved for them.
@@ -94,14 +100,15 @@ def _ego_vehicle_params(sc: Scenario, rng: np.random.Generator) -> VehicleParams
         mass = mass * (1.0 + het.mass_rel_std * np.clip(rng.standard_normal(n), -3, 3))
     if het.lag_rel_std > 0:
         lag = lag * (1.0 + het.lag_rel_std * np.clip(rng.standard_normal(n), -3, 3))
-    if het.delay_min_s >= 0:
+    bounds = delay_bounds_s(sc)
+    if bounds is not None:
         h = sc.simulation.plant_substep_s
         # Sub-step multiples inside the bounds (round() could step outside them).
-        lo = math.ceil(het.delay_min_s / h - 1e-9)
-        hi = math.floor(het.delay_max_s / h + 1e-9)
+        lo = math.ceil(bounds[0] / h - 1e-9)
+        hi = math.floor(bounds[1] / h + 1e-9)
         if hi < lo:
             raise ConfigError(
-                "ego.heterogeneity.delay_max_s", het.delay_max_s,
+                "ego.heterogeneity.delay_max_s", bounds[1],
                 f"no multiple of plant_substep_s ({h} s) in [delay_min_s, delay_max_s]",
             )
         delay = rng.integers(lo, hi + 1, size=n) * h
@@ -329,7 +336,7 @@ def run_cosim(
     buf = _StringState(n_steps + 1, n).data
     ego_len = np.broadcast_to(ego_p.length_m, (max(n_ego, 1),))[:n_ego]
     lengths = np.concatenate([[sc.lead.length_m], ego_len])
-    smoothing = sc.road.grade_smoothing_m if sc.road.grade_smoothing_m >= 0 else None
+    smoothing = grade_smoothing_m(sc)
 
     cmd = sumo_io.sumo_command(
         net.path, route_file, dt, sim.seed, gui=gui,
