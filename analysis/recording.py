@@ -34,8 +34,10 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from acc_ctrl.errors import ConfigError
+from analysis.signals import ROLES, STRING_SIGNALS
 
 __all__ = [
+    "RECORDED_COLUMNS",
     "SIGNALS",
     "read_recording_summary",
     "read_scalar_series",
@@ -49,20 +51,10 @@ __all__ = [
 
 TIMELINE = "sim_time"
 
-#: tidy column -> entity sub-path under ``vehicles/<role>/<vehicle>/``
-SIGNALS: dict[str, str] = {
-    "speed_mps": "speed",
-    "desired_speed_mps": "desired_speed",
-    "gap_m": "gap",
-    "desired_gap_m": "desired_gap",
-    "accel_mps2": "accel",
-    "control_u": "control",
-    "s1": "smc/s1",
-    "s2": "smc/s2",
-    "grade_pct": "grade",
-    "soc": "soc",
-}
-ROLES = ("lead", "ego", "background")
+#: tidy column -> entity sub-path under ``vehicles/<role>/`` (from `analysis.signals`)
+SIGNALS: dict[str, str] = {s.name: s.entity for s in STRING_SIGNALS if s.entity is not None}
+#: Columns of the string that a recording takes: its time series and the 3-D positions.
+RECORDED_COLUMNS: tuple[str, ...] = ("x_m", "y_m", "z_m", *SIGNALS)
 _ROLE_COLORS = {"lead": (230, 80, 60), "ego": (40, 140, 240), "background": (150, 150, 150)}
 _ROLE_RADII_M = {"lead": 1.5, "ego": 1.5, "background": 0.8}
 

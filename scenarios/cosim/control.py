@@ -1,7 +1,9 @@
-"""Glue between a scenario and the controllers of `acc_ctrl` (no SUMO here).
+"""The decide phase of the co-simulation: the controllers of `acc_ctrl` for a scenario.
 
-Builds the egos' speed controller (PID or SMC) with the scenario's gains and each
-vehicle's actuator limits, and evaluates the ACC law with a time-varying set speed.
+No SUMO here.  Builds the egos' speed controller (PID or SMC) with the scenario's
+gains and each vehicle's actuator limits, evaluates the ACC law with a time-varying
+set speed, and (`StringControl`) runs one step of the whole string on its state:
+ACC law, V2V feed-forward, speed controller, HEV plant.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from acc_ctrl.smc import SmcController, SmcParams
 from acc_ctrl.spacing import AccParams, SpacingPolicy, acc_reference
 from acc_ctrl.v2v import V2VLink
 from scenarios.config.schema import Scenario
+from scenarios.cosim.state import StringState
 
 _NO_SET_SPEED_MPS = 1e6  # the ACC law is evaluated without its set-speed cap, see acc_law
 
@@ -134,3 +137,129 @@ def make_v2v(sc: Scenario, n: int, rng: np.random.Generator) -> V2VLink:
     """The string's V2V link (index 0 = lead)."""
     v = sc.v2v
     return V2VLink(n, sc.simulation.step_length_s, v.period_s, v.latency_s, v.packet_loss, rng)
+
+
+class ControlFault(RuntimeError):
+    """The plant met a non-finite input (names the vehicle, the time and the signal)."""
+
+
+class StringControl:
+    """The decide phase of a step for the whole string: references, the ACC law with its
+    V2V feed-forward, the speed controller and the plant.  No SUMO.
+
+    Parameters
+    ----------
+    sc : Scenario
+    ego_params : VehicleParams
+        The egos' (possibly heterogeneous) parameters.
+    ids : list of str
+        The string, lead first.
+    lead_speed_mps : ndarray (n_steps + 1,)
+        The lead's profile on the run's time grid (its reference speed).
+    set_speed : tuple of ndarray
+        The egos' set speed, its rate and its jerk on the run's time grid.
+    plant_driven : bool
+        The egos run on the HEV plant (else SUMO drives them; only the ACC law's
+        outputs are computed, for the record).
+    """
+
+    def __init__(self, sc: Scenario, ego_params: VehicleParams, ids: list[str],
+                 lead_speed_mps: np.ndarray,
+                 set_speed: tuple[np.ndarray, np.ndarray, np.ndarray], *,
+                 plant_driven: bool) -> None:
+        self._sc = sc
+        self._ego_params = ego_params
+        self._ids = ids
+        self.n_egos = len(ids) - 1
+        self.dt_s = sc.simulation.step_length_s
+        self._lead_speed = lead_speed_mps
+        self._set_speed, self._set_accel, self._set_jerk = set_speed
+        self.plant_driven = plant_driven and self.n_egos > 0
+        self._acc = make_acc(sc)
+        self.policy = self._acc[0]
+        self.plant: Any = None
+        self._controller: PlantController | None = None
+        self._v2v: V2VLink | None = None
+
+    def start(self, state: StringState, speed0_mps: float, rng: np.random.Generator) -> None:
+        """After insertion: the plant in equilibrium at ``speed0_mps`` on the grade under
+        each ego, the controller, and the V2V link (seeded after the route file's draws)."""
+        from acc_ctrl.plant import HevPlant
+
+        n_ego = self.n_egos
+        if self.plant_driven:
+            sim = self._sc.simulation
+            self.plant = HevPlant(self._ego_params, n_ego, substep_s=sim.plant_substep_s)
+            self.plant.reset(np.full(n_ego, speed0_mps), state.grade_rad[1:])
+            self._controller = make_controller(self._sc, self._ego_params, n_ego)
+        if self._sc.ego.cooperative:
+            self._v2v = make_v2v(self._sc, n_ego + 1, rng)
+
+    def references(self, state: StringState, k: int) -> None:
+        """What every step records: the lead's reference speed, the egos' desired gaps."""
+        state.desired_speed_mps[0] = self._lead_speed[k]
+        state.desired_gap_m[1:] = self.policy.desired_gap_m(state.speed_mps[1:])
+
+    def decide(self, state: StringState, k: int) -> None:
+        """The egos' references and, on the plant, their control for step ``k -> k + 1``.
+
+        Raises
+        ------
+        ControlFault
+            If the plant meets a non-finite input.
+        """
+        if not self.n_egos:
+            return
+        from acc_ctrl.plant import NumericalError
+
+        ff_on = None
+        if self._v2v is not None:
+            # Where the radar leader is the string predecessor and a message from it
+            # has arrived, the acceleration received over V2V replaces the radar's and
+            # feeds forward; elsewhere (nothing received yet, every packet lost, a
+            # leader from outside the string) the law runs radar-only.
+            received = self._v2v.step(k, state.accel_mps2)
+            ff_on = state.predecessor_is_leader[1:] & self._v2v.valid[1:]
+            state.leader_accel_mps2[1:] = np.where(ff_on, received[1:],
+                                                   state.leader_accel_mps2[1:])
+        ref_v, ref_a, mode = acc_law(
+            self._acc, state.gap_m[1:], state.leader_speed_mps[1:], state.leader_accel_mps2[1:],
+            state.has_leader[1:], state.speed_mps[1:], state.accel_mps2[1:],
+            float(self._set_speed[k]), float(self._set_accel[k]), feedforward_on=ff_on,
+        )
+        state.desired_speed_mps[1:] = ref_v
+        state.gap_mode[1:] = mode
+        if not self.plant_driven:
+            return
+        plant, controller, dt = self.plant, self._controller, self.dt_s
+        assert controller is not None
+        grade = state.grade_rad[1:]
+        # Grade rate from the road map just ahead (what the car will drive onto).
+        u, s1, s2 = controller.step(
+            state.speed_mps[1:], ref_v, ref_a, np.where(mode, 0.0, self._set_jerk[k]),
+            plant.traction_force_n, plant.accel_mps2, grade,
+            (state.grade_ahead_rad[1:] - grade) / dt, dt,
+        )
+        state.control_u[1:] = u
+        state.traction_force_n[1:] = plant.traction_force_n
+        state.s1[1:] = s1
+        state.s2[1:] = s2
+        try:
+            plant.step(u, grade, dt)
+        except NumericalError as exc:
+            raise ControlFault(
+                f"numerical fault: {self._ids[exc.vehicle + 1]} at t={k * dt:.2f} s: {exc}"
+            ) from None
+        state.saturated[1:] = plant.saturated
+
+    def ego_parameters(self) -> dict[str, dict[str, float]]:
+        """The drawn per-ego parameters, keyed by ego id (for metrics.json)."""
+        if not self.plant_driven:
+            return {}
+        ego_ids = self._ids[1:]
+        n = len(ego_ids)
+        cols = {name: np.broadcast_to(np.asarray(getattr(self._ego_params, name), float),
+                                      (max(n, 1),))
+                for name in ("mass_kg", "actuator_lag_s", "actuator_delay_s")}
+        return {vid: {name: float(c[i]) for name, c in cols.items()}
+                for i, vid in enumerate(ego_ids)}

@@ -9,6 +9,7 @@ import numpy as np
 
 from acc_ctrl.errors import ConfigError
 from scenarios.config.schema import Scenario
+from scenarios.cosim.state import StringState
 from sumo_nets.road import RoadProfile, bundled_road, read_road_csv
 
 
@@ -78,6 +79,49 @@ def grade_under_rad(
     half = 0.5 * window
     rise = road.elevation_m(centre + half) - road.elevation_m(centre - half)
     return np.arctan(rise / window)
+
+
+class RoadSensor:
+    """The road under and just ahead of every car of the string: pure, no SUMO.
+
+    Parameters
+    ----------
+    net : ScenarioNetwork
+        Maps SUMO lane positions onto the road's chainage.
+    lengths_m : ndarray (n,)
+        Vehicle lengths of the string (lead first), m.
+    smoothing_m : float or None
+        Averaging length of the grade (None: each car's length).
+    step_s : float
+        Step length, s: "ahead" is one step of travel at the car's speed.
+    with_ahead : bool
+        Also the grade one step ahead (the SMC's grade rate); plant-driven egos only.
+    """
+
+    def __init__(self, net: ScenarioNetwork, lengths_m: np.ndarray, smoothing_m: float | None,
+                 step_s: float, *, with_ahead: bool) -> None:
+        self._net = net
+        self._road = net.road
+        self._lengths = np.asarray(lengths_m, float)
+        self._lengths2 = np.concatenate([self._lengths, self._lengths])
+        self._smoothing = smoothing_m
+        self._step_s = step_s
+        self._with_ahead = with_ahead
+
+    def sense(self, state: StringState) -> None:
+        """Chainage, grade under each car and (optionally) one step ahead, into ``state``."""
+        n = state.n
+        state.dist_m[:] = self._net.dist_m(state.pos_m)
+        if self._with_ahead:
+            # Under the car and just ahead of it, in one call on stacked arrays.
+            dist = state.dist_m
+            both = grade_under_rad(self._road, np.concatenate(
+                [dist, dist + state.speed_mps * self._step_s]), self._lengths2, self._smoothing)
+            state.grade_rad[:] = both[:n]
+            state.grade_ahead_rad[:] = both[n:]
+        else:
+            state.grade_rad[:] = grade_under_rad(self._road, state.dist_m, self._lengths,
+                                                 self._smoothing)
 
 
 def write_network_file(

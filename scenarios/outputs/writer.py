@@ -26,20 +26,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from analysis.signals import BACKGROUND_SIGNALS, ROLES, signal_names
 from scenarios.config.schema import Scenario
 from scenarios.cosim.loop import RunData, run_cosim
 from scenarios.outputs.files import StagedOutput
 from scenarios.outputs.jsonable import jsonable
-
-STRING_COLUMNS = (
-    "x_m", "y_m", "z_m", "pos_m", "speed_mps", "accel_mps2", "gap_m", "desired_gap_m",
-    "desired_speed_mps", "grade_pct", "control_u", "traction_force_n", "s1", "s2", "soc",
-    "gap_mode", "leader_speed_mps", "saturated",
-)
-
-
-_BACKGROUND_COLUMNS = ("x_m", "y_m", "z_m", "pos_m", "speed_mps")
-_ROLES = ["lead", "ego", "background"]
 
 
 def tidy_frame(run: RunData, *, consume: bool = False) -> pd.DataFrame:
@@ -72,11 +63,11 @@ def tidy_frame(run: RunData, *, consume: bool = False) -> pd.DataFrame:
     frame: dict[str, Any] = {
         "time_s": column(np.repeat(run.time_s, n), b["time_s"] if b is not None else None),
         "vehicle": pd.Series(vehicle, copy=False).astype("string"),
-        "role": pd.Categorical.from_codes(codes, categories=_ROLES),
+        "role": pd.Categorical.from_codes(codes, categories=list(ROLES)),
     }
     del vehicle
-    for c in STRING_COLUMNS:
-        bg_part = b[c] if (b is not None and c in _BACKGROUND_COLUMNS) else None
+    for c in signal_names():
+        bg_part = b[c] if (b is not None and c in BACKGROUND_SIGNALS) else None
         frame[c] = column(run.signals[c], bg_part)
         if consume:
             del run.signals[c]
@@ -150,21 +141,17 @@ def write_outputs(
     return metrics
 
 
-_RECORDED = ("x_m", "y_m", "z_m", "speed_mps", "desired_speed_mps", "gap_m", "desired_gap_m",
-             "accel_mps2", "control_u", "s1", "s2", "grade_pct", "soc")
-
-
 def _write_recording(run: RunData, out_dir: Path) -> float:
     """The Rerun recording straight from the run's arrays; returns its wall time in s."""
-    from analysis.recording import StringSignals, write_recording_arrays
+    from analysis.recording import RECORDED_COLUMNS, StringSignals, write_recording_arrays
 
     t0 = time.perf_counter()
     ids = run.vehicle_ids
     blocks = [StringSignals("lead", run.time_s, ids[:1],
-                            {c: run.signals[c][:, :1] for c in _RECORDED})]
+                            {c: run.signals[c][:, :1] for c in RECORDED_COLUMNS})]
     if len(ids) > 1:
         blocks.append(StringSignals("ego", run.time_s, ids[1:],
-                                    {c: run.signals[c][:, 1:] for c in _RECORDED}))
+                                    {c: run.signals[c][:, 1:] for c in RECORDED_COLUMNS}))
     b = run.background
     bg = pd.DataFrame({k: b[k] for k in ("time_s", "vehicle", "speed_mps", "x_m", "y_m", "z_m")}) \
         if b and len(b.get("time_s", [])) else None

@@ -61,14 +61,14 @@ def test_network_without_route_edges(
 ) -> None:
     import dataclasses
 
-    import scenarios.cosim.roads as roads
+    import scenarios.cosim.setup as setup
 
-    real = roads.network_for
+    real = setup.network_for
 
     def wrong_edges(sc, road):  # the route names an edge the network does not have
         return dataclasses.replace(real(sc, road), edge_ids=["no_such_edge"])
 
-    monkeypatch.setattr(roads, "network_for", wrong_edges)
+    monkeypatch.setattr(setup, "network_for", wrong_edges)
     out = tmp_path / "run"
     code = cli.main(["run", "--out", str(out), "--duration", "5", "--no-progress"])
     assert code == 1

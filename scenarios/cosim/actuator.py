@@ -1,0 +1,58 @@
+"""Every write-side SUMO call of a run."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from scenarios.cosim.routes import ROUTE_ID
+
+#: SUMO's speed mode 0: no safety checks, SUMO realises the speed it is given.
+SPEED_MODE_PLANT = 0
+#: Lane-change mode 0: the vehicle never changes lane on its own.
+LANE_CHANGE_MODE_NONE = 0
+
+
+class SumoActuator:
+    """Writes to a SUMO connection: speeds, modes, added vehicles, lane changes."""
+
+    def __init__(self, conn: Any, ids: list[str]) -> None:
+        vehicle = conn.vehicle
+        self._vehicle = vehicle
+        self._set_speed = vehicle.setSpeed
+        self.ego_ids = ids[1:]
+
+    def take_control(self, plant_driven: bool) -> None:
+        """After insertion: plant-driven egos in speed mode 0; no string vehicle changes
+        lane on its own."""
+        for vid in self.ego_ids:
+            if plant_driven:
+                self._vehicle.setSpeedMode(vid, SPEED_MODE_PLANT)
+            self._vehicle.setLaneChangeMode(vid, LANE_CHANGE_MODE_NONE)
+        self._vehicle.setLaneChangeMode("lead", LANE_CHANGE_MODE_NONE)
+
+    def act(self, lead_speed_mps: float, plant: Any = None) -> None:
+        """The step's writes: the lead's next profile speed, the plant's new speeds."""
+        self.set_lead_speed(lead_speed_mps)
+        if plant is not None:
+            self.set_ego_speeds(plant.speed_mps)
+
+    def set_lead_speed(self, speed_mps: float) -> None:
+        """The lead's next speed (SUMO's default speed mode keeps the lead safe)."""
+        self._set_speed("lead", speed_mps)
+
+    def set_ego_speeds(self, speed_mps: Any) -> None:
+        """The plant's speeds for the egos (realised exactly under speed mode 0)."""
+        set_speed = self._set_speed
+        for vid, v_mps in zip(self.ego_ids, speed_mps.tolist(), strict=True):
+            set_speed(vid, v_mps)
+
+    def add_vehicle(self, vid: str, type_id: str, lane: int, pos_m: float,
+                    speed_mps: float) -> None:
+        """Insert a vehicle on the road now."""
+        self._vehicle.add(vid, ROUTE_ID, typeID=type_id, depart="now", departLane=str(lane),
+                          departPos=f"{pos_m:.2f}", departSpeed=f"{speed_mps:.3f}")
+
+    def change_lane(self, vid: str, lane: int, duration_s: float) -> None:
+        """Make ``vid`` change to ``lane`` now (its own lane changes off)."""
+        self._vehicle.setLaneChangeMode(vid, LANE_CHANGE_MODE_NONE)
+        self._vehicle.changeLane(vid, lane, duration_s)

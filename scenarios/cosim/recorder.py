@@ -1,0 +1,174 @@
+"""What a run keeps: the signal buffers, the background samples, the energy, `RunData`.
+
+The recorder owns the buffers of every string signal (`analysis.signals`), shape
+``(rows, n)`` preallocated for the whole run, and copies the string's state into
+row ``k`` once the step ``k`` is read and decided.  The first ``simulation.warmup_s``
+are simulated but not recorded (no rows, no background samples, no energy), so
+nothing of the warm-up reaches the metrics.  The powertrain (energy and state of
+charge of the egos; no feedback on the control) integrates the recorded rows in blocks
+of `PT_BLOCK_STEPS`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from analysis.signals import BACKGROUND_SIGNALS, signal_names
+from scenarios.config.schema import Scenario
+from scenarios.cosim.state import StringState
+
+#: Rows the powertrain integrates at once (its battery window is shared over a block).
+PT_BLOCK_STEPS = 10
+#: Tidy columns of a background sample (the signals of `BACKGROUND_SIGNALS` and more).
+BACKGROUND_COLUMNS = ("time_s", "vehicle", "x_m", "y_m", "z_m", "speed_mps", "lane", "pos_m")
+assert set(BACKGROUND_SIGNALS) <= set(BACKGROUND_COLUMNS)
+
+
+@dataclass
+class RunData:
+    """Everything a run produced, in arrays (string vehicles: lead first, then egos)."""
+
+    scenario: Scenario
+    time_s: np.ndarray
+    vehicle_ids: list[str]
+    signals: dict[str, np.ndarray]  # name -> (n_rows, n_string)
+    background: dict[str, np.ndarray]  # tidy columns for background vehicles
+    collisions: list[dict[str, Any]]
+    n_steps_done: int
+    complete: bool
+    error: str | None
+    wall_time_s: float
+    sumo_time_s: float
+    energy: dict[str, np.ndarray] = field(default_factory=dict)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    road_xyz: np.ndarray | None = None
+    speed_mismatch_mps: float = 0.0  # max |SUMO speed - plant speed|, sampled each second
+    loop_time_s: float = 0.0  # wall time of the stepping loop alone (no set-up, no outputs)
+    # Per plant-driven ego: the drawn mass_kg, actuator_lag_s, actuator_delay_s.
+    ego_parameters: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    @property
+    def ego_ids(self) -> list[str]:
+        return self.vehicle_ids[1:]
+
+
+class Recorder:
+    """Buffers of one run (see the module docstring).
+
+    Parameters
+    ----------
+    time_s : ndarray (n_steps + 1,)
+        The run's time grid, s.
+    n_vehicles : int
+        Length of the string (lead + egos).
+    first_step : int
+        Index of the first recorded step (the end of the warm-up).
+    background_every : int
+        Background vehicles are sampled every this many steps.
+    powertrain : Powertrain or None
+        The egos' powertrain (plant-driven egos only).
+    """
+
+    def __init__(self, time_s: np.ndarray, n_vehicles: int, *, first_step: int,
+                 background_every: int, powertrain: Any = None) -> None:
+        self.time_s = time_s
+        self.first_step = first_step
+        rows = max(time_s.size - first_step, 0)
+        self.buffers = {name: np.full((rows, n_vehicles), np.nan) for name in signal_names()}
+        self.background: dict[str, list[Any]] = {k: [] for k in BACKGROUND_COLUMNS}
+        self._background_every = background_every
+        self._powertrain = powertrain
+        self._pt_done = 0  # rows already given to the powertrain
+        self.rows_done = 0
+        self.speed_mismatch_mps = 0.0  # max |SUMO's realised speed - the plant's|
+        self._dt_s = float(time_s[1] - time_s[0]) if time_s.size > 1 else 0.0
+
+    def record(self, k: int, state: StringState, *, decided: bool) -> None:
+        """Row of step ``k`` from the state (``decided``: the control of step ``k`` ran)."""
+        r = k - self.first_step
+        if r < 0:
+            return
+        b = self.buffers
+        b["pos_m"][r] = state.pos_m
+        b["speed_mps"][r] = state.speed_mps
+        b["accel_mps2"][r] = state.accel_mps2
+        b["gap_m"][r] = state.gap_m
+        b["grade_pct"][r] = np.tan(state.grade_rad) * 100.0
+        b["leader_speed_mps"][r] = np.where(state.has_leader, state.leader_speed_mps, np.nan)
+        b["desired_speed_mps"][r, 0] = state.desired_speed_mps[0]
+        b["desired_gap_m"][r, 1:] = state.desired_gap_m[1:]
+        if decided:
+            b["desired_speed_mps"][r, 1:] = state.desired_speed_mps[1:]
+            b["leader_accel_mps2"][r] = np.where(state.has_leader, state.leader_accel_mps2,
+                                                 np.nan)
+            for name in ("gap_mode", "control_u", "traction_force_n", "s1", "s2", "saturated"):
+                b[name][r, 1:] = getattr(state, name)[1:]
+        self.rows_done = r + 1
+        if self._powertrain is not None and decided and (r + 1) % PT_BLOCK_STEPS == 0:
+            self._powertrain_block(r + 1)
+
+    def check_realised(self, realised_mps: np.ndarray, plant_mps: np.ndarray) -> None:
+        """Keep the largest difference between SUMO's realised and the plant's speeds."""
+        if realised_mps.size:
+            diff = float(np.max(np.abs(realised_mps - plant_mps)))
+            self.speed_mismatch_mps = max(self.speed_mismatch_mps, diff)
+
+    def wants_check(self, k: int) -> bool:
+        """Whether step ``k`` checks SUMO's realised speeds (at the background cadence)."""
+        return k % self._background_every == 0
+
+    def wants_background(self, k: int) -> bool:
+        """Whether step ``k`` samples the background vehicles."""
+        return k >= self.first_step and k % self._background_every == 0
+
+    def record_background(self, t_s: float, samples: list[tuple[Any, ...]]) -> None:
+        """Append the sensor's background samples at ``t_s``."""
+        rows = self.background
+        for vid, (x, y, z), speed, lane, pos in samples:
+            rows["time_s"].append(t_s)
+            rows["vehicle"].append(vid)
+            rows["x_m"].append(x)
+            rows["y_m"].append(y)
+            rows["z_m"].append(z)
+            rows["speed_mps"].append(speed)
+            rows["lane"].append(lane)
+            rows["pos_m"].append(pos)
+
+    def _powertrain_block(self, stop: int) -> None:
+        """Energy of the egos over rows ``[done, stop)``; writes their SOC."""
+        start = self._pt_done
+        if stop > start:
+            b = self.buffers
+            b["soc"][start:stop, 1:] = self._powertrain.step_block(
+                b["speed_mps"][start:stop, 1:], b["traction_force_n"][start:stop, 1:], self._dt_s)
+        self._pt_done = stop
+
+    def finish(self, sc: Scenario, ids: list[str], net: Any, **status: Any) -> RunData:
+        """The run's `RunData`: rows recorded so far, 3-D positions from the road geometry
+        (no per-step SUMO call), the energy totals.  ``status``: the remaining `RunData`
+        fields (``collisions``, ``complete``, ``error``...)."""
+        rows = self.rows_done
+        energy: dict[str, np.ndarray] = {}
+        if self._powertrain is not None:
+            # The rows not yet integrated; the last row of a run has no control.
+            self._powertrain_block(min(rows, self.buffers["pos_m"].shape[0] - 1))
+            energy = {k: np.asarray(v) for k, v in self._powertrain.summary().items()}
+        b = self.buffers
+        d = b["pos_m"]
+        road = net.road
+        x, y, z = road.xyz_at(net.dist_m(np.nan_to_num(d, nan=0.0)))
+        valid = np.isfinite(d)
+        b["x_m"][:] = np.where(valid, x, np.nan)
+        b["y_m"][:] = np.where(valid, y, np.nan)
+        b["z_m"][:] = np.where(valid, z, np.nan)
+        t0 = self.first_step
+        return RunData(
+            scenario=sc, time_s=self.time_s[t0:t0 + rows], vehicle_ids=ids,
+            signals={name: arr[:rows] for name, arr in b.items()},
+            background={k: np.asarray(v) for k, v in self.background.items()},
+            energy=energy, road_xyz=np.column_stack([road.x_m, road.y_m, road.z_m]),
+            **status,
+        )
