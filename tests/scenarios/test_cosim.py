@@ -169,3 +169,71 @@ def test_traci_gives_the_same_run_as_libsumo(tmp_path: Path) -> None:
     a = tidy_frame(run_cosim(sc, tmp_path, progress=False))
     b = tidy_frame(run_cosim(sc, tmp_path, progress=False, use_traci=True))
     pd.testing.assert_frame_equal(a, b)
+
+
+def _nearest_ahead(conn, vid: str) -> tuple[str, float] | None:
+    """The nearest vehicle ahead of ``vid`` in its lane, and the bumper-to-bumper gap,
+    from SUMO's positions and lengths alone (no getLeader)."""
+    v = conn.vehicle
+    lane, pos = v.getLaneID(vid), v.getLanePosition(vid)
+    best = None
+    for other in v.getIDList():
+        if other == vid or v.getLaneID(other) != lane:
+            continue
+        gap = v.getLanePosition(other) - v.getLength(other) - pos
+        if v.getLanePosition(other) > pos and (best is None or gap < best[1]):
+            best = (other, gap)
+    return best
+
+
+def test_gaps_and_leaders_match_sumo_geometry(tmp_path: Path) -> None:
+    """Every recorded gap equals SUMO's own geometry (positions and lengths of the cars in
+    the lane), and every leader's speed and acceleration -- the cut-in car's included, a
+    leader from outside the string -- equal SUMO's getSpeed / getAcceleration."""
+    sc = scenario("cut_in", **{"simulation.duration_s": 60.0, "background.count": 4})
+    seen: dict[int, dict[str, tuple[str, float, float, float]]] = {}
+
+    def geometry(k: int, conn) -> None:  # SUMO at t_(k+1): row k + 1
+        row = {}
+        for vid in ("ego0", "ego1", "ego2"):
+            ahead = _nearest_ahead(conn, vid)
+            if ahead is not None and ahead[1] <= sc.ego.radar_range_m:
+                row[vid] = (ahead[0], ahead[1], conn.vehicle.getSpeed(ahead[0]),
+                            conn.vehicle.getAcceleration(ahead[0]))
+        seen[k + 1] = row
+
+    run = run_cosim(sc, tmp_path, progress=False, step_hook=geometry)
+    assert run.complete, run.error
+    sig = run.signals
+    foreign_rows = 0
+    for r, row in seen.items():
+        if r >= run.time_s.size:
+            continue
+        for j, vid in enumerate(("ego0", "ego1", "ego2"), start=1):
+            if vid not in row:
+                assert np.isinf(sig["gap_m"][r, j]), (r, vid)
+                continue
+            leader, gap, v_l, a_l = row[vid]
+            assert sig["gap_m"][r, j] == pytest.approx(gap, abs=1e-6), (r, vid, leader)
+            assert sig["leader_speed_mps"][r, j] == pytest.approx(v_l, abs=1e-9)
+            if r + 1 < run.time_s.size:  # the last row has no control: no law input
+                assert sig["leader_accel_mps2"][r, j] == pytest.approx(a_l, abs=1e-9)
+            if leader == "cutter" and abs(a_l) > 0.05:
+                foreign_rows += 1
+    assert foreign_rows > 10, "the cut-in car led ego0 while it accelerated or braked"
+
+
+def test_warmup_is_simulated_but_not_recorded(tmp_path: Path) -> None:
+    base = {"simulation.duration_s": 30.0, "ego.count": 2, "ego.controller": "pid"}
+    full = run_cosim(scenario("highway", **base), tmp_path, progress=False)
+    warm = run_cosim(scenario("highway", **base, **{"simulation.warmup_s": 10.0}), tmp_path,
+                     progress=False)
+    assert full.complete and warm.complete
+    k0 = 100  # 10 s of 0.1 s steps
+    assert warm.time_s[0] == pytest.approx(10.0) and warm.time_s.size == full.time_s.size - k0
+    for name, arr in warm.signals.items():
+        if name == "soc":  # the energy is counted from the end of the warm-up
+            continue
+        np.testing.assert_array_equal(arr, full.signals[name][k0:], err_msg=name)
+    assert min(warm.background["time_s"]) >= 10.0
+    assert warm.energy["distance_km"].sum() < full.energy["distance_km"].sum()

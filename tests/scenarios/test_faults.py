@@ -118,22 +118,40 @@ def test_sumo_raising_mid_step(tmp_path: Path) -> None:
 
 
 def test_collision_is_a_counted_result(tmp_path: Path) -> None:
+    """A car is inserted in the free next lane 15 m ahead of ego0's front, then thrown into
+    the string's lane standing still (its speed and lane-change safety off), 8 m ahead
+    of ego0: at ~20 m/s ego0 cannot stop in 8 m and runs into it.  SUMO only warns; the
+    run goes on and the contact is one event, with ego0 as the collider and the intruder
+    as the victim."""
+    steps: dict[str, float] = {}
+
     def drop_car_in_front(k: int, conn) -> None:
+        v = conn.vehicle
         if k == 50:
-            v = conn.vehicle
             pos = v.getLanePosition("ego0")
-            v.add("intruder", "road", typeID="cutter", depart="now", departLane="0",
-                  departPos=f"{pos + 6.0:.2f}", departSpeed="0")
-        if k == 51 and "intruder" in conn.vehicle.getIDList():
-            conn.vehicle.setSpeedMode("intruder", 0)
-            conn.vehicle.setSpeed("intruder", 0.0)
+            v.add("intruder", "road", typeID="cutter", depart="now", departLane="1",
+                  departPos=f"{pos + 15.0:.2f}", departSpeed=f"{v.getSpeed('ego0'):.2f}")
+        if k == 51:
+            assert "intruder" in v.getIDList(), "inserted at once in the free lane"
+            ahead = v.getLanePosition("intruder") - v.getLength("intruder") - \
+                v.getLanePosition("ego0")
+            steps["gap_at_drop_m"] = ahead
+            v.setSpeedMode("intruder", 0)
+            v.setLaneChangeMode("intruder", 0)
+            v.setSpeed("intruder", 0.0)
+            v.changeLane("intruder", 0, 1.0)
+            steps["dropped"] = k
 
     sc = short(**{"ego.count": 2, "background.count": 0})
     run = run_cosim(sc, tmp_path, progress=False, step_hook=drop_car_in_front)
     assert run.complete, run.error  # a collision is a result, not a failure
-    assert run.collisions, "the ego must have hit the stopped car"
-    hits = [c for c in run.collisions if c["victim"] == "intruder"]
-    assert hits and hits[0]["collider"] in ("ego0", "ego1"), run.collisions[:3]
+    assert steps.get("dropped") == 51  # the stopping branch really ran
+    assert 7.0 < steps["gap_at_drop_m"] < 9.0
+    assert run.collisions, "ego0 must have hit the stopped car"
+    first = run.collisions[0]
+    assert (first["collider"], first["victim"]) == ("ego0", "intruder"), run.collisions[:3]
+    assert first["type"] == "collision"  # a rear-end collision in the string's lane
+    assert 5.2 < first["time_s"] < 7.0
     # One event per contact, not one per step while the cars overlap.
     pairs = [(c["collider"], c["victim"]) for c in run.collisions]
     assert len(pairs) == len(set(pairs))
