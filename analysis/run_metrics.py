@@ -32,15 +32,6 @@ from analysis.metrics import max_abs_jerk_mps3, step_metrics, time_to_collision_
 StepWindow = tuple[float, float, float, float]
 
 
-def _json_float(x: float) -> float | str | None:
-    if isinstance(x, (float, np.floating)):
-        if math.isnan(x):
-            return None
-        if math.isinf(x):
-            return "inf" if x > 0 else "-inf"
-    return float(x)
-
-
 def max_overshoot_pct(
     time_s: np.ndarray, speed_mps: np.ndarray, windows: Sequence[StepWindow]
 ) -> float | None:
@@ -133,4 +124,7 @@ def run_metrics(
 
 
 def _clean(d: dict[str, Any]) -> dict[str, Any]:
-    return {k: (_json_float(v) if isinstance(v, (float, np.floating)) else v) for k, v in d.items()}
+    """Plain floats; an undefined value (NaN) is None.  Infinities stay floats (the
+    writer spells them for JSON)."""
+    return {k: (None if math.isnan(v) else float(v)) if isinstance(v, (float, np.floating))
+            else v for k, v in d.items()}

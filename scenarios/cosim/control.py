@@ -15,10 +15,11 @@ import numpy as np
 
 from acc_ctrl.controller import Observation
 from acc_ctrl.params import VehicleParams
-from acc_ctrl.pid import PidController, PidParams
+from acc_ctrl.pid import PidController
 from acc_ctrl.smc import SmcController, SmcParams
 from acc_ctrl.spacing import AccParams, SpacingPolicy, acc_reference
 from acc_ctrl.v2v import V2VLink
+from scenarios.config.controllers import controller_params
 from scenarios.config.schema import Scenario
 from scenarios.cosim.state import StringState
 
@@ -26,32 +27,26 @@ _NO_SET_SPEED_MPS = 1e6  # the ACC law is evaluated without its set-speed cap, s
 
 
 class PlantController:
-    """The egos' speed controller with explicit state, one call per step for the string."""
+    """The egos' speed controller with explicit state, one call per step for the string.
+
+    The kind (PID or SMC) follows from the scenario's parameters
+    (`scenarios.config.controllers.controller_params`); the output limits are each
+    vehicle's force limits over its actuator gain.
+    """
 
     def __init__(self, sc: Scenario, vehicle: VehicleParams, n: int) -> None:
         veh = vehicle.broadcast(n)
         u_min = -np.asarray(veh.max_brake_force_n) / np.asarray(veh.actuator_gain_n)
         u_max = np.asarray(veh.max_traction_force_n) / np.asarray(veh.actuator_gain_n)
-        self.kind = sc.ego.controller
+        params = controller_params(sc)
         self._n = n
-        if self.kind == "pid":
-            g = sc.ego.pid
-            self._ctl: Any = PidController(
-                PidParams(
-                    kp=g.kp, ki=g.ki, kd=g.kd, derivative_filter_s=g.derivative_filter_s,
-                    derivative_on=g.derivative_on, u_min=u_min, u_max=u_max,
-                )
-            )
+        self._sliding = isinstance(params, SmcParams)
+        if isinstance(params, SmcParams):
+            self._ctl: Any = SmcController(
+                dataclasses.replace(params, u_min=float(np.min(u_min)),
+                                    u_max=float(np.max(u_max))), veh)
         else:
-            g2 = sc.ego.smc
-            self._ctl = SmcController(
-                SmcParams(
-                    k1_per_s=g2.k1_per_s, k2_per_s=g2.k2_per_s, eta_n_per_s=g2.eta_n_per_s,
-                    boundary_layer_n=g2.boundary_layer_n, u_min=float(np.min(u_min)),
-                    u_max=float(np.max(u_max)),
-                ),
-                veh,
-            )
+            self._ctl = PidController(dataclasses.replace(params, u_min=u_min, u_max=u_max))
         self._state: Any = None
         self._nan = np.full(n, np.nan)
 
@@ -77,7 +72,7 @@ class PlantController:
         if self._state is None:
             self._state = self._ctl.reset(self._n, obs)
         u, self._state = self._ctl.step(obs, self._state, dt_s)
-        if self.kind == "smc":
+        if self._sliding:
             return u, self._state.s1_mps, self._state.s2_n
         return u, self._nan, self._nan
 
