@@ -4,9 +4,15 @@ For each bundled scenario (``scenarios/*.toml``) at its own seed this runs the w
 ``run`` path (co-simulation, tidy table, metrics) into a temporary directory and
 hashes
 
-* every column of ``timeseries.parquet`` (its values as float64 bytes, NaN made
-  canonical; text columns as their strings), and
-* every top-level entry of ``metrics.json`` except the wall-clock timings.
+* every column of ``timeseries.parquet`` (its values as float64 rounded to
+  `SIGNIFICANT` digits, NaN made canonical, booleans as 0/1; text columns as their
+  strings), and
+* every top-level entry of ``metrics.json`` except the wall-clock timings (numbers
+  rounded the same way).
+
+Rounding to 12 significant digits makes the record blind to the last bits of a float
+(a time grid written as ``0.3`` instead of ``0.30000000000000004``), not to anything a
+model change would do.
 
     python benchmarks/behaviour_hashes.py --write    # record benchmarks/behaviour_hashes.json
     python benchmarks/behaviour_hashes.py            # recompute and compare (exit 1 on a change)
@@ -36,6 +42,9 @@ RECORD = HERE / "behaviour_hashes.json"
 #: metrics.json entries that are wall-clock times, not results.
 TIMINGS = ("wall_time_s", "sumo_time_s", "loop_time_s", "recording_time_s")
 
+#: Significant digits kept of every number before hashing.
+SIGNIFICANT = 12
+
 #: Recorded column name -> its name in today's timeseries.parquet.
 RENAMED: dict[str, str] = {}
 
@@ -47,16 +56,26 @@ def _column_hash(values: Any) -> str:
     h = hashlib.sha256()
     if pd.api.types.is_numeric_dtype(s) or pd.api.types.is_bool_dtype(s):
         arr = s.astype("float64").to_numpy(dtype=np.float64, na_value=np.nan)
-        arr = np.where(np.isnan(arr), np.nan, arr)  # one NaN bit pattern
-        h.update(np.ascontiguousarray(arr).tobytes())
+        text = np.char.mod(f"%.{SIGNIFICANT - 1}e", arr)  # NaN and inf as text: canonical
+        h.update("\x1f".join(text.tolist()).encode())
     else:
         h.update("\x1f".join("" if v is None or v is pd.NA else str(v)
                              for v in s.astype(object).tolist()).encode())
     return h.hexdigest()[:20]
 
 
+def _rounded(value: Any) -> Any:
+    if isinstance(value, float):
+        return float(f"{value:.{SIGNIFICANT - 1}e}")
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_rounded(v) for v in value]
+    return value
+
+
 def _json_hash(value: Any) -> str:
-    text = json.dumps(value, sort_keys=True, separators=(",", ":"), default=str)
+    text = json.dumps(_rounded(value), sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:20]
 
 
