@@ -271,7 +271,8 @@ def profile_step_metrics(
 
 
 def time_to_collision_s(
-    gap_m: np.ndarray, ego_speed_mps: np.ndarray, leader_speed_mps: np.ndarray
+    gap_m: np.ndarray, ego_speed_mps: np.ndarray, leader_speed_mps: np.ndarray,
+    min_closing_speed_mps: float = 0.0,
 ) -> np.ndarray:
     """Time to collision at constant speeds.
 
@@ -281,12 +282,14 @@ def time_to_collision_s(
         Bumper-to-bumper gap to the leader.
     ego_speed_mps, leader_speed_mps : array_like, m/s
         Speeds of the follower and its leader (broadcast together).
+    min_closing_speed_mps : float, optional
+        Closing in slower than this (m/s) counts as steady following: ``inf``.
 
     Returns
     -------
     numpy.ndarray, s
-        ``gap / (v_ego - v_leader)`` while closing in, ``inf`` when the gap is constant
-        or opening, 0 where the gap is already <= 0.
+        ``gap / (v_ego - v_leader)`` while closing in (faster than
+        ``min_closing_speed_mps``), ``inf`` otherwise, 0 where the gap is already <= 0.
     """
     gap, ve, vl = np.broadcast_arrays(
         np.asarray(gap_m, float), np.asarray(ego_speed_mps, float),
@@ -294,7 +297,7 @@ def time_to_collision_s(
     )
     closing = ve - vl
     ttc = np.full(gap.shape, np.inf)
-    approaching = closing > 0.0
+    approaching = closing > max(float(min_closing_speed_mps), 0.0)
     np.divide(gap, closing, out=ttc, where=approaching)
     ttc[gap <= 0.0] = 0.0
     ttc[np.isnan(gap) | np.isnan(closing)] = np.nan

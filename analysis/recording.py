@@ -236,8 +236,8 @@ def write_recording(
     tidy : pandas.DataFrame
         Columns ``time_s`` (s), ``vehicle``, ``role`` (``lead``/``ego``/``background``)
         and any of ``x_m, y_m, z_m`` (m), ``speed_mps, desired_speed_mps`` (m/s),
-        ``gap_m, desired_gap_m`` (m), ``accel_mps2`` (m/s**2), ``control_u``, ``s1``
-        (m/s), ``s2`` (N), ``grade_pct`` (%), ``soc`` (-).
+        ``gap_m, desired_gap_m`` (m), ``accel_mps2`` (m/s**2), ``control_u``, ``s1_mps``
+        (m/s), ``s2_n`` (N), ``grade_pct`` (%), ``soc`` (-).
     road_xyz : numpy.ndarray, shape (k, 3), m, or None
         Road centre line with elevation, in the same frame as ``x_m, y_m, z_m``.
     application_id : str, optional

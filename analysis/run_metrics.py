@@ -6,7 +6,8 @@ the egos for ``overall``):
 
 ``collisions``               collisions SUMO reported with this ego as collider or victim.
 ``min_gap_m``                smallest bumper-to-bumper gap to the radar leader.
-``min_time_to_collision_s``  smallest gap / closing speed (inf if never closing).
+``min_time_to_collision_s``  smallest gap / closing speed while closing in faster than
+                             `MIN_CLOSING_SPEED_MPS` (null if never).
 ``rms_gap_error_m``          RMS of gap - desired gap while in gap (following) mode.
 ``rms_speed_error_mps``      RMS of speed - the ACC law's desired speed.
 ``max_abs_jerk_mps3``        largest |d accel / dt|.
@@ -27,6 +28,11 @@ import numpy as np
 import pandas as pd
 
 from analysis.metrics import max_abs_jerk_mps3, step_metrics, time_to_collision_s
+
+#: Closing speeds below this (m/s) are steady following, not an approach: a string
+#: that holds its gap closes and opens by millimetres per second, and gap / 0.0025 m/s
+#: is no time to collision anyone would act on.
+MIN_CLOSING_SPEED_MPS = 0.1
 
 #: A step of a reference profile: (t_start_s, t_end_s, v_from, v_to).
 StepWindow = tuple[float, float, float, float]
@@ -59,10 +65,12 @@ def ego_metrics(
     vref = g["desired_speed_mps"].to_numpy()
     lead_v = (g["leader_speed_mps"].to_numpy() if "leader_speed_mps" in g
               else np.full_like(v, np.nan))
-    mode = g["gap_mode"].to_numpy() if "gap_mode" in g else np.isfinite(gap)
+    mode = (g["gap_mode"].to_numpy(dtype=float, na_value=np.nan) if "gap_mode" in g
+            else np.isfinite(gap).astype(float))
     following = np.isfinite(gap)
-    ttc = time_to_collision_s(np.where(following, gap, np.nan), v, lead_v)
-    ttc = ttc[np.isfinite(ttc) | np.isinf(ttc)]
+    ttc = time_to_collision_s(np.where(following, gap, np.nan), v, lead_v,
+                              min_closing_speed_mps=MIN_CLOSING_SPEED_MPS)
+    ttc = ttc[np.isfinite(ttc)]
     gm = (mode > 0.5) & following & np.isfinite(des_gap)
     gap_err = (gap - des_gap)[gm]
     sp_err = (v - vref)[np.isfinite(vref)]
@@ -72,7 +80,7 @@ def ego_metrics(
     return {
         "collisions": int(collisions),
         "min_gap_m": float(np.nanmin(gap)) if following.any() else math.inf,
-        "min_time_to_collision_s": float(np.min(ttc)) if ttc.size else math.inf,
+        "min_time_to_collision_s": float(np.min(ttc)) if ttc.size else None,
         "rms_gap_error_m": float(np.sqrt(np.mean(gap_err**2))) if gap_err.size else None,
         "rms_speed_error_mps": float(np.sqrt(np.mean(sp_err**2))) if sp_err.size else None,
         "max_abs_jerk_mps3": max_abs_jerk_mps3(t[ok], acc[ok]) if ok.sum() > 2 else None,

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["BACKGROUND_SIGNALS", "ROLES", "STRING_SIGNALS", "Signal", "signal_names"]
+__all__ = ["BACKGROUND_SIGNALS", "INDEX_COLUMNS", "ROLES", "STRING_SIGNALS", "Signal", "is_flag",
+           "signal_names"]
 
 #: Roles of the vehicles in a run, in the order of the tidy table's categories.
 ROLES: tuple[str, ...] = ("lead", "ego", "background")
@@ -47,8 +48,8 @@ STRING_SIGNALS: tuple[Signal, ...] = (
            "grade"),
     Signal("control_u", "1", "speed controller output u (traction force = C1 u)", "control"),
     Signal("traction_force_n", "N", "traction force F_d at the sample"),
-    Signal("s1", "m/s", "SMC sliding surface s1 (NaN for PID)", "smc/s1"),
-    Signal("s2", "N", "SMC sliding surface s2 (NaN for PID)", "smc/s2"),
+    Signal("s1_mps", "m/s", "SMC sliding surface s1 (NaN for PID)", "smc/s1"),
+    Signal("s2_n", "N", "SMC sliding surface s2 (NaN for PID)", "smc/s2"),
     Signal("soc", "1", "battery state of charge", "soc"),
     Signal("gap_mode", "bool", "ACC in gap (following) mode; speed mode otherwise"),
     Signal("leader_speed_mps", "m/s", "speed of the radar leader (NaN: none in range)"),
@@ -64,3 +65,17 @@ BACKGROUND_SIGNALS: tuple[str, ...] = ("x_m", "y_m", "z_m", "pos_m", "speed_mps"
 def signal_names() -> tuple[str, ...]:
     """The string signals' names, in column order."""
     return tuple(s.name for s in STRING_SIGNALS)
+
+
+def is_flag(name: str) -> bool:
+    """True for the signals that are flags (stored as nullable booleans in the table)."""
+    return any(s.name == name and s.unit == "bool" for s in STRING_SIGNALS)
+
+
+#: The tidy table's own columns (before the signals), with units and descriptions.
+INDEX_COLUMNS: tuple[Signal, ...] = (
+    Signal("step", "1", "step index k of the co-simulation (time_s = k * step_length_s)"),
+    Signal("time_s", "s", "simulated time"),
+    Signal("vehicle", "", "vehicle id (lead, ego0, ego1, ..., background ids)"),
+    Signal("role", "", "lead, ego or background"),
+)

@@ -46,7 +46,7 @@ TIMINGS = ("wall_time_s", "sumo_time_s", "loop_time_s", "recording_time_s")
 SIGNIFICANT = 12
 
 #: Recorded column name -> its name in today's timeseries.parquet.
-RENAMED: dict[str, str] = {}
+RENAMED: dict[str, str] = {"s1": "s1_mps", "s2": "s2_n"}  # units in the names
 
 
 def _column_hash(values: Any) -> str:

@@ -237,8 +237,8 @@ class StringControl:
         )
         state.control_u[1:] = u
         state.traction_force_n[1:] = plant.traction_force_n
-        state.s1[1:] = s1
-        state.s2[1:] = s2
+        state.s1_mps[1:] = s1
+        state.s2_n[1:] = s2
         try:
             plant.step(u, grade, dt)
         except NumericalError as exc:

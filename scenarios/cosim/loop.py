@@ -143,7 +143,7 @@ def _loop(p: _Pipeline, held: list[int], hook: Any, bar: Any) -> None:
             p.actuator.act(float(lead_speed[k + 1]), control.plant)
         recorder.record(k, state, decided=not last)
         if recorder.wants_background(k):
-            recorder.record_background(k * dt, p.sensor.background())
+            recorder.record_background(k, k * dt, p.sensor.background())
         if last:
             break
         p.cut_in.on_step(k * dt, state, p.sensor, p.actuator)

@@ -20,10 +20,13 @@ from analysis.signals import BACKGROUND_SIGNALS, signal_names
 from scenarios.config.schema import Scenario
 from scenarios.cosim.state import StringState
 
+#: Signals decided by the control of a step (NaN on a run's last row).
+_DECIDED = ("gap_mode", "control_u", "traction_force_n", "s1_mps", "s2_n", "saturated")
 #: Rows the powertrain integrates at once (its battery window is shared over a block).
 PT_BLOCK_STEPS = 10
 #: Tidy columns of a background sample (the signals of `BACKGROUND_SIGNALS` and more).
-BACKGROUND_COLUMNS = ("time_s", "vehicle", "x_m", "y_m", "z_m", "speed_mps", "lane", "pos_m")
+BACKGROUND_COLUMNS = ("step", "time_s", "vehicle", "x_m", "y_m", "z_m", "speed_mps", "lane",
+                      "pos_m")
 assert set(BACKGROUND_SIGNALS) <= set(BACKGROUND_COLUMNS)
 
 
@@ -33,6 +36,7 @@ class RunData:
 
     scenario: Scenario
     time_s: np.ndarray
+    steps: np.ndarray  # step index k of each row (time_s = k * step_length_s)
     vehicle_ids: list[str]
     signals: dict[str, np.ndarray]  # name -> (n_rows, n_string)
     background: dict[str, np.ndarray]  # tidy columns for background vehicles
@@ -104,7 +108,7 @@ class Recorder:
             b["desired_speed_mps"][r, 1:] = state.desired_speed_mps[1:]
             b["leader_accel_mps2"][r] = np.where(state.has_leader, state.leader_accel_mps2,
                                                  np.nan)
-            for name in ("gap_mode", "control_u", "traction_force_n", "s1", "s2", "saturated"):
+            for name in _DECIDED:
                 b[name][r, 1:] = getattr(state, name)[1:]
         self.rows_done = r + 1
         if self._powertrain is not None and decided and (r + 1) % PT_BLOCK_STEPS == 0:
@@ -124,10 +128,11 @@ class Recorder:
         """Whether step ``k`` samples the background vehicles."""
         return k >= self.first_step and k % self._background_every == 0
 
-    def record_background(self, t_s: float, samples: list[tuple[Any, ...]]) -> None:
-        """Append the sensor's background samples at ``t_s``."""
+    def record_background(self, k: int, t_s: float, samples: list[tuple[Any, ...]]) -> None:
+        """Append the sensor's background samples of step ``k`` (time ``t_s``)."""
         rows = self.background
         for vid, (x, y, z), speed, lane, pos in samples:
+            rows["step"].append(k)
             rows["time_s"].append(t_s)
             rows["vehicle"].append(vid)
             rows["x_m"].append(x)
@@ -166,7 +171,8 @@ class Recorder:
         b["z_m"][:] = np.where(valid, z, np.nan)
         t0 = self.first_step
         return RunData(
-            scenario=sc, time_s=self.time_s[t0:t0 + rows], vehicle_ids=ids,
+            scenario=sc, time_s=self.time_s[t0:t0 + rows], steps=np.arange(t0, t0 + rows),
+            vehicle_ids=ids,
             signals={name: arr[:rows] for name, arr in b.items()},
             background={k: np.asarray(v) for k, v in self.background.items()},
             energy=energy, road_xyz=np.column_stack([road.x_m, road.y_m, road.z_m]),

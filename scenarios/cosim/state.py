@@ -22,7 +22,8 @@ class StringState:
         ``grade_ahead_rad`` (one step of travel ahead: the grade rate).
     Decided (for the step ``t_k -> t_(k+1)``; NaN where nothing decides)
         ``desired_speed_mps``, ``desired_gap_m``, ``gap_mode``, ``control_u``,
-        ``traction_force_n`` (at ``t_k``), ``s1``, ``s2``, ``saturated``.
+        ``traction_force_n`` (at ``t_k``), ``s1_mps``, ``s2_n`` (the SMC's surfaces),
+        ``saturated``.
     """
 
     def __init__(self, n: int) -> None:
@@ -44,6 +45,6 @@ class StringState:
         self.gap_mode = np.full(n, np.nan)
         self.control_u = np.full(n, np.nan)
         self.traction_force_n = np.full(n, np.nan)
-        self.s1 = np.full(n, np.nan)
-        self.s2 = np.full(n, np.nan)
+        self.s1_mps = np.full(n, np.nan)
+        self.s2_n = np.full(n, np.nan)
         self.saturated = np.full(n, np.nan)

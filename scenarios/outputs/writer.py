@@ -1,45 +1,68 @@
-"""Run a scenario and write its outputs to a directory, atomically.
+"""A run's results, in memory (`Result`) and as files in a directory.
 
-Outputs (all in ``DIR``):
+Files of a run directory:
 
-``scenario.toml``          the resolved scenario (every default filled in).
-``timeseries.parquet``     tidy table, one row per vehicle and sample.
-``metrics.json``           per ego and overall metrics, run status, energy, collisions.
+``scenario.toml``          the scenario as run: every value used, reloadable.
+``timeseries.parquet``     tidy table, one row per vehicle and sample (``step``,
+                           ``time_s``, ``vehicle``, ``role``, then the signals of
+                           `analysis.signals`; flags as booleans; every field carries
+                           its unit and description in the Parquet schema).
+``metrics.json``           per ego and overall metrics, run status, energy, collisions,
+                           and where the numbers come from (versions, platform,
+                           command line, scenario hash, seed).
 ``recording.rrd``          the Rerun recording (unless disabled).
-``speed_gap.png``          speeds and gaps of the lead and the egos.
+``speed_gap.png``          speeds and gaps of the lead and the egos (unless disabled).
 ``routes.rou.xml``         the SUMO route file the run used.
+``.hev-acc-output.json``   the marker listing these files (`scenarios.outputs.files`).
 
-Everything is written into a temporary sibling directory that is renamed to ``DIR``
-at the end, so an interrupted run never leaves a directory that looks complete.  A
-run that SUMO ends early (an error mid-step) still writes what it recorded, with
-``"complete": false`` and the error in ``metrics.json``.
+Everything is staged in a temporary sibling directory renamed to ``DIR`` at the end,
+so an interrupted run never leaves a directory that looks complete.  A run that SUMO
+ends early (an error mid-step) still writes what it recorded, with ``"complete":
+false`` and the error in ``metrics.json``.
 """
 
 from __future__ import annotations
 
 import json
+import tempfile
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from analysis.signals import BACKGROUND_SIGNALS, ROLES, signal_names
+from analysis.signals import (
+    BACKGROUND_SIGNALS,
+    INDEX_COLUMNS,
+    ROLES,
+    STRING_SIGNALS,
+    is_flag,
+    signal_names,
+)
 from scenarios.config.schema import Scenario
 from scenarios.cosim.loop import RunData, run_cosim
 from scenarios.outputs.files import StagedOutput
 from scenarios.outputs.jsonable import jsonable
 
+#: Simulated times are written rounded to this many decimals (SUMO counts whole
+#: milliseconds), so that ``time_s == 0.3`` finds its rows.
+TIME_DECIMALS = 9
+#: At most this many collision events are listed in metrics.json (all are counted).
+MAX_LISTED_COLLISIONS = 1000
+
 
 def tidy_frame(run: RunData, *, consume: bool = False) -> pd.DataFrame:
-    """The run as a tidy table: ``time_s, vehicle, role`` then the signals.
+    """The run as a tidy table: ``step, time_s, vehicle, role``, then the signals.
 
     Built column by column into arrays of the final length (string rows, then the
     background rows), so the table costs one copy of the signals.  ``consume=True``
     drops each signal from ``run.signals`` once copied (the caller no longer needs
-    them), so the buffers are freed while the table is built.
+    them), so the buffers are freed while the table is built.  Flags (``gap_mode``,
+    ``saturated``) are nullable booleans (NA where nothing decides: the lead, the
+    background, a run's last row); a gap without a leader in radar range is NaN.
     """
     n_t = run.time_s.size
     n = len(run.vehicle_ids)
@@ -57,18 +80,29 @@ def tidy_frame(run: RunData, *, consume: bool = False) -> pd.DataFrame:
     vehicle[:n_s] = np.tile(np.array(run.vehicle_ids, dtype=object), n_t)
     codes = np.empty(n_s + n_b, dtype=np.int8)
     codes[:n_s] = np.tile(np.array([0] + [1] * (n - 1), dtype=np.int8), n_t)
+    step = np.empty(n_s + n_b, dtype=np.int64)
+    step[:n_s] = np.repeat(run.steps, n)
     if b is not None:
         vehicle[n_s:] = np.asarray(b["vehicle"], dtype=object)
         codes[n_s:] = 2
+        step[n_s:] = np.asarray(b["step"], dtype=np.int64)
+    time_s = column(np.repeat(run.time_s, n), b["time_s"] if b is not None else None)
     frame: dict[str, Any] = {
-        "time_s": column(np.repeat(run.time_s, n), b["time_s"] if b is not None else None),
+        "step": step,
+        "time_s": np.round(time_s, TIME_DECIMALS),
         "vehicle": pd.Series(vehicle, copy=False).astype("string"),
         "role": pd.Categorical.from_codes(codes, categories=list(ROLES)),
     }
     del vehicle
     for c in signal_names():
         bg_part = b[c] if (b is not None and c in BACKGROUND_SIGNALS) else None
-        frame[c] = column(run.signals[c], bg_part)
+        values = column(run.signals[c], bg_part)
+        if is_flag(c):
+            flags = pd.array(values > 0.5, dtype="boolean")
+            flags[np.isnan(values)] = pd.NA
+            frame[c] = flags
+        else:
+            frame[c] = values
         if consume:
             del run.signals[c]
     # No leader within radar range: no gap measurement (NaN, not inf).
@@ -77,7 +111,31 @@ def tidy_frame(run: RunData, *, consume: bool = False) -> pd.DataFrame:
     return pd.DataFrame(frame, copy=False)
 
 
-def _scenario_toml(sc: Scenario) -> str:
+def write_timeseries(df: pd.DataFrame, path: Path) -> Path:
+    """``df`` as Parquet, every known field with its ``unit`` and ``description``.
+
+    The schema also carries ``hev-acc:units`` (JSON, column -> unit) for readers that
+    keep only the file's metadata (``pandas.read_parquet`` keeps neither).
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    known = {s.name: s for s in (*INDEX_COLUMNS, *STRING_SIGNALS)}
+    fields = []
+    for f in table.schema:
+        s = known.get(f.name)
+        meta = {b"unit": s.unit.encode(), b"description": s.description.encode()} if s else {}
+        fields.append(f.with_metadata(meta) if meta else f)
+    units = {name: s.unit for name, s in known.items() if name in table.column_names}
+    schema_meta = {**(table.schema.metadata or {}), b"hev-acc:units": json.dumps(units).encode()}
+    table = pa.Table.from_arrays(table.columns, schema=pa.schema(fields, metadata=schema_meta))
+    pq.write_table(table, path)
+    return path
+
+
+def scenario_toml(sc: Scenario) -> str:
+    """The scenario as TOML (reloadable; ``base_dir`` left out)."""
     import tomli_w
 
     d = sc.to_dict()
@@ -91,23 +149,15 @@ def _drop_none(d: Any) -> Any:
     return d
 
 
-def write_outputs(
-    run: RunData, out_dir: Path, recording: bool = True, plots: bool = True, *,
-    consume: bool = False,
-) -> dict[str, Any]:
-    """Write the files of a finished (or ended-early) run into ``out_dir`` (existing).
-
-    ``consume=True``: ``run.signals`` is emptied into the tidy table (less memory).
-    """
+# ----------------------------------------------------------------------------- metrics
+def run_metrics_of(run: RunData, df: pd.DataFrame, *, string_stability: dict[str, Any] | None,
+                   command_line: str | None = None) -> dict[str, Any]:
+    """metrics.json of a run (see `analysis.run_metrics`) with its status and provenance."""
     from analysis.run_metrics import run_metrics
     from scenarios.config.profiles import sample_profile
+    from scenarios.outputs.provenance import provenance
 
     sc = run.scenario
-    # From the run's own arrays, before the tidy table takes them over.
-    rec_time_s = _write_recording(run, out_dir) if recording else None
-    string_stability = _string_stability(run) if sc.ego.count >= 2 else None
-    df = tidy_frame(run, consume=consume)
-    df.to_parquet(out_dir / "timeseries.parquet", index=False)
     prof = sample_profile(sc.lead.profile, run.time_s) if run.time_s.size else None
     steps = prof.step_windows() if prof is not None else []
     metrics = run_metrics(df, run.ego_ids, steps, run.collisions, run.energy or None)
@@ -117,13 +167,13 @@ def write_outputs(
         "n_egos": sc.ego.count,
         "complete": run.complete,
         "error": run.error,
-        "simulated_s": float(run.time_s[-1]) if run.time_s.size else 0.0,
+        "simulated_s": round(float(run.time_s[-1]), TIME_DECIMALS) if run.time_s.size else 0.0,
         "wall_time_s": run.wall_time_s,
         "sumo_time_s": run.sumo_time_s,
         "loop_time_s": run.loop_time_s,
         "steps": int(run.n_steps_done),
         "max_speed_mismatch_mps": run.speed_mismatch_mps,
-        "collision_events": run.collisions[:1000],
+        "collision_events": run.collisions[:MAX_LISTED_COLLISIONS],
         "events": run.events,
     }
     metrics = {**status, **metrics}
@@ -131,17 +181,27 @@ def write_outputs(
         metrics["ego_parameters"] = run.ego_parameters
     if string_stability is not None:
         metrics["string_stability"] = string_stability
-    if rec_time_s is not None:
-        metrics["recording_time_s"] = rec_time_s
-    (out_dir / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
-    if plots:
-        from analysis.plots import plot_speed_gap
-
-        plot_speed_gap(df, out_dir / "speed_gap.png")
+    metrics["provenance"] = provenance(sc.to_dict(), sc.simulation.seed, command_line)
     return metrics
 
 
-def _write_recording(run: RunData, out_dir: Path) -> float:
+def _string_stability(run: RunData) -> dict[str, Any] | None:
+    """Time-domain string stability of a string of two or more egos, from its arrays."""
+    from analysis.string_stability import string_stability_from_arrays
+
+    if run.scenario.ego.count < 2:
+        return None
+    try:
+        sp = run.signals["gap_m"] - run.signals["desired_gap_m"]
+        sp[~np.isfinite(sp)] = np.nan
+        ss = string_stability_from_arrays(run.time_s, run.signals["speed_mps"], sp,
+                                          run.vehicle_ids)
+        return dict(jsonable(ss))
+    except Exception as exc:  # noqa: BLE001 - reported, not hidden
+        return {"error": str(exc)}
+
+
+def _write_recording(run: RunData, path: Path) -> float:
     """The Rerun recording straight from the run's arrays; returns its wall time in s."""
     from analysis.recording import RECORDED_COLUMNS, StringSignals, write_recording_arrays
 
@@ -155,23 +215,126 @@ def _write_recording(run: RunData, out_dir: Path) -> float:
     b = run.background
     bg = pd.DataFrame({k: b[k] for k in ("time_s", "vehicle", "speed_mps", "x_m", "y_m", "z_m")}) \
         if b and len(b.get("time_s", [])) else None
-    write_recording_arrays(out_dir / "recording.rrd", blocks, bg, run.road_xyz,
-                           recording_name=run.scenario.name)
+    write_recording_arrays(path, blocks, bg, run.road_xyz, recording_name=run.scenario.name)
     return time.perf_counter() - t0
 
 
-def _string_stability(run: RunData) -> dict[str, Any]:
-    """Time-domain string stability of the string from the run's arrays."""
-    from analysis.string_stability import string_stability_from_arrays
+# ----------------------------------------------------------------------------- results
+@dataclass
+class Result:
+    """One run of a scenario, in memory.
 
-    try:
-        sp = run.signals["gap_m"] - run.signals["desired_gap_m"]
-        sp[~np.isfinite(sp)] = np.nan
-        ss = string_stability_from_arrays(run.time_s, run.signals["speed_mps"], sp,
-                                          run.vehicle_ids)
-        return dict(jsonable(ss))
-    except Exception as exc:  # noqa: BLE001 - reported, not hidden
-        return {"error": str(exc)}
+    Attributes
+    ----------
+    scenario : Scenario
+        The scenario as run.
+    timeseries : pandas.DataFrame
+        The tidy table of ``timeseries.parquet``.
+    metrics : dict
+        The content of ``metrics.json`` (numbers as Python floats, infinities included).
+    routes_xml : str
+        The SUMO route file of the run.
+    road_xyz : ndarray (k, 3) or None
+        The road's centre line (m), for a recording written later.
+    saved_to : Path or None
+        The directory the run's files are in, if they were written.
+
+    Examples
+    --------
+    >>> from scenarios import run                                    # doctest: +SKIP
+    >>> res = run("cut_in", overrides={"simulation.duration_s": 60})  # doctest: +SKIP
+    >>> res.metrics["overall"]["min_gap_m"]                           # doctest: +SKIP
+    """
+
+    scenario: Scenario
+    timeseries: pd.DataFrame
+    metrics: dict[str, Any]
+    routes_xml: str
+    road_xyz: np.ndarray | None = None
+    saved_to: Path | None = field(default=None)
+
+    @property
+    def complete(self) -> bool:
+        """The run reached its end without a SUMO or numerical fault."""
+        return bool(self.metrics.get("complete"))
+
+    def save(self, out: str | Path, *, overwrite: bool = False,
+             recording: bool | None = None, plots: bool | None = None) -> Path:
+        """Write the run's files into ``out`` (the rules of `StagedOutput`).
+
+        ``recording``/``plots`` default to the scenario's ``[output]`` settings.
+        """
+        sc = self.scenario
+        rec = sc.output.recording if recording is None else recording
+        with StagedOutput(Path(out), "run", overwrite=overwrite, field="out") as stage:
+            d = stage.path
+            (d / "routes.rou.xml").write_text(self.routes_xml, encoding="utf-8")
+            (d / "scenario.toml").write_text(scenario_toml(sc), encoding="utf-8")
+            write_timeseries(self.timeseries, d / "timeseries.parquet")
+            (d / "metrics.json").write_text(json.dumps(jsonable(self.metrics), indent=2))
+            if rec:
+                from analysis.recording import write_recording
+
+                write_recording(d / "recording.rrd", self.timeseries, self.road_xyz,
+                                recording_name=sc.name)
+            if sc.output.plots if plots is None else plots:
+                from analysis.plots import plot_speed_gap
+
+                plot_speed_gap(self.timeseries, d / "speed_gap.png")
+            self.saved_to = stage.commit()
+        return self.saved_to
+
+
+def run_scenario(
+    sc: Scenario,
+    out: str | Path | None = None,
+    *,
+    overwrite: bool = False,
+    protect: Sequence[Path] = (),
+    gui: bool = False,
+    use_traci: bool = False,
+    progress: bool = True,
+    recording: bool | None = None,
+    command_line: str | None = None,
+) -> Result:
+    """Run ``sc`` in SUMO; write its files into ``out`` if given; return the `Result`.
+
+    With ``out`` the outputs are staged and moved into place at the end
+    (`StagedOutput`): an existing ``out`` must be empty or a previous run (replaced
+    only with ``overwrite``); ``protect`` names inputs (the scenario file) whose
+    directory is never a target.  Without ``out`` nothing is written (SUMO's route
+    file lives in a temporary directory).  Raises `ConfigError` (before anything is
+    written) for bad input, `OutputPathError` (a `ConfigError`) for a refused path.
+    """
+    if out is None:
+        with tempfile.TemporaryDirectory(prefix="hev-acc-") as tmp:
+            run = run_cosim(sc, Path(tmp), gui=gui, use_traci=use_traci, progress=progress)
+            routes = (Path(tmp) / "routes.rou.xml").read_text(encoding="utf-8")
+        ss = _string_stability(run)
+        df = tidy_frame(run, consume=True)
+        metrics = run_metrics_of(run, df, string_stability=ss, command_line=command_line)
+        return Result(sc, df, metrics, routes, run.road_xyz)
+    with StagedOutput(Path(out), "run", overwrite=overwrite, protect=protect) as stage:
+        d = stage.path
+        run = run_cosim(sc, d, gui=gui, use_traci=use_traci, progress=progress)
+        (d / "scenario.toml").write_text(scenario_toml(sc), encoding="utf-8")
+        # From the run's own arrays, before the tidy table takes them over.
+        rec_s = _write_recording(run, d / "recording.rrd") if (
+            sc.output.recording if recording is None else recording) else None
+        ss = _string_stability(run)
+        df = tidy_frame(run, consume=True)
+        write_timeseries(df, d / "timeseries.parquet")
+        metrics = run_metrics_of(run, df, string_stability=ss, command_line=command_line)
+        if rec_s is not None:
+            metrics["recording_time_s"] = rec_s
+        (d / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
+        if sc.output.plots:
+            from analysis.plots import plot_speed_gap
+
+            plot_speed_gap(df, d / "speed_gap.png")
+        routes = (d / "routes.rou.xml").read_text(encoding="utf-8")
+        saved = stage.commit()
+    return Result(sc, df, metrics, routes, run.road_xyz, saved_to=saved)
 
 
 def run_to_dir(
@@ -185,19 +348,6 @@ def run_to_dir(
     overwrite: bool = False,
     protect: Sequence[Path] = (),
 ) -> dict[str, Any]:
-    """Run ``sc`` and write its outputs to ``out_dir``; return the metrics dict.
-
-    The outputs are staged and moved into place at the end (`StagedOutput`): an
-    existing ``out_dir`` must be empty or a previous run (replaced only with
-    ``overwrite``); ``protect`` names inputs (the scenario file) whose directory is
-    never a target.  Raises `ConfigError` (before anything is written) for bad input,
-    `OutputPathError` (a `ConfigError`) for an output path that is refused.
-    """
-    with StagedOutput(Path(out_dir), "run", overwrite=overwrite, protect=protect) as stage:
-        tmp = stage.path
-        run = run_cosim(sc, tmp, gui=gui, use_traci=use_traci, progress=progress)
-        (tmp / "scenario.toml").write_text(_scenario_toml(sc))
-        rec = sc.output.recording if recording is None else recording
-        metrics = write_outputs(run, tmp, recording=rec, plots=sc.output.plots, consume=True)
-        stage.commit()
-    return metrics
+    """`run_scenario` into ``out_dir``; return the metrics dict."""
+    return run_scenario(sc, out_dir, overwrite=overwrite, protect=protect, gui=gui,
+                        use_traci=use_traci, progress=progress, recording=recording).metrics

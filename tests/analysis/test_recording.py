@@ -39,8 +39,8 @@ def _tidy() -> pd.DataFrame:
             "desired_gap_m": 30.0 if leader else np.nan,
             "accel_mps2": np.cos(t),
             "control_u": 0.1 * t if role == "ego" else np.nan,
-            "s1": np.sin(t) if role == "ego" else np.nan,
-            "s2": np.nan,
+            "s1_mps": np.sin(t) if role == "ego" else np.nan,
+            "s2_n": np.nan,
             "grade_pct": 1.0,
             "soc": 0.6,
         }))

@@ -137,7 +137,7 @@ def test_outputs_and_recording_hold_the_run(tmp_path: Path) -> None:
     df = pd.read_parquet(out / "timeseries.parquet")
     for col in ("time_s", "vehicle", "role", "x_m", "y_m", "z_m", "speed_mps", "accel_mps2",
                 "gap_m", "desired_gap_m", "desired_speed_mps", "grade_pct", "control_u",
-                "traction_force_n", "s1", "s2"):
+                "traction_force_n", "s1_mps", "s2_n", "step"):
         assert col in df.columns
     # The resolved scenario reloads to the same configuration.
     again = load_scenario(out / "scenario.toml")

@@ -193,12 +193,12 @@ def test_sweep_resumes_its_own_directory_and_refuses_a_run(user_tree: Path) -> N
 def test_disk_full_during_the_run_is_one_line_exit_1(
     user_tree: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import pandas as pd
+    import pyarrow.parquet as pq
 
-    def full(self, path, *a, **kw):  # what a full disk does to the parquet writer
-        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+    def full(table, where, *a, **kw):  # what a full disk does to the Parquet writer
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(where))
 
-    monkeypatch.setattr(pd.DataFrame, "to_parquet", full)
+    monkeypatch.setattr(pq, "write_table", full)
     code, _, err = call("run", *SHORT_RUN, "--out", "runs/full")
     lines = err.strip().splitlines()
     assert code == 1 and len(lines) == 1, err
