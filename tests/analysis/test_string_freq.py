@@ -1,15 +1,33 @@
-"""Frequency-domain string stability (analysis.string_freq): no SUMO."""
+"""Frequency-domain string stability (analysis.string_freq): no SUMO.
+
+Two independent references:
+
+* continuous time: `gamma_interconnect`, python-control's block diagram of the loop with
+  Pade delays;
+* sampled time (``sample_time_s = dt``, what the co-simulation measures):
+  `_sampled_loop_reference` below, a python-control block diagram of discrete systems
+  built here from the loop of the module docstring (ZOH plant by ``control.c2d``,
+  ``z^-n`` delays, Euler gap integrator, backward differences, forward-Euler integral,
+  backward-Euler filtered derivative) with the SMC's gains taken from finite
+  differences of `SmcController.step` itself.  `gamma_interconnect` has no sampled
+  form, so before this reference the sampled Gamma was only checked against itself
+  (the boundary tests use the module's own `gamma_peak`) and through the PID's K_r:
+  the gap integrator one sample late (``dt/(z-1)`` for ``dt z/(z-1)``) moved the PID's
+  minimum stable gap from 1.611 s to 1.635 s and every test still passed.
+"""
 
 from __future__ import annotations
 
+import control
 import numpy as np
 import pytest
 
 from acc_ctrl.controller import Observation
-from acc_ctrl.params import PAPER_VEHICLE
+from acc_ctrl.params import PAPER_VEHICLE, VehicleParams
 from acc_ctrl.pid import PidController, PidParams
 from acc_ctrl.smc import SmcController, SmcParams
 from analysis.string_freq import (
+    DEFAULT_OMEGA_RAD_S,
     SCENARIO_PID,
     gamma_frequency_response,
     gamma_interconnect,
@@ -35,31 +53,32 @@ def test_direct_evaluation_matches_control_interconnect(controller: str, h: floa
 
 
 def test_interconnect_with_v2v_and_error_derivative() -> None:
+    """Complex Gamma against the Pade-8 block diagram; measured agreement 2e-13."""
     pid = PidParams(kp=2.14, ki=0.08, kd=1.81, derivative_filter_s=0.1, derivative_on="error")
     kw = dict(time_gap_s=1.0, v2v_accel_gain_s=0.8, v2v_latency_s=0.2)
     for ctl in (pid, SmcParams()):
-        direct = np.abs(gamma_frequency_response(ctl, W, **kw))
-        blocks = np.abs(gamma_interconnect(ctl, pade_order=8, **kw)(W))
-        np.testing.assert_allclose(direct, blocks, rtol=1e-2)
+        direct = gamma_frequency_response(ctl, W, **kw)
+        blocks = gamma_interconnect(ctl, pade_order=8, **kw)(W)
+        np.testing.assert_allclose(direct, blocks, rtol=1e-9)
 
 
-def test_smc_linear_gains_are_the_jacobian_of_the_law() -> None:
-    """K_v, K_F, K_r, K_a equal finite differences of SmcController.step at v0."""
-    v0 = 25.0
-    veh = PAPER_VEHICLE
-    ctl = SmcController(SmcParams(), veh)
+def _smc_u(ctl: SmcController, v: float, f: float, vr: float, ar: float) -> float:
+    """One step of the real SMC law on a level road, zero jerk feed-forward."""
+    obs = Observation(
+        speed_mps=np.array([v]), desired_speed_mps=np.array([vr]),
+        desired_accel_mps2=np.array([ar]), desired_jerk_mps3=np.array([0.0]),
+        traction_force_n=np.array([f]), accel_mps2=np.array([0.0]),
+        grade_rad=np.array([0.0]),
+    )
+    u, _ = ctl.step(obs, ctl.reset(1), 0.1)
+    return float(u[0])
+
+
+def _smc_jacobian(smc: SmcParams, vehicle: VehicleParams, v0: float) -> list[float]:
+    """du/dv, du/dF, du/dv_r, du/da_r of `SmcController.step` at the equilibrium at v0
+    (central differences; the law is a cubic in v, so they are exact to ~1e-10)."""
+    ctl = SmcController(smc, vehicle)
     f0 = float(ctl.resistance_n(np.array([v0]), np.array([0.0]))[0])
-
-    def u_of(v: float, f: float, vr: float, ar: float) -> float:
-        obs = Observation(
-            speed_mps=np.array([v]), desired_speed_mps=np.array([vr]),
-            desired_accel_mps2=np.array([ar]), desired_jerk_mps3=np.array([0.0]),
-            traction_force_n=np.array([f]), accel_mps2=np.array([0.0]),
-            grade_rad=np.array([0.0]),
-        )
-        u, _ = ctl.step(obs, ctl.reset(1), 0.1)
-        return float(u[0])
-
     base = (v0, f0, v0, 0.0)
     steps = (1e-4, 1e-2, 1e-4, 1e-5)
     num = []
@@ -68,8 +87,145 @@ def test_smc_linear_gains_are_the_jacobian_of_the_law() -> None:
         lo = list(base)
         hi[i] += d
         lo[i] -= d
-        num.append((u_of(*hi) - u_of(*lo)) / (2 * d))
-    np.testing.assert_allclose(num, smc_linear_gains(SmcParams(), veh, v0), rtol=1e-6, atol=1e-12)
+        num.append((_smc_u(ctl, *hi) - _smc_u(ctl, *lo)) / (2 * d))
+    return num
+
+
+def test_smc_linear_gains_are_the_jacobian_of_the_law() -> None:
+    """K_v, K_F, K_r, K_a equal finite differences of SmcController.step at v0."""
+    for smc in (SmcParams(), SmcParams(k1_per_s=0.8, k2_per_s=2.0, eta_n_per_s=100.0)):
+        np.testing.assert_allclose(_smc_jacobian(smc, PAPER_VEHICLE, 25.0),
+                                   smc_linear_gains(smc, PAPER_VEHICLE, 25.0),
+                                   rtol=1e-6, atol=1e-12)
+
+
+# ------------------------------------------------------------- sampled form, reference
+def _sampled_loop_reference(
+    ctl: PidParams | SmcParams, *, time_gap_s: float, dt: float, gap_gain_per_s: float = 0.25,
+    v2v_accel_gain_s: float = 0.0, v2v_latency_s: float = 0.0,
+    vehicle: VehicleParams = PAPER_VEHICLE, v0_mps: float = 25.0,
+) -> control.StateSpace:
+    """The sampled follower loop, v_p -> v, as python-control discrete blocks (timebase dt).
+
+    Built from the co-simulation's description, not from the module's formulas:
+    the linearised plant ``M dv = F - 2 c_d |v0 + v_w| v``, ``T dF = C1 u - F`` discretised
+    by ``control.c2d(..., "zoh")``; the actuator delay and the V2V latency as ``z^-n``;
+    SUMO's Euler position update ``x_{k+1} = x_k + dt v_{k+1}``, so the gap is
+    ``dt z/(z-1)`` of ``v_p - v``; accelerations by backward differences
+    ``(1 - z^-1)/dt``; the ACC law ``v_r = v_p + k_g (g - h v) + k_a a_l``,
+    ``a_r = a_l + k_g (v_p - v - h a)``; PID ``Kp + Ki dt/(z-1)`` and
+    ``Kd (1 - z^-1)/(Tf + dt - Tf z^-1)`` on ``-v`` or on the error; SMC as the
+    Jacobian of `SmcController.step` in (v, F, v_r, a_r).
+    """
+    m = float(vehicle.equivalent_mass_kg)
+    c1 = float(vehicle.actuator_gain_n)
+    lag = float(vehicle.actuator_lag_s)
+    b = 2.0 * float(vehicle.drag_coeff_ns2pm2) * abs(v0_mps + float(vehicle.headwind_mps))
+    h, kg, ka = time_gap_s, gap_gain_per_s, v2v_accel_gain_s
+    n_tau = round(float(vehicle.actuator_delay_s) / dt)
+    n_lat = round(v2v_latency_s / dt)
+    assert abs(n_tau * dt - float(vehicle.actuator_delay_s)) < 1e-12
+    assert abs(n_lat * dt - v2v_latency_s) < 1e-12
+
+    def blk(sys: object, inp: str, out: str, name: str) -> control.StateSpace:
+        return control.ss(sys, inputs=[inp], outputs=[out], name=name)
+
+    def gain(row: list[float], inputs: list[str], out: str, name: str) -> control.StateSpace:
+        return control.ss([], [], [], [row], inputs=inputs, outputs=[out], name=name, dt=dt)
+
+    def z_minus(n: int) -> control.TransferFunction:
+        return control.tf([1.0], [1.0] + [0.0] * n, dt)
+
+    plant = control.c2d(
+        control.ss([[-b / m, 1.0 / m], [0.0, -1.0 / lag]], [[0.0], [c1 / lag]], np.eye(2),
+                   np.zeros((2, 1))), dt, method="zoh")
+    backward_diff = control.tf([1.0, -1.0], [dt, 0.0], dt)
+    blocks = [
+        control.ss(plant, inputs=["u_late"], outputs=["v", "F"], name="plant"),
+        blk(z_minus(n_tau), "u", "u_late", "actuator_delay"),
+        control.summing_junction(["v_p", "-v"], "dv", name="rel"),
+        blk(control.tf([dt, 0.0], [1.0, -1.0], dt), "dv", "g", "gap"),
+        blk(backward_diff, "v", "a", "accel"),
+        blk(backward_diff, "v_p", "a_p", "accel_pred"),
+        blk(z_minus(n_lat), "a_p", "a_l", "v2v"),
+        gain([1.0, kg, -kg * h, ka], ["v_p", "g", "v", "a_l"], "v_r", "vref"),
+        gain([1.0, kg, -kg, -kg * h], ["a_l", "v_p", "v", "a"], "a_r", "aref"),
+    ]
+    ignore = ["F"]
+    if isinstance(ctl, SmcParams):
+        blocks.append(gain(_smc_jacobian(ctl, vehicle, v0_mps), ["v", "F", "v_r", "a_r"], "u",
+                           "smc"))
+        ignore = []
+    else:
+        kp, ki, kd, tf_s = (float(x) for x in (ctl.kp, ctl.ki, ctl.kd, ctl.derivative_filter_s))
+        pi = control.tf([kp, ki * dt - kp], [1.0, -1.0], dt)
+        deriv = control.tf([kd, -kd], [tf_s + dt, -tf_s], dt)
+        blocks += [control.summing_junction(["v_r", "-v"], "e", name="err"),
+                   blk(pi, "e", "u_pi", "pi"),
+                   control.summing_junction(["u_pi", "u_d"], "u", name="pid")]
+        if ctl.derivative_on == "error":
+            blocks.append(blk(deriv, "e", "u_d", "d"))
+        else:
+            blocks += [gain([-1.0], ["v"], "nv", "neg"), blk(deriv, "nv", "u_d", "d")]
+        ignore = ["F", "a_r"]
+    sys = control.interconnect(blocks, inputs=["v_p"], outputs=["v"], ignore_outputs=ignore)
+    assert sys.dt == dt
+    return sys
+
+
+def _reference_gamma(sys: control.StateSpace, w: np.ndarray) -> np.ndarray:
+    return np.asarray(control.frequency_response(sys, w).complex).ravel()
+
+
+PID_ON_ERROR = PidParams(kp=2.14, ki=0.08, kd=1.81, derivative_filter_s=0.1,
+                         derivative_on="error")
+SMC_BOUNDARY = SmcParams(k1_per_s=0.8, k2_per_s=2.0, eta_n_per_s=100.0)
+
+
+@pytest.mark.parametrize("dt", [0.1, 0.05])
+@pytest.mark.parametrize(("ka", "latency"), [(0.0, 0.0), (0.8, 0.0), (0.8, 0.2)],
+                         ids=["radar", "v2v", "v2v-latency"])
+@pytest.mark.parametrize("ctl", [SCENARIO_PID, PID_ON_ERROR, SmcParams(), SMC_BOUNDARY],
+                         ids=["pid-measurement", "pid-error", "smc", "smc-eta"])
+def test_sampled_gamma_matches_discrete_block_diagram(
+    ctl: PidParams | SmcParams, ka: float, latency: float, dt: float
+) -> None:
+    """Complex sampled Gamma equals the python-control discrete block diagram up to Nyquist.
+
+    Measured agreement: 1e-12 (PID), 3e-12 (SMC, its gains by finite differences);
+    tolerance 1e-9.  The gap integrator one sample late changes Gamma by 2e-3 (SMC at
+    dt = 0.05 s) to 4e-2 (PID).
+    """
+    w = np.logspace(-3.0, np.log10(0.99 * np.pi / dt), 400)
+    for h in (0.6, 1.6, 3.0):
+        got = gamma_frequency_response(ctl, w, time_gap_s=h, v2v_accel_gain_s=ka,
+                                       v2v_latency_s=latency, sample_time_s=dt)
+        ref = _reference_gamma(_sampled_loop_reference(
+            ctl, time_gap_s=h, dt=dt, v2v_accel_gain_s=ka, v2v_latency_s=latency), w)
+        np.testing.assert_allclose(got, ref, rtol=1e-9, atol=0.0, err_msg=f"h = {h}")
+
+
+@pytest.mark.parametrize("controller", ["pid", "smc"])
+def test_sampled_min_stable_time_gap_is_the_reference_boundary(controller: str) -> None:
+    """min_stable_time_gap at dt = 0.1 s is where the reference's |Gamma| peak crosses 1.
+
+    The reference peak on the module's default grid (capped below Nyquist) is <= 1 at the
+    returned h and > 1 two bisection widths (2e-3 s) below it.  Measured: PID h = 1.6114
+    s, reference peak 1 - 5e-6 there (at the grid's lowest frequency) and 1 + 2.3e-4 at
+    h - 2e-3; SMC h = 1.4678 s, 1 - 7e-6 and 1 + 3.0e-4.  With the gap integrator one
+    sample late the PID's h moves to 1.635 s, and the reference is stable 2e-3 below it.
+    """
+    dt = 0.1
+    ctl = SCENARIO_PID if controller == "pid" else SmcParams()
+    h = min_stable_time_gap(controller, sample_time_s=dt)
+    w = DEFAULT_OMEGA_RAD_S[DEFAULT_OMEGA_RAD_S < 0.999 * np.pi / dt]
+
+    def ref_peak(h_s: float) -> float:
+        return float(np.abs(_reference_gamma(_sampled_loop_reference(
+            ctl, time_gap_s=h_s, dt=dt), w)).max())
+
+    assert ref_peak(h) <= 1.0 + 1e-9
+    assert ref_peak(h - 2e-3) > 1.0 + 1e-9
 
 
 def test_sampled_pid_matches_the_discrete_controller() -> None:
