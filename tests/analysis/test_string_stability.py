@@ -6,6 +6,7 @@ import control
 import numpy as np
 import pandas as pd
 import pytest
+import scipy.integrate
 
 from acc_ctrl.errors import ConfigError
 from analysis.string_stability import (
@@ -13,6 +14,7 @@ from analysis.string_stability import (
     empirical_gain_at_frequency,
     gamma_magnitude,
     is_string_stable,
+    string_stability_from_arrays,
     time_domain_string_stability,
 )
 
@@ -123,3 +125,114 @@ def test_rejects_bad_input() -> None:
         time_domain_string_stability(df, ["a", "b"])
     with pytest.raises(ConfigError, match="criterion"):
         time_domain_string_stability(df, ["a", "a"], criterion="h2")  # type: ignore[arg-type]
+
+
+# ------------------------------------------------------------------ aggregation over pairs
+DT_PULSE_S = 0.05
+T_PULSE = np.arange(1200) * DT_PULSE_S  # 0 .. 59.95 s
+
+
+def _pulse_norms(amplitude: float, width_s: float) -> tuple[float, float]:
+    """L2 and L-infinity norms of ``a exp(-((t - c) / w)^2)`` on the whole line.
+
+    ``int a^2 exp(-2 (t - c)^2 / w^2) dt = a^2 w sqrt(pi / 2)`` (checked by `scipy.integrate
+    .quad` in the test); the peak ``a`` is on a sample because each centre is one.
+    """
+    return abs(amplitude) * np.sqrt(width_s * np.sqrt(np.pi / 2.0)), abs(amplitude)
+
+
+def _pulse_string(amps: list[float], widths: list[float], spacing_amps: list[float]):
+    """A string whose vehicle k deviates from 20 m/s by a Gaussian pulse (amplitude
+    ``amps[k]``, width ``widths[k]``, centre 25 + 2 k s, on a sample) and whose spacing
+    error (vehicles 1...) is a pulse of amplitude ``spacing_amps[k - 1]``, width 4 s."""
+    ids = [f"car{k}" for k in range(len(amps))]
+    frames = []
+    for k, vid in enumerate(ids):
+        c = T_PULSE[500 + 40 * k]
+        dv = amps[k] * np.exp(-(((T_PULSE - c) / widths[k]) ** 2))
+        gap = (np.full_like(T_PULSE, np.nan) if k == 0 else
+               30.0 + spacing_amps[k - 1] * np.exp(-(((T_PULSE - c) / 4.0) ** 2)))
+        frames.append(pd.DataFrame({"time_s": T_PULSE, "vehicle": vid, "speed_mps": 20.0 + dv,
+                                    "gap_m": gap, "desired_gap_m": 30.0}))
+    return pd.concat(frames, ignore_index=True), ids
+
+
+def test_pulse_norms_are_the_integrals() -> None:
+    for a, w in ((-2.0, 3.0), (0.5, 1.7)):
+        l2_sq, _ = scipy.integrate.quad(lambda t, a=a, w=w: (a * np.exp(-((t / w) ** 2))) ** 2,
+                                        -np.inf, np.inf)
+        assert _pulse_norms(a, w)[0] == pytest.approx(np.sqrt(l2_sq), rel=1e-12)
+
+
+@pytest.mark.parametrize("criterion", ["l2", "linf", "both"])
+def test_largest_gain_in_the_middle_of_the_string_decides(criterion: str) -> None:
+    """Five vehicles, pair gains (L-inf) 0.9, 1.3, 0.8, 0.95: the middle pair decides.
+
+    Braking pulses of different amplitudes and widths, so the L2 gains (0.9, 1.233,
+    0.876, 0.95) differ from the L-inf ones; spacing gains 0.7, 1.2, 0.9 (third pair of
+    the spacing errors, the lead has none).  Expected gains from the closed-form norms of
+    the constructed signals; the trapezoidal norms agree to 1e-12 (measured 1e-15).  A
+    maximum taken over the last pair, the first pair, or the L2 and L-inf gains mixed up
+    gives a different number and (last, first) a stable verdict.
+    """
+    linf_gains = [0.9, 1.3, 0.8, 0.95]
+    width_ratio = [1.0, 0.9, 1.2, 1.0]
+    amps, widths = [-2.0], [3.0]
+    for g, r in zip(linf_gains, width_ratio, strict=True):
+        amps.append(amps[-1] * g)
+        widths.append(widths[-1] * r)
+    spacing_amps = [1.0]
+    for g in (0.7, 1.2, 0.9):
+        spacing_amps.append(spacing_amps[-1] * g)
+    df, ids = _pulse_string(amps, widths, spacing_amps)
+
+    speed = [_pulse_norms(a, w) for a, w in zip(amps, widths, strict=True)]
+    l2_pairs = [speed[k][0] / speed[k - 1][0] for k in range(1, 5)]
+    linf_pairs = [speed[k][1] / speed[k - 1][1] for k in range(1, 5)]
+    spacing = [_pulse_norms(a, 4.0) for a in spacing_amps]
+    sp_l2 = [spacing[k][0] / spacing[k - 1][0] for k in range(1, 4)]
+    sp_linf = [spacing[k][1] / spacing[k - 1][1] for k in range(1, 4)]
+    # the construction does what the docstring says: the largest gain is in the middle
+    assert int(np.argmax(l2_pairs)) == int(np.argmax(linf_pairs)) == 1
+    assert int(np.argmax(sp_l2)) == int(np.argmax(sp_linf)) == 1
+    assert l2_pairs[1] == pytest.approx(1.3 * np.sqrt(0.9), rel=1e-12)
+    assert max(l2_pairs[-1], l2_pairs[0], linf_pairs[-1], linf_pairs[0]) < 1.0
+
+    res = time_domain_string_stability(df, ids, criterion=criterion)
+    for p, g2, gi in zip(res["pairs"], l2_pairs, linf_pairs, strict=True):
+        assert p["l2_gain"] == pytest.approx(g2, rel=1e-12)
+        assert p["linf_gain"] == pytest.approx(gi, rel=1e-12)
+    assert res["l2_gain_max"] == pytest.approx(l2_pairs[1], rel=1e-12)
+    assert res["linf_gain_max"] == pytest.approx(linf_pairs[1], rel=1e-12)
+    assert res["spacing_l2_gain_max"] == pytest.approx(sp_l2[1], rel=1e-12)
+    assert res["spacing_linf_gain_max"] == pytest.approx(sp_linf[1], rel=1e-12)
+    assert res["string_stable"] is False
+    # the wide-array entry point gives the same maxima
+    wide = string_stability_from_arrays(
+        T_PULSE,
+        np.column_stack([df[df["vehicle"] == v]["speed_mps"].to_numpy() for v in ids]),
+        np.column_stack([(df[df["vehicle"] == v]["gap_m"] - 30.0).to_numpy() for v in ids]),
+        ids, criterion=criterion)
+    for key in ("l2_gain_max", "linf_gain_max", "spacing_l2_gain_max", "spacing_linf_gain_max",
+                "string_stable"):
+        assert wide[key] == res[key], key
+
+
+def test_criterion_picks_which_maximum_decides() -> None:
+    """Middle pair amplifies the peak (L-inf gain 1.3) but not the energy (L2 gain
+    1.3 sqrt(0.5) = 0.919, a narrower pulse): stable in L2, unstable in L-inf and both."""
+    amps = [-2.0, -1.8, -2.34, -1.872]
+    widths = [3.0, 3.0, 1.5, 1.8]
+    df, ids = _pulse_string(amps, widths, [1.0, 1.0, 1.0])
+    speed = [_pulse_norms(a, w) for a, w in zip(amps, widths, strict=True)]
+    l2_max = max(speed[k][0] / speed[k - 1][0] for k in range(1, 4))
+    linf_max = max(speed[k][1] / speed[k - 1][1] for k in range(1, 4))
+    assert l2_max == pytest.approx(1.3 * np.sqrt(0.5), rel=1e-12)  # pairs 0.9, 0.919, 0.876
+    assert linf_max == pytest.approx(1.3, rel=1e-12)
+    verdicts = {}
+    for criterion in ("l2", "linf", "both"):
+        res = time_domain_string_stability(df, ids, criterion=criterion)
+        assert res["l2_gain_max"] == pytest.approx(l2_max, rel=1e-12)
+        assert res["linf_gain_max"] == pytest.approx(linf_max, rel=1e-12)
+        verdicts[criterion] = res["string_stable"]
+    assert verdicts == {"l2": True, "linf": False, "both": False}
