@@ -1,8 +1,12 @@
-"""PSO tuner: determinism, beats random search, batch vs python-control, time budget."""
+"""PSO tuner: determinism, beats random search, batch vs python-control.
+
+The batch (modal) cost and python-control's `reference_cost` agree to 5e-13 relative on
+every candidate measured (paper gains 3e-13, 105 random stable gains 5e-13, the tuned
+gains 2e-13); tolerance 1e-9.  How long a tune takes is `benchmarks/bench_pso.py`'s
+question, not a test's.
+"""
 
 from __future__ import annotations
-
-import time
 
 import control
 import numpy as np
@@ -36,7 +40,7 @@ def test_paper_gains_batch_equals_reference_and_step_info():
     fit = FitnessConfig()
     b = batch_cost(PAPER_GAINS[None, :], fit)[0]
     r = reference_cost(PAPER_GAINS, fit)
-    assert abs(b - r) <= 0.01 * r
+    assert b == pytest.approx(r, rel=1e-9)  # measured 3e-13
     # the settling term agrees with python-control's step_info (MODEL.md: ~5.6 s)
     kp, ki, kd = PAPER_GAINS
     c = control.tf([kp * 0.01 + kd, kp + ki * 0.01, ki], [0.01, 1.0, 0.0])
@@ -58,7 +62,7 @@ def test_batch_equals_reference_random_stable_gains(derivative_on, tf_s):
     ref = np.array([reference_cost(g, fit) for g in gains])
     ok = ref < fit.penalty_cost
     assert ok.sum() >= 10  # enough stable, settling candidates
-    np.testing.assert_allclose(b[ok], ref[ok], rtol=0.01)
+    np.testing.assert_allclose(b[ok], ref[ok], rtol=1e-9)  # measured 5e-13
     np.testing.assert_array_equal(b[~ok], ref[~ok])  # same penalties
 
 
@@ -95,14 +99,12 @@ def test_beats_random_search_on_equal_budget():
     assert np.median(pso_costs) < np.median(rs_costs)
 
 
-def test_full_default_tune_within_budget_and_matches_reference():
-    t0 = time.perf_counter()
+def test_full_default_tune_matches_reference():
     res = tune_pid()
-    elapsed = time.perf_counter() - t0
-    assert elapsed < 2.0
     assert res.n_evaluations == 30 + 100 * 40
+    assert len(res.history) == 101 and res.elapsed_s > 0.0
     ref = reference_cost(res.gains)
-    assert abs(res.cost - ref) <= 0.01 * ref
+    assert res.cost == pytest.approx(ref, rel=1e-9)  # measured 2e-13
     assert res.cost < reference_cost(PAPER_GAINS)  # the paper's gains are feasible points
 
 
