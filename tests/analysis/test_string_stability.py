@@ -236,3 +236,21 @@ def test_criterion_picks_which_maximum_decides() -> None:
         assert res["linf_gain_max"] == pytest.approx(linf_max, rel=1e-12)
         verdicts[criterion] = res["string_stable"]
     assert verdicts == {"l2": True, "linf": False, "both": False}
+
+
+@pytest.mark.parametrize("tol", [None, 1e-2])
+def test_verdict_margin_is_tol(tol: float | None) -> None:
+    """A gain of 1 + tol/2 is stable, 1 + 2 tol is not (default tol 1e-3, documented).
+
+    The synthetic norms are exact to 1e-15, so the verdict is tested at its threshold
+    here rather than through a SUMO run that happens to land near it."""
+    margin = DEFAULT_TOL if tol is None else tol
+    assert DEFAULT_TOL == 1e-3
+    kw = {} if tol is None else {"tol": tol}
+    for factor, stable in ((0.5, True), (2.0, False)):
+        g = 1.0 + factor * margin
+        df, ids = _pulse_string([-1.0, -0.9, -0.9 * g], [3.0, 3.0, 3.0], [1.0, 1.0])
+        res = time_domain_string_stability(df, ids, criterion="both", **kw)
+        assert res["l2_gain_max"] == pytest.approx(g, rel=1e-12)
+        assert res["linf_gain_max"] == pytest.approx(g, rel=1e-12)
+        assert res["string_stable"] is stable
