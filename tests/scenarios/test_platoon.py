@@ -67,38 +67,51 @@ def _string_signals(df: pd.DataFrame) -> pd.DataFrame:
 
 # ------------------------------------------------------------------ cooperative (V2V)
 @pytest.mark.sumo
-@pytest.mark.parametrize(("controller", "coop_better"), [("pid", True), ("smc", False)])
+@pytest.mark.parametrize(("controller", "h", "amplitude_mps", "coop_better"),
+                         [("pid", 1.0, 2.0, True), ("smc", 0.8, 1.0, False)])
 def test_cooperative_gain_moves_as_the_analysis_predicts(
-    tmp_path: Path, controller: str, coop_better: bool
+    tmp_path: Path, controller: str, h: float, amplitude_mps: float, coop_better: bool
 ) -> None:
-    """h = 1.0 s, lead 25 +- 1 m/s at 0.08 Hz, V2V 0.1 s period and latency, k_a = 1 s.
+    """Lead 25 m/s +- ``amplitude_mps`` at 0.08 Hz, V2V 0.1 s period and latency, k_a = 1 s.
 
-    Measured (time-domain L2 gain max / analytic |Gamma(j w0)|):
-    PID radar-only 1.134 / 1.105, cooperative 1.064 / 1.029 (V2V helps: the PID has no
-    acceleration feed-forward of its own);
-    SMC radar-only 1.004 / 1.007, cooperative 1.189 / 1.192 (V2V hurts: the SMC already
-    feeds the radar's leader acceleration forward through a_ref; the extra k_a a_l in
-    v_ref is phase lead that amplifies, and the V2V copy of a_l is 0.1 s late).
+    Measured (time-domain L2 gain max of the run / analytic |Gamma(j w0)|):
+    PID, h = 1.0 s, +- 2 m/s: radar-only 1.113 / 1.105, cooperative 1.039 / 1.029 (V2V
+    helps: the PID has no acceleration feed-forward of its own);
+    SMC, h = 0.8 s, +- 1 m/s: radar-only 1.049 / 1.053, cooperative 1.243 / 1.246 (V2V
+    hurts: the SMC already feeds the radar's leader acceleration forward through a_ref;
+    the extra k_a a_l in v_ref is phase lead that amplifies, and the V2V copy of a_l is
+    0.1 s late).
     With every packet lost the cooperative run is the radar-only run, sample for sample.
+
+    Operating points: at the SMC's former h = 1.0 s its radar-only string sat on the
+    boundary (L2 gain 1.0045 against the verdict's 1 + 1e-3, |Gamma| 1.0075), so h is
+    0.8 s, 5 % into the unstable side.  The PID at +- 1 m/s agreed with |Gamma| only to
+    2.6-3.4 % (the road's grade moves its speed as much as a fraction of the 1 m/s sine),
+    against a 4 % tolerance; at +- 2 m/s the grade weighs half as much and the agreement is
+    0.7-0.9 % (at +- 3 m/s the last egos saturate).  The tolerance is now 2 %; the other
+    margins: gains 2.9 % or more above 1.02, coop vs radar differences 0.074 or more against
+    0.03.
     """
-    radar_sc = _sine(controller, 1.0)
-    coop_sc = _sine(controller, 1.0, **{"ego.cooperative": True})
-    lost_sc = _sine(controller, 1.0, **{"ego.cooperative": True, "v2v.packet_loss": 1.0})
+    kw = {"lead.profile.amplitude_mps": amplitude_mps}
+    radar_sc = _sine(controller, h, **kw)
+    coop_sc = _sine(controller, h, **kw, **{"ego.cooperative": True})
+    lost_sc = _sine(controller, h, **kw, **{"ego.cooperative": True, "v2v.packet_loss": 1.0})
     radar, df_radar = _run(radar_sc, tmp_path / "radar")
     coop, _ = _run(coop_sc, tmp_path / "coop")
     _, df_lost = _run(lost_sc, tmp_path / "lost")
     g_radar = radar["string_stability"]["l2_gain_max"]
     g_coop = coop["string_stability"]["l2_gain_max"]
-    assert g_radar > 1.0 and not radar["string_stability"]["string_stable"]
+    assert g_radar > 1.02 and not radar["string_stability"]["string_stable"]
+    assert not coop["string_stability"]["string_stable"]
     a_radar, a_coop = _analytic_gain(radar_sc), _analytic_gain(coop_sc)
-    assert a_radar > 1.0
+    assert a_radar > 1.02
     if coop_better:
         assert g_coop < g_radar - 0.03 and a_coop < a_radar - 0.03
     else:
         assert g_coop > g_radar + 0.03 and a_coop > a_radar + 0.03
-    # the time-domain gains agree with the analysis within 4 %
-    assert g_radar == pytest.approx(a_radar, rel=0.04)
-    assert g_coop == pytest.approx(a_coop, rel=0.04)
+    # the time-domain gains agree with the analysis within 2 % (measured 0.9 % at most)
+    assert g_radar == pytest.approx(a_radar, rel=0.02)
+    assert g_coop == pytest.approx(a_coop, rel=0.02)
     pd.testing.assert_frame_equal(_string_signals(df_lost), _string_signals(df_radar))
 
 
