@@ -86,9 +86,10 @@ def test_cooperative_gain_moves_as_the_analysis_predicts(
     Operating points: at the SMC's former h = 1.0 s its radar-only string sat on the
     boundary (L2 gain 1.0045 against the verdict's 1 + 1e-3, |Gamma| 1.0075), so h is
     0.8 s, 5 % into the unstable side.  The PID at +- 1 m/s agreed with |Gamma| only to
-    2.6-3.4 % (the road's grade moves its speed as much as a fraction of the 1 m/s sine),
-    against a 4 % tolerance; at +- 2 m/s the grade weighs half as much and the agreement is
-    0.7-0.9 % (at +- 3 m/s the last egos saturate).  The tolerance is now 2 %; the other
+    2.6-3.4 %, against a 4 % tolerance: the road's grade, which the PID does not know,
+    moves its egos by 0.09-0.47 m/s rms with the lead held at +- 1 mm/s (the SMC's by
+    under 0.01 m/s).  At +- 2 m/s that disturbance weighs half as much and the agreement
+    is 0.7-0.9 % (at +- 3 m/s the last egos saturate).  The tolerance is now 2 %; the other
     margins: gains 2.9 % or more above 1.02, coop vs radar differences 0.074 or more against
     0.03.
     """
