@@ -208,8 +208,3 @@ def _progress_bar(run: RunSetup, progress: bool) -> Any:
     from tqdm import tqdm
 
     return tqdm(total=run.n_steps, unit="step", desc=run.sc.name, leave=False, mininterval=0.5)
-
-
-
-# TEMPORARY (removed once the test branches are merged): the old private name.
-from scenarios.cosim.routes import ego_vehicle_params as _ego_vehicle_params  # noqa: E402, F401

@@ -24,7 +24,8 @@ from scenarios.config.schema import (
     load_scenario,
     vehicle_params,
 )
-from scenarios.cosim.loop import _ego_vehicle_params, run_cosim
+from scenarios.cosim.loop import run_cosim
+from scenarios.cosim.routes import ego_vehicle_params
 from scenarios.experiments.string_study import empirical_gains, settled_start_s
 from scenarios.outputs.writer import run_to_dir
 
@@ -145,9 +146,9 @@ def test_v2v_feedforward_is_the_predecessors_accel_and_outsiders_stay_on_radar(
 def test_heterogeneous_parameters_are_seeded_spread_and_bounded() -> None:
     sc = _scenario("platoon_step", **{"ego.count": 20, **HETERO})
     nom = vehicle_params(sc)
-    a = _ego_vehicle_params(sc, np.random.default_rng(3))
-    b = _ego_vehicle_params(sc, np.random.default_rng(3))
-    c = _ego_vehicle_params(sc, np.random.default_rng(4))
+    a = ego_vehicle_params(sc, np.random.default_rng(3))
+    b = ego_vehicle_params(sc, np.random.default_rng(3))
+    c = ego_vehicle_params(sc, np.random.default_rng(4))
     h = sc.simulation.plant_substep_s
     for name, rel in (("mass_kg", 0.1), ("actuator_lag_s", 0.1)):
         x, x0 = np.asarray(getattr(a, name)), float(getattr(nom, name))
@@ -169,13 +170,13 @@ def test_delay_bounds_between_grid_points_stay_inside() -> None:
     """Bounds off the sub-step grid: only the multiples inside them are drawn."""
     sc = _scenario("platoon_step", **{"ego.count": 50, "ego.heterogeneity.delay_min_s": 0.14,
                                       "ego.heterogeneity.delay_max_s": 0.36})
-    d = np.asarray(_ego_vehicle_params(sc, np.random.default_rng(0)).actuator_delay_s)
+    d = np.asarray(ego_vehicle_params(sc, np.random.default_rng(0)).actuator_delay_s)
     assert set(np.round(d, 9).tolist()) == {0.2, 0.3}
     # no multiple of the sub-step inside the bounds: rejected, naming the field
     sc = _scenario("platoon_step", **{"ego.heterogeneity.delay_min_s": 0.12,
                                       "ego.heterogeneity.delay_max_s": 0.18})
     with pytest.raises(ConfigError, match="ego.heterogeneity.delay_max_s"):
-        _ego_vehicle_params(sc, np.random.default_rng(0))
+        ego_vehicle_params(sc, np.random.default_rng(0))
 
 
 @pytest.mark.sumo
@@ -194,7 +195,7 @@ def test_heterogeneous_string_responds_per_ego(tmp_path: Path) -> None:
         spreads[label] = max(gains) - min(gains)
         params = m["ego_parameters"]
         assert list(params) == order[1:]
-        drawn = _ego_vehicle_params(sc, np.random.default_rng(sc.simulation.seed))
+        drawn = ego_vehicle_params(sc, np.random.default_rng(sc.simulation.seed))
         for i, vid in enumerate(order[1:]):
             for name in ("mass_kg", "actuator_lag_s", "actuator_delay_s"):
                 want = np.broadcast_to(np.asarray(getattr(drawn, name), float), (N_EGOS,))[i]
