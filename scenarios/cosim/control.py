@@ -16,6 +16,7 @@ import numpy as np
 from acc_ctrl.controller import Observation
 from acc_ctrl.params import VehicleParams
 from acc_ctrl.pid import PidController
+from acc_ctrl.plant import HevPlant, NumericalError
 from acc_ctrl.smc import SmcController, SmcParams
 from acc_ctrl.spacing import AccParams, SpacingPolicy, acc_reference
 from acc_ctrl.v2v import V2VLink
@@ -179,8 +180,6 @@ class StringControl:
     def start(self, state: StringState, speed0_mps: float, rng: np.random.Generator) -> None:
         """After insertion: the plant in equilibrium at ``speed0_mps`` on the grade under
         each ego, the controller, and the V2V link (seeded after the route file's draws)."""
-        from acc_ctrl.plant import HevPlant
-
         n_ego = self.n_egos
         if self.plant_driven:
             sim = self._sc.simulation
@@ -205,8 +204,6 @@ class StringControl:
         """
         if not self.n_egos:
             return
-        from acc_ctrl.plant import NumericalError
-
         ff_on = None
         if self._v2v is not None:
             # Where the radar leader is the string predecessor and a message from it
