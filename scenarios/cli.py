@@ -299,7 +299,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         with _terminate_like_interrupt():
             return int(args.func(args))
     except ConfigError as exc:
-        print(f"hev-acc: error: {exc}", file=sys.stderr)
+        from scenarios.config.errors import error_list
+
+        for err in error_list(exc):  # one line per error (a scenario file: every error)
+            print(f"hev-acc: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("hev-acc: interrupted (SIGINT)", file=sys.stderr)

@@ -1,8 +1,9 @@
 """Values a scenario leaves to the tool, computed from the rest of the scenario.
 
 A scenario file may leave out the lead's start position, its initial speed and the
-egos' initial gap; these functions give the values a run uses.  They are pure (no
-SUMO, no road): the co-simulation and the written ``scenario.toml`` use the same ones.
+egos' initial gap (None in the `Scenario`); these functions give the values a run
+uses.  They are pure (no SUMO, no road): the co-simulation and the written
+``scenario.toml`` (`Scenario.resolved`, `Scenario.to_dict`) use the same ones.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ def initial_lead_speed_mps(sc: Scenario) -> float:
     """The lead's speed at t = 0: as set, or its profile's first value (m/s)."""
     from scenarios.config.profiles import sample_profile
 
-    if sc.lead.initial_speed_mps >= 0:
+    if sc.lead.initial_speed_mps is not None:
         return float(sc.lead.initial_speed_mps)
     return float(sample_profile(sc.lead.profile, np.zeros(1)).speed_mps[0])
 
@@ -34,7 +35,7 @@ def initial_gap_m(sc: Scenario, speed_mps: float | None = None) -> float:
     from acc_ctrl.spacing import SpacingPolicy
 
     e = sc.ego
-    if e.initial_gap_m >= 0:
+    if e.initial_gap_m is not None:
         return float(e.initial_gap_m)
     v = initial_lead_speed_mps(sc) if speed_mps is None else speed_mps
     policy = SpacingPolicy(standstill_gap_m=e.standstill_gap_m, time_gap_s=e.time_gap_s)
@@ -53,7 +54,7 @@ def lead_start_pos_m(sc: Scenario, speed_mps: float | None = None,
     The automatic position leaves `LEAD_START_MARGIN_M` behind the last ego and is
     at least `LEAD_START_MIN_M`.
     """
-    if sc.lead.start_pos_m >= 0:
+    if sc.lead.start_pos_m is not None:
         return float(sc.lead.start_pos_m)
     length = ego_length_m(sc) if ego_length is None else ego_length
     string_m = sc.ego.count * (initial_gap_m(sc, speed_mps) + length)
@@ -63,12 +64,12 @@ def lead_start_pos_m(sc: Scenario, speed_mps: float | None = None,
 def grade_smoothing_m(sc: Scenario) -> float | None:
     """Length (m) over which the grade under a car is averaged; None: the car's own length."""
     v = sc.road.grade_smoothing_m
-    return float(v) if v >= 0 else None
+    return None if v is None else float(v)
 
 
 def delay_bounds_s(sc: Scenario) -> tuple[float, float] | None:
     """``[ego.heterogeneity]`` actuator-delay bounds (s), or None for no spread."""
     het = sc.ego.heterogeneity
-    if het.delay_min_s < 0:
+    if het.delay_min_s is None or het.delay_max_s is None:
         return None
     return float(het.delay_min_s), float(het.delay_max_s)

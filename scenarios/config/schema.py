@@ -1,8 +1,10 @@
 """Scenario files: TOML loaded into typed, frozen configuration with units in the names.
 
 A scenario file has the sections below; every key is optional (the defaults are
-the bundled highway scenario) but an unknown key, a wrong type or a value out of
-range is rejected with a `ConfigError` of the form ``section.key: value: reason``.
+the bundled highway scenario).  Unknown keys (with a "did you mean"), wrong types,
+values out of range and fields that do not apply to the chosen ``[lead.profile]``
+kind are all reported at once, as `scenarios.config.errors.ConfigErrors` (a
+`ConfigError` holding one ``section.key: value: reason`` per error).
 
 ``[simulation]``  step, duration, seed, plant sub-step.
 ``[road]``        the road file (``"bundled"`` or a CSV path relative to the scenario
@@ -15,6 +17,38 @@ range is rejected with a `ConfigError` of the form ``section.key: value: reason`
 ``[background]``  SUMO background traffic.
 ``[cut_in]``      an optional cut-in by a background vehicle.
 ``[output]``      recording and sampling options.
+
+Every field is documented in the ``Attributes`` section of its class below; those
+texts, the types, the defaults and the bounds in the fields' metadata are also what
+``hev-acc schema`` prints as a JSON Schema (`scenarios.config.jsonschema`).
+
+Values left to the tool ("auto") are ``None`` in the configuration and absent from a
+file: ``lead.start_pos_m``, ``lead.initial_speed_mps``, ``ego.initial_gap_m`` (computed
+by `scenarios.config.resolve`), ``road.grade_smoothing_m`` (each car's own length) and
+``ego.heterogeneity.delay_min_s`` / ``delay_max_s`` (no spread).  `Scenario.resolved`
+fills in the first three; `Scenario.to_dict` gives that resolved form (what a run
+writes to ``scenario.toml``), and `apply_overrides` works on the scenario as given, so
+overriding ``ego.time_gap_s`` still moves an automatic initial gap.
+
+Why hand-written and not a validation library
+---------------------------------------------
+We weighed pydantic v2 and msgspec against these frozen dataclasses and kept the
+dataclasses (the standard library; no new dependency):
+
+* msgspec stops at the first validation error, and reporting every error of a file
+  at once is a requirement; its error texts are its own.
+* pydantic v2 collects every error and writes JSON Schema, but every error type would
+  need translating into our one-line ``field: value: reason`` contract (with the value's
+  ``repr`` and the same reasons as `acc_ctrl.errors`, which `acc_ctrl.params` shares
+  and which must not depend on pydantic); its lax mode coerces ``1`` to ``true`` and
+  ``"1.5"`` to 1.5, so every model needs strict mode and custom validators for NaN,
+  the cross-field rules and the per-kind profile fields anyway; and the co-simulation
+  relies on plain frozen dataclasses (``dataclasses.replace``, equality, hashing).
+  It is also a compiled dependency (pydantic-core) for a few hundred lines of checks.
+* What a library would have given us -- collecting errors, "did you mean", the JSON
+  Schema -- is about 250 lines here (`scenarios.config.errors`, this module,
+  `scenarios.config.jsonschema`), tested by the hypothesis fuzz tests of
+  ``tests/scenarios/test_bad_input.py``.
 """
 
 from __future__ import annotations
@@ -23,26 +57,39 @@ import dataclasses
 import math
 import os
 import re
+import tomllib
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
-import tomllib
-
 from acc_ctrl.errors import (
     ConfigError,
-    check_finite,
     check_nonnegative,
     check_positive,
     check_range,
 )
 from scenarios.config.controllers import CONTROLLERS
+from scenarios.config.errors import Collector, ConfigErrors, did_you_mean
 
 Controller = Literal["pid", "smc", "sumo-acc", "sumo-cacc", "idm", "krauss"]
 assert set(get_args(Controller)) == set(CONTROLLERS), "the Literal follows the registry"
 ProfileKind = Literal["paper", "constant", "steps", "sine", "brake", "stop_and_go"]
+
+#: The ``[lead.profile]`` fields each kind reads (`scenarios.config.profiles`); any
+#: other field given with that kind is an error.  ``kind`` itself always applies.
+PROFILE_FIELDS: dict[str, tuple[str, ...]] = {
+    "paper": ("scale", "filter_time_s"),
+    "constant": ("speed_mps", "filter_time_s"),
+    "steps": ("speed_mps", "times_s", "speeds_mps", "filter_time_s"),
+    "sine": ("speed_mps", "amplitude_mps", "frequency_hz", "start_s", "filter_time_s"),
+    "brake": ("speed_mps", "start_s", "decel_mps2", "low_speed_mps", "hold_s", "accel_mps2",
+              "filter_time_s"),
+    "stop_and_go": ("speed_mps", "start_s", "decel_mps2", "low_speed_mps", "hold_s",
+                    "period_s", "accel_mps2", "filter_time_s"),
+}
+assert set(PROFILE_FIELDS) == set(get_args(ProfileKind))
 
 # Bounds that keep a run within what SUMO accepts and the run's arrays fit in memory.
 MIN_STEP_LENGTH_S = 1e-3  # SUMO counts time in milliseconds
@@ -52,146 +99,263 @@ MAX_SEED = 2**31 - 1  # SUMO's --seed is a 32-bit int
 _BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
 
 
+# --------------------------------------------------------------------------- field kinds
+# The bounds live in the field's metadata: the checks and the JSON Schema read them.
+def _positive(default: Any) -> Any:
+    """Finite and > 0."""
+    return field(default=default, metadata={"bounds": ("gt", 0.0, None)})
+
+
+def _nonneg(default: Any) -> Any:
+    """Finite and >= 0."""
+    return field(default=default, metadata={"bounds": ("ge", 0.0, None)})
+
+
+def _within(default: Any, lo: float, hi: float) -> Any:
+    """Finite and in [lo, hi]."""
+    return field(default=default, metadata={"bounds": ("ge", lo, hi)})
+
+
+def _check_bounds(obj: Any, path: str, col: Collector) -> None:
+    for f in dataclasses.fields(obj):
+        bounds = f.metadata.get("bounds")
+        value = getattr(obj, f.name)
+        if bounds is None or value is None:
+            continue
+        fp = _dotted(path, f.name)
+        kind, lo, hi = bounds
+        items = list(enumerate(value)) if isinstance(value, tuple) else [(None, value)]
+        for i, v in items:
+            where = fp if i is None else f"{fp}[{i}]"
+            if not col.ok(where):
+                continue
+            try:
+                if kind == "gt":
+                    check_positive(where, v)
+                elif hi is None:
+                    check_nonnegative(where, v)
+                else:
+                    check_range(where, v, lo, hi)
+            except ConfigError as exc:
+                # an old file's -1.0 "automatic" sentinel: say how to ask for it now
+                hint = " (leave it out for the automatic value)" if f.default is None else ""
+                col.add(exc.field, exc.value, exc.reason + hint)
+
+
 # --------------------------------------------------------------------------- sections
 @dataclass(frozen=True)
 class SimulationConfig:
     """Time base of the co-simulation.
 
-    ``step_length_s`` is SUMO's step and the controller period; the plant integrates
-    with ``plant_substep_s`` (a divisor of the step, and of the actuator delay).
+    Attributes
+    ----------
+    step_length_s : float
+        SUMO's step and the controller period, s (0.001 to 1).
+    duration_s : float
+        Simulated time, s (at most 1e7 steps).
+    plant_substep_s : float
+        Integration step of the HEV plant, s; divides ``step_length_s`` (and the
+        actuator delay), at most 1000 sub-steps per step.
+    seed : int
+        Seed of SUMO and of every random draw of the run (0 to 2**31 - 1).
+    warmup_s : float
+        Time at the start of the run left out of the metrics, s.
     """
 
-    step_length_s: float = 0.1
-    duration_s: float = 300.0
-    plant_substep_s: float = 0.1
-    seed: int = 0
-    warmup_s: float = 0.0
+    step_length_s: float = field(default=0.1, metadata={
+        "bounds": ("gt", 0.0, None), "schema": {"minimum": MIN_STEP_LENGTH_S, "maximum": 1.0}})
+    duration_s: float = _positive(300.0)
+    plant_substep_s: float = _positive(0.1)
+    seed: int = field(default=0, metadata={"schema": {"minimum": 0, "maximum": MAX_SEED}})
+    warmup_s: float = _nonneg(0.0)
 
-    def validate(self, p: str) -> None:
-        _positive(p, "step_length_s", self.step_length_s)
-        _positive(p, "duration_s", self.duration_s)
-        _positive(p, "plant_substep_s", self.plant_substep_s)
-        _nonneg(p, "warmup_s", self.warmup_s)
-        if self.step_length_s > 1.0:
-            raise ConfigError(f"{p}.step_length_s", self.step_length_s, "must be <= 1 s")
-        if self.step_length_s < MIN_STEP_LENGTH_S:
-            raise ConfigError(f"{p}.step_length_s", self.step_length_s,
-                              "must be >= 0.001 s (SUMO's time resolution)")
-        if self.duration_s / self.step_length_s > MAX_STEPS:
-            raise ConfigError(f"{p}.duration_s", self.duration_s,
-                              f"more than {MAX_STEPS:.0e} steps of step_length_s")
-        ratio = self.step_length_s / self.plant_substep_s
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ConfigError(
-                f"{p}.plant_substep_s", self.plant_substep_s, "must divide step_length_s"
-            )
-        if round(ratio) > MAX_SUBSTEPS:
-            raise ConfigError(
-                f"{p}.plant_substep_s", self.plant_substep_s,
-                f"more than {MAX_SUBSTEPS} sub-steps per step_length_s",
-            )
-        if not 0 <= self.seed <= MAX_SEED:
-            raise ConfigError(f"{p}.seed", self.seed, f"must be in [0, {MAX_SEED}] (SUMO's --seed)")
+    def validate(self, p: str, col: Collector) -> None:
+        step = f"{p}.step_length_s"
+        if col.ok(step):
+            if self.step_length_s > 1.0:
+                col.add(step, self.step_length_s, "must be <= 1 s")
+            elif self.step_length_s < MIN_STEP_LENGTH_S:
+                col.add(step, self.step_length_s,
+                        "must be >= 0.001 s (SUMO's time resolution)")
+        if col.ok(step, f"{p}.duration_s") and self.duration_s / self.step_length_s > MAX_STEPS:
+            col.add(f"{p}.duration_s", self.duration_s,
+                    f"more than {MAX_STEPS:.0e} steps of step_length_s")
+        sub = f"{p}.plant_substep_s"
+        if col.ok(step, sub):
+            ratio = self.step_length_s / self.plant_substep_s
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                col.add(sub, self.plant_substep_s, "must divide step_length_s")
+            elif round(ratio) > MAX_SUBSTEPS:
+                col.add(sub, self.plant_substep_s,
+                        f"more than {MAX_SUBSTEPS} sub-steps per step_length_s")
+        if col.ok(f"{p}.seed") and not 0 <= self.seed <= MAX_SEED:
+            col.add(f"{p}.seed", self.seed, f"must be in [0, {MAX_SEED}] (SUMO's --seed)")
 
 
 @dataclass(frozen=True)
 class RoadConfig:
-    """The road and the SUMO network built from it."""
+    """The road and the SUMO network built from it.
+
+    Attributes
+    ----------
+    csv : str
+        The road file: ``"bundled"`` (the 10 km Nowra - Batemans Bay road) or a CSV
+        path, relative to the scenario file (Table 1 layout or x_m, y_m, z_m).
+    lanes : int
+        Lanes of the road (1 to 8).
+    speed_limit_mps : float
+        Speed limit of every lane, m/s.
+    lane_width_m : float
+        Width of a lane, m.
+    reserved_lane : bool
+        Reserve the lead's lane for the lead and the egos (a platoon lane; needs
+        lanes >= 2).
+    grade_smoothing_m : float
+        Length over which the grade under a car is averaged, m (0: the grade at the
+        car's middle).  Left out: each car's own length.
+    """
 
     csv: str = "bundled"
-    lanes: int = 3
-    speed_limit_mps: float = 33.33
-    lane_width_m: float = 3.5
+    lanes: int = _within(3, 1, 8)
+    speed_limit_mps: float = _within(33.33, 1.0, 70.0)
+    lane_width_m: float = _within(3.5, 2.0, 6.0)
     reserved_lane: bool = False
-    grade_smoothing_m: float = -1.0  # < 0: the vehicle length
+    grade_smoothing_m: float | None = _nonneg(None)
 
-    def validate(self, p: str) -> None:
-        if not 1 <= self.lanes <= 8:
-            raise ConfigError(f"{p}.lanes", self.lanes, "must be in [1, 8]")
-        _range(p, "speed_limit_mps", self.speed_limit_mps, 1.0, 70.0)
-        _range(p, "lane_width_m", self.lane_width_m, 2.0, 6.0)
-        if self.reserved_lane and self.lanes < 2:
-            raise ConfigError(f"{p}.reserved_lane", True, "needs lanes >= 2")
-        _finite(p, "grade_smoothing_m", self.grade_smoothing_m)
+    def validate(self, p: str, col: Collector) -> None:
+        if self.reserved_lane and col.ok(f"{p}.lanes") and self.lanes < 2:
+            col.add(f"{p}.reserved_lane", True, "needs lanes >= 2")
 
 
 @dataclass(frozen=True)
 class ProfileConfig:
     """Speed profile of the lead (or set speed of a lone ego), m/s over time.
 
-    kinds: ``paper`` (steps and ramps of MODEL.md Sec. 8, scaled by ``scale``),
-    ``constant`` (``speed_mps``), ``steps`` (``times_s``/``speeds_mps``, held),
-    ``sine`` (``speed_mps`` + ``amplitude_mps`` sin(2 pi ``frequency_hz`` (t - start_s))),
-    ``brake`` (cruise at ``speed_mps``, brake at ``decel_mps2`` from ``start_s`` down
-    to ``low_speed_mps``, hold ``hold_s``, resume), ``stop_and_go`` (cycles between
-    ``speed_mps`` and ``low_speed_mps`` with ``period_s``).
-    ``filter_time_s`` passes the result through a first-order filter.
+    Each kind reads only some of the fields (`PROFILE_FIELDS`); giving another one is
+    an error.  ``paper``: the steps and ramps of MODEL.md Sec. 8, deviations from
+    20 m/s times ``scale``.  ``constant``: ``speed_mps``.  ``steps``: ``speed_mps``
+    until the first of ``times_s``, then ``speeds_mps``, held.  ``sine``:
+    ``speed_mps + amplitude_mps sin(2 pi frequency_hz (t - start_s))`` from ``start_s``.
+    ``brake``: cruise at ``speed_mps``, brake at ``decel_mps2`` from ``start_s`` down to
+    ``low_speed_mps``, hold ``hold_s``, accelerate back at ``accel_mps2``.
+    ``stop_and_go``: brake-hold-accelerate cycles like ``brake`` every ``period_s``.
+    Every kind passes through a first-order filter of ``filter_time_s``.
+
+    Attributes
+    ----------
+    kind : str
+        The profile's shape (see above).
+    speed_mps : float
+        Cruise (or base) speed, m/s.
+    times_s : list of float
+        Times of the speed steps (``steps``), s, increasing.
+    speeds_mps : list of float
+        Speeds after each step (``steps``), m/s, one per entry of ``times_s``.
+    amplitude_mps : float
+        Amplitude of the sinusoid (``sine``), m/s; at most ``speed_mps``.
+    frequency_hz : float
+        Frequency of the sinusoid (``sine``), Hz.
+    start_s : float
+        Start of the excitation (``sine``, ``brake``, ``stop_and_go``), s.
+    decel_mps2 : float
+        Braking rate (``brake``, ``stop_and_go``), m/s^2.
+    low_speed_mps : float
+        Speed braked down to (``brake``, ``stop_and_go``), m/s.
+    hold_s : float
+        Time held at ``low_speed_mps``, s.
+    period_s : float
+        Period of the stop-and-go cycle, s.
+    accel_mps2 : float
+        Rate of the speed-up after the hold (``brake``, ``stop_and_go``), m/s^2.
+    filter_time_s : float
+        Time constant of the first-order filter, s (0: no filter).
+    scale : float
+        Scale of the paper profile's deviations from its 20 m/s start (``paper``).
     """
 
     kind: ProfileKind = "paper"
-    speed_mps: float = 25.0
+    speed_mps: float = _within(25.0, 0.0, 70.0)
     times_s: tuple[float, ...] = ()
-    speeds_mps: tuple[float, ...] = ()
-    amplitude_mps: float = 2.0
-    frequency_hz: float = 0.05
-    start_s: float = 20.0
-    decel_mps2: float = 4.0
-    low_speed_mps: float = 0.0
-    hold_s: float = 10.0
-    period_s: float = 60.0
-    accel_mps2: float = 1.5
-    filter_time_s: float = 2.0
-    scale: float = 1.0
+    speeds_mps: tuple[float, ...] = _within((), 0.0, 70.0)
+    amplitude_mps: float = _nonneg(2.0)
+    frequency_hz: float = _within(0.05, 1e-4, 5.0)
+    start_s: float = _nonneg(20.0)
+    decel_mps2: float = _positive(4.0)
+    low_speed_mps: float = _within(0.0, 0.0, 70.0)
+    hold_s: float = _nonneg(10.0)
+    period_s: float = _positive(60.0)
+    accel_mps2: float = _positive(1.5)
+    filter_time_s: float = _nonneg(2.0)
+    scale: float = _within(1.0, 0.05, 3.0)
 
-    def validate(self, p: str) -> None:
-        _range(p, "speed_mps", self.speed_mps, 0.0, 70.0)
-        _nonneg(p, "amplitude_mps", self.amplitude_mps)
-        _range(p, "frequency_hz", self.frequency_hz, 1e-4, 5.0)
-        _nonneg(p, "start_s", self.start_s)
-        _positive(p, "decel_mps2", self.decel_mps2)
-        _positive(p, "accel_mps2", self.accel_mps2)
-        _range(p, "low_speed_mps", self.low_speed_mps, 0.0, 70.0)
-        _nonneg(p, "hold_s", self.hold_s)
-        _positive(p, "period_s", self.period_s)
-        _nonneg(p, "filter_time_s", self.filter_time_s)
-        _range(p, "scale", self.scale, 0.05, 3.0)
-        if self.kind == "steps":
+    @staticmethod
+    def check_given(data: dict[str, Any], p: str, col: Collector) -> None:
+        """Fields given in a file that the chosen ``kind`` does not read."""
+        kind = data.get("kind", "paper")
+        if not isinstance(kind, str) or kind not in PROFILE_FIELDS:
+            return  # reported as a bad kind
+        applies = PROFILE_FIELDS[kind]
+        for key, value in data.items():
+            if key != "kind" and key in PROFILE_FIELDS_ALL and key not in applies:
+                col.add(_dotted(p, key), value,
+                        f"does not apply to kind {kind!r} (it reads "
+                        + ", ".join(applies) + ")")
+
+    def validate(self, p: str, col: Collector) -> None:
+        if not col.ok(f"{p}.kind"):
+            return
+        if self.kind == "steps" and col.ok(f"{p}.times_s", f"{p}.speeds_mps"):
             if len(self.times_s) == 0 or len(self.times_s) != len(self.speeds_mps):
-                raise ConfigError(
-                    f"{p}.times_s", list(self.times_s), "needs one time per entry of speeds_mps"
-                )
-            if list(self.times_s) != sorted(self.times_s):
-                raise ConfigError(f"{p}.times_s", list(self.times_s), "must increase")
-            for i, v in enumerate(self.speeds_mps):
-                _range(p, f"speeds_mps[{i}]", v, 0.0, 70.0)
-        if self.kind == "sine" and self.amplitude_mps > self.speed_mps:
-            raise ConfigError(
-                f"{p}.amplitude_mps", self.amplitude_mps, "must not exceed speed_mps (no reversing)"
-            )
+                col.add(f"{p}.times_s", list(self.times_s),
+                        "needs one time per entry of speeds_mps")
+            elif list(self.times_s) != sorted(self.times_s):
+                col.add(f"{p}.times_s", list(self.times_s), "must increase")
+        amp = f"{p}.amplitude_mps"
+        if (self.kind == "sine" and col.ok(amp, f"{p}.speed_mps")
+                and self.amplitude_mps > self.speed_mps):
+            col.add(amp, self.amplitude_mps, "must not exceed speed_mps (no reversing)")
+
+
+PROFILE_FIELDS_ALL = frozenset(f.name for f in dataclasses.fields(ProfileConfig)) - {"kind"}
+assert all(set(v) <= PROFILE_FIELDS_ALL for v in PROFILE_FIELDS.values())
 
 
 @dataclass(frozen=True)
 class LeadConfig:
-    """The SUMO lead vehicle: SUMO's own car-following keeps it safe."""
+    """The SUMO lead vehicle: SUMO's own car-following keeps it safe.
 
-    start_pos_m: float = -1.0  # < 0: just far enough along the road for the string behind it
-    initial_speed_mps: float = -1.0  # < 0: the profile's value at t = 0
-    lane: int = 0
-    accel_mps2: float = 2.6
-    decel_mps2: float = 4.5
-    emergency_decel_mps2: float = 9.0
-    length_m: float = 4.54
+    Attributes
+    ----------
+    start_pos_m : float
+        Departure position on the road, m.  Left out: just far enough along the road
+        for the string behind it (100 m ahead of the last ego, at least 300 m).
+    initial_speed_mps : float
+        Speed at t = 0, m/s (also the egos').  Left out: the profile's value at t = 0.
+    lane : int
+        Lane of the lead and the egos (0: the rightmost).
+    accel_mps2 : float
+        SUMO's maximum acceleration of the lead, m/s^2.
+    decel_mps2 : float
+        SUMO's comfortable deceleration of the lead, m/s^2.
+    emergency_decel_mps2 : float
+        SUMO's emergency deceleration of the lead, m/s^2.
+    length_m : float
+        Length of the lead, m.
+    profile : table
+        The lead's speed profile ``[lead.profile]``.
+    """
+
+    start_pos_m: float | None = _nonneg(None)
+    initial_speed_mps: float | None = _within(None, 0.0, 70.0)
+    lane: int = _nonneg(0)
+    accel_mps2: float = _positive(2.6)
+    decel_mps2: float = _positive(4.5)
+    emergency_decel_mps2: float = _positive(9.0)
+    length_m: float = _positive(4.54)
     profile: ProfileConfig = field(default_factory=ProfileConfig)
 
-    def validate(self, p: str) -> None:
-        _finite(p, "start_pos_m", self.start_pos_m)
-        _finite(p, "initial_speed_mps", self.initial_speed_mps)
-        if self.lane < 0:
-            raise ConfigError(f"{p}.lane", self.lane, "must be >= 0")
-        _positive(p, "accel_mps2", self.accel_mps2)
-        _positive(p, "decel_mps2", self.decel_mps2)
-        _positive(p, "emergency_decel_mps2", self.emergency_decel_mps2)
-        _positive(p, "length_m", self.length_m)
+    def validate(self, p: str, col: Collector) -> None:
+        pass
 
 
 @dataclass(frozen=True)
@@ -208,159 +372,283 @@ class HeterogeneityConfig:
     Mass and actuator lag are drawn from a normal distribution with the given relative
     standard deviation (clipped to +-3 sigma); the delay is drawn uniformly from
     ``[delay_min_s, delay_max_s]`` on the plant sub-step grid (exact delay line).
+
+    Attributes
+    ----------
+    mass_rel_std : float
+        Relative standard deviation of the mass (0 to 0.3).
+    lag_rel_std : float
+        Relative standard deviation of the actuator lag (0 to 0.3).
+    delay_min_s : float
+        Smallest actuator delay, s (give both bounds).  Left out: no spread, every
+        ego has ``[ego.vehicle]``'s ``actuator_delay_s``.
+    delay_max_s : float
+        Largest actuator delay, s (>= delay_min_s).
     """
 
-    mass_rel_std: float = 0.0
-    lag_rel_std: float = 0.0
-    delay_min_s: float = -1.0  # < 0: no spread (the vehicle's actuator_delay_s)
-    delay_max_s: float = -1.0
+    mass_rel_std: float = _within(0.0, 0.0, 0.3)
+    lag_rel_std: float = _within(0.0, 0.0, 0.3)
+    delay_min_s: float | None = _within(None, 0.0, 2.0)
+    delay_max_s: float | None = _within(None, 0.0, 2.0)
 
-    def validate(self, p: str) -> None:
-        _range(p, "mass_rel_std", self.mass_rel_std, 0.0, 0.3)
-        _range(p, "lag_rel_std", self.lag_rel_std, 0.0, 0.3)
-        _finite(p, "delay_min_s", self.delay_min_s)
-        _finite(p, "delay_max_s", self.delay_max_s)
-        if (self.delay_min_s >= 0) != (self.delay_max_s >= 0):
-            raise ConfigError(f"{p}.delay_max_s", self.delay_max_s, "give both delay bounds")
-        if self.delay_min_s >= 0 and self.delay_max_s < self.delay_min_s:
-            raise ConfigError(f"{p}.delay_max_s", self.delay_max_s, "must be >= delay_min_s")
-        if self.delay_max_s > 2.0:
-            raise ConfigError(f"{p}.delay_max_s", self.delay_max_s, "must be <= 2 s")
+    def validate(self, p: str, col: Collector) -> None:
+        lo, hi = f"{p}.delay_min_s", f"{p}.delay_max_s"
+        if not col.ok(lo, hi):
+            return
+        if (self.delay_min_s is None) != (self.delay_max_s is None):
+            given = lo if self.delay_min_s is not None else hi
+            col.add(given, self.delay_min_s if self.delay_min_s is not None else self.delay_max_s,
+                    "give both delay bounds")
+        elif self.delay_min_s is not None and self.delay_max_s < self.delay_min_s:  # type: ignore[operator]
+            col.add(hi, self.delay_max_s, "must be >= delay_min_s")
 
 
 @dataclass(frozen=True)
 class PidConfig:
-    """Gains of the PID speed controller (defaults: the paper's)."""
+    """Gains of the PID speed controller (defaults: the paper's).
 
-    kp: float = 2.14
-    ki: float = 0.08
-    kd: float = 1.81
-    derivative_filter_s: float = 0.1
+    Attributes
+    ----------
+    kp : float
+        Proportional gain (control signal per m/s).
+    ki : float
+        Integral gain (control signal per m).
+    kd : float
+        Derivative gain (control signal per m/s^2).
+    derivative_filter_s : float
+        Time constant of the derivative's filter, s.
+    derivative_on : str
+        Differentiate the measured speed (no kick on set-point steps) or the error
+        (the paper's Fig. 5).
+    """
+
+    kp: float = _nonneg(2.14)
+    ki: float = _nonneg(0.08)
+    kd: float = _nonneg(1.81)
+    derivative_filter_s: float = _positive(0.1)
     derivative_on: Literal["measurement", "error"] = "measurement"
 
-    def validate(self, p: str) -> None:
-        _nonneg(p, "kp", self.kp)
-        _nonneg(p, "ki", self.ki)
-        _nonneg(p, "kd", self.kd)
-        _positive(p, "derivative_filter_s", self.derivative_filter_s)
+    def validate(self, p: str, col: Collector) -> None:
+        pass
 
 
 @dataclass(frozen=True)
 class SmcConfig:
-    """Gains of the sliding mode controller (MODEL.md Sec. 7)."""
+    """Gains of the sliding mode controller (MODEL.md Sec. 7).
 
-    k1_per_s: float = 0.5
-    k2_per_s: float = 1.5
-    eta_n_per_s: float = 0.0
-    boundary_layer_n: float = 200.0
+    Attributes
+    ----------
+    k1_per_s : float
+        Gain of the outer sliding surface, 1/s.
+    k2_per_s : float
+        Gain of the inner sliding surface, 1/s.
+    eta_n_per_s : float
+        Switching gain, N/s (0: no switching term).
+    boundary_layer_n : float
+        Width of the boundary layer of the switching term, N.
+    """
 
-    def validate(self, p: str) -> None:
-        _positive(p, "k1_per_s", self.k1_per_s)
-        _positive(p, "k2_per_s", self.k2_per_s)
-        _nonneg(p, "eta_n_per_s", self.eta_n_per_s)
-        _positive(p, "boundary_layer_n", self.boundary_layer_n)
+    k1_per_s: float = _positive(0.5)
+    k2_per_s: float = _positive(1.5)
+    eta_n_per_s: float = _nonneg(0.0)
+    boundary_layer_n: float = _positive(200.0)
+
+    def validate(self, p: str, col: Collector) -> None:
+        pass
 
 
 @dataclass(frozen=True)
 class EgoConfig:
-    """The controlled vehicles: a string of ``count`` egos behind the lead."""
+    """The controlled vehicles: a string of ``count`` egos behind the lead.
 
-    count: int = 1
+    Attributes
+    ----------
+    count : int
+        Egos in the string (0 to 1000).
+    controller : str
+        Who drives the egos: the HEV plant under ``pid`` or ``smc``, or one of
+        SUMO's models (``sumo-acc``, ``sumo-cacc``, ``idm``, ``krauss``).
+    time_gap_s : float
+        Time gap of the constant-time-gap spacing policy, s.
+    standstill_gap_m : float
+        Gap at standstill of the spacing policy, m.
+    radar_range_m : float
+        Range of the radar, m; no leader within it: speed mode.
+    set_speed_mps : float
+        The driver's set speed, m/s.
+    set_speed_profile : bool
+        Use the lead's profile as the set speed (a lone ego tracking the paper's
+        profile).
+    gap_gain_per_s : float
+        Gain from the gap error to the desired speed, 1/s.
+    cooperative : bool
+        Feed the predecessor's acceleration forward over V2V (``[v2v]``).
+    feedforward_gain_s : float
+        Gain of the V2V acceleration feed-forward, s.
+    initial_gap_m : float
+        Bumper-to-bumper gap of every ego at t = 0, m.  Left out: the desired gap at
+        the initial speed.
+    vehicle : table
+        Overrides of the vehicle parameters ``[ego.vehicle]`` (any field of
+        `acc_ctrl.params.VehicleParams`).
+    heterogeneity : table
+        Per-vehicle spread ``[ego.heterogeneity]``.
+    pid : table
+        PID gains ``[ego.pid]``.
+    smc : table
+        SMC gains ``[ego.smc]``.
+    """
+
+    count: int = _within(1, 0, 1000)
     controller: Controller = "smc"
-    time_gap_s: float = 1.5
-    standstill_gap_m: float = 5.0
-    radar_range_m: float = 150.0
-    set_speed_mps: float = 30.0
+    time_gap_s: float = _within(1.5, 1e-3, 10.0)
+    standstill_gap_m: float = _nonneg(5.0)
+    radar_range_m: float = _positive(150.0)
+    set_speed_mps: float = _within(30.0, 0.0, 70.0)
     set_speed_profile: bool = False
-    gap_gain_per_s: float = 0.25
+    gap_gain_per_s: float = _within(0.25, 1e-3, 10.0)
     cooperative: bool = False
-    feedforward_gain_s: float = 1.0
-    initial_gap_m: float = -1.0  # < 0: the desired gap at the initial speed
+    feedforward_gain_s: float = _within(1.0, 0.0, 3.0)
+    initial_gap_m: float | None = _nonneg(None)
     vehicle: VehicleOverrides = field(default_factory=VehicleOverrides)
     heterogeneity: HeterogeneityConfig = field(default_factory=HeterogeneityConfig)
     pid: PidConfig = field(default_factory=PidConfig)
     smc: SmcConfig = field(default_factory=SmcConfig)
 
-    def validate(self, p: str) -> None:
-        if not 0 <= self.count <= 1000:
-            raise ConfigError(f"{p}.count", self.count, "must be in [0, 1000]")
-        _range(p, "time_gap_s", self.time_gap_s, 1e-3, 10.0)
-        _nonneg(p, "standstill_gap_m", self.standstill_gap_m)
-        _positive(p, "radar_range_m", self.radar_range_m)
-        _range(p, "set_speed_mps", self.set_speed_mps, 0.0, 70.0)
-        _range(p, "gap_gain_per_s", self.gap_gain_per_s, 1e-3, 10.0)
-        _range(p, "feedforward_gain_s", self.feedforward_gain_s, 0.0, 3.0)
-        _finite(p, "initial_gap_m", self.initial_gap_m)
+    def validate(self, p: str, col: Collector) -> None:
+        pass
 
 
 @dataclass(frozen=True)
 class V2VConfig:
-    """The simulated V2V link: the predecessor's acceleration as feed-forward."""
+    """The simulated V2V link: the predecessor's acceleration as feed-forward.
 
-    period_s: float = 0.1
-    latency_s: float = 0.1
-    packet_loss: float = 0.0
+    Attributes
+    ----------
+    period_s : float
+        Time between two messages, s.
+    latency_s : float
+        Delay of a message, s.
+    packet_loss : float
+        Probability that a message is lost (0 to 1).
+    """
 
-    def validate(self, p: str) -> None:
-        _positive(p, "period_s", self.period_s)
-        _nonneg(p, "latency_s", self.latency_s)
-        _range(p, "packet_loss", self.packet_loss, 0.0, 1.0)
+    period_s: float = _positive(0.1)
+    latency_s: float = _nonneg(0.1)
+    packet_loss: float = _within(0.0, 0.0, 1.0)
+
+    def validate(self, p: str, col: Collector) -> None:
+        pass
 
 
 @dataclass(frozen=True)
 class BackgroundConfig:
-    """SUMO background traffic (Krauss drivers with lane changes)."""
+    """SUMO background traffic (Krauss drivers with lane changes).
 
-    count: int = 20
-    vehicles_per_hour: float = 0.0
-    sigma: float = 0.5
-    speed_factor_mean: float = 1.0
-    speed_factor_std: float = 0.1
-    spread_m: float = 2000.0
+    Attributes
+    ----------
+    count : int
+        Background cars on the road at the start (0 to 5000).
+    vehicles_per_hour : float
+        Inflow of further background cars, vehicles/h.
+    sigma : float
+        Krauss driver imperfection (0 to 1).
+    speed_factor_mean : float
+        Mean of the drivers' speed factor (their speed over the limit).
+    speed_factor_std : float
+        Standard deviation of the speed factor.
+    spread_m : float
+        Length of road over which the initial cars are spread, m.
+    """
 
-    def validate(self, p: str) -> None:
-        if not 0 <= self.count <= 5000:
-            raise ConfigError(f"{p}.count", self.count, "must be in [0, 5000]")
-        _range(p, "vehicles_per_hour", self.vehicles_per_hour, 0.0, 10000.0)
-        _range(p, "sigma", self.sigma, 0.0, 1.0)
-        _range(p, "speed_factor_mean", self.speed_factor_mean, 0.3, 2.0)
-        _range(p, "speed_factor_std", self.speed_factor_std, 0.0, 0.5)
-        _positive(p, "spread_m", self.spread_m)
+    count: int = _within(20, 0, 5000)
+    vehicles_per_hour: float = _within(0.0, 0.0, 10000.0)
+    sigma: float = _within(0.5, 0.0, 1.0)
+    speed_factor_mean: float = _within(1.0, 0.3, 2.0)
+    speed_factor_std: float = _within(0.1, 0.0, 0.5)
+    spread_m: float = _positive(2000.0)
+
+    def validate(self, p: str, col: Collector) -> None:
+        pass
 
 
 @dataclass(frozen=True)
 class CutInConfig:
-    """A background vehicle that changes into the ego lane just ahead of an ego."""
+    """A background vehicle that changes into the ego lane just ahead of an ego.
+
+    Attributes
+    ----------
+    enabled : bool
+        Whether the cut-in happens (needs road.lanes >= 2).
+    time_s : float
+        When the cut-in starts, s.
+    ego_index : int
+        The ego it cuts in ahead of (0: the first behind the lead).
+    gap_fraction : float
+        Where in that ego's gap it lands, as a fraction of the gap (0.1 to 0.9).
+    duration_s : float
+        Duration of the lane change, s.
+    """
 
     enabled: bool = False
-    time_s: float = 60.0
-    ego_index: int = 0
-    gap_fraction: float = 0.5
-    duration_s: float = 3.0
+    time_s: float = _nonneg(60.0)
+    ego_index: int = _nonneg(0)
+    gap_fraction: float = _within(0.5, 0.1, 0.9)
+    duration_s: float = _within(3.0, 0.1, 10.0)
 
-    def validate(self, p: str) -> None:
-        _nonneg(p, "time_s", self.time_s)
-        if self.ego_index < 0:
-            raise ConfigError(f"{p}.ego_index", self.ego_index, "must be >= 0")
-        _range(p, "gap_fraction", self.gap_fraction, 0.1, 0.9)
-        _range(p, "duration_s", self.duration_s, 0.1, 10.0)
+    def validate(self, p: str, col: Collector) -> None:
+        pass
 
 
 @dataclass(frozen=True)
 class OutputConfig:
-    """What a run writes."""
+    """What a run writes.
+
+    Attributes
+    ----------
+    recording : bool
+        Write the Rerun recording ``recording.rrd``.
+    background_every_s : float
+        Sampling period of the background cars in ``timeseries.parquet``, s.
+    plots : bool
+        Write the plots (``speed_gap.png``).
+    """
 
     recording: bool = True
-    background_every_s: float = 1.0
+    background_every_s: float = _positive(1.0)
     plots: bool = True
 
-    def validate(self, p: str) -> None:
-        _positive(p, "background_every_s", self.background_every_s)
+    def validate(self, p: str, col: Collector) -> None:
+        pass
 
 
 @dataclass(frozen=True)
 class Scenario:
-    """A complete, resolved scenario."""
+    """A complete scenario (left-out values are None: see `resolved`).
+
+    Attributes
+    ----------
+    name : str
+        Name of the scenario (in outputs and summaries).
+    description : str
+        One line on what the scenario is for (``hev-acc list``).
+    simulation : table
+        ``[simulation]``.
+    road : table
+        ``[road]``.
+    lead : table
+        ``[lead]``.
+    ego : table
+        ``[ego]``.
+    v2v : table
+        ``[v2v]``.
+    background : table
+        ``[background]``.
+    cut_in : table
+        ``[cut_in]``.
+    output : table
+        ``[output]``.
+    """
 
     name: str = "highway"
     description: str = ""
@@ -374,28 +662,56 @@ class Scenario:
     output: OutputConfig = field(default_factory=OutputConfig)
     base_dir: str = "."
 
-    def validate(self, p: str) -> None:
-        if self.lead.lane >= self.road.lanes:
-            raise ConfigError("lead.lane", self.lead.lane, f"road has {self.road.lanes} lanes")
+    def validate(self, p: str, col: Collector) -> None:
+        if col.ok("lead.lane", "road.lanes") and self.lead.lane >= self.road.lanes:
+            col.add("lead.lane", self.lead.lane, f"road has {self.road.lanes} lanes")
         if self.cut_in.enabled:
-            if self.road.lanes < 2:
-                raise ConfigError("cut_in.enabled", True, "needs road.lanes >= 2")
-            if self.cut_in.ego_index >= max(self.ego.count, 1):
-                raise ConfigError(
-                    "cut_in.ego_index", self.cut_in.ego_index, f"only {self.ego.count} egos"
-                )
-        _vehicle_params(self)  # validates [ego.vehicle]
+            if col.ok("road.lanes") and self.road.lanes < 2:
+                col.add("cut_in.enabled", True, "needs road.lanes >= 2")
+            if (col.ok("cut_in.ego_index", "ego.count")
+                    and self.cut_in.ego_index >= max(self.ego.count, 1)):
+                col.add("cut_in.ego_index", self.cut_in.ego_index, f"only {self.ego.count} egos")
+        _check_vehicle(self, col)
 
     # ------------------------------------------------------------------ helpers
     def replace(self, **changes: Any) -> Scenario:
         """Copy with top-level sections replaced, re-validated."""
         new = dataclasses.replace(self, **changes)
-        _validate_tree(new, "")
+        col = Collector()
+        _validate_tree(new, "", col)
+        col.raise_if_any()
         return new
 
-    def to_dict(self) -> dict[str, Any]:
-        """Plain dict (TOML-serialisable) of the resolved scenario."""
-        return _to_dict(self)
+    def resolved(self) -> Scenario:
+        """The scenario with every value the tool would choose filled in.
+
+        ``lead.initial_speed_mps``, ``ego.initial_gap_m`` and ``lead.start_pos_m``
+        take the values of `scenarios.config.resolve` (those a run uses), and a
+        relative ``road.csv`` becomes absolute.  ``road.grade_smoothing_m`` stays
+        None (each car's own length: not one number) and so do the heterogeneity
+        delay bounds without a spread.  Idempotent; a resolved scenario loads and
+        runs the same as the one it came from.
+        """
+        from scenarios.config import resolve
+
+        lead = dataclasses.replace(
+            self.lead, initial_speed_mps=resolve.initial_lead_speed_mps(self),
+            start_pos_m=resolve.lead_start_pos_m(self))
+        ego = dataclasses.replace(self.ego, initial_gap_m=resolve.initial_gap_m(self))
+        road = self.road
+        if road.csv != "bundled" and not Path(road.csv).is_absolute():
+            road = dataclasses.replace(road, csv=str((Path(self.base_dir) / road.csv).resolve()))
+        return dataclasses.replace(self, lead=lead, ego=ego, road=road)
+
+    def to_dict(self, resolved: bool = True) -> dict[str, Any]:
+        """Plain dict (TOML-serialisable): the resolved scenario (`resolved`) by default.
+
+        Left-out values (None) are left out; ``[lead.profile]`` holds only the fields
+        its kind reads.  ``resolved=False``: the scenario as given (what
+        `apply_overrides` edits).  Either reloads with `scenario_from_dict` to the same
+        run; ``scenario_from_dict(sc.to_dict(resolved=False)) == sc``.
+        """
+        return _to_dict(self.resolved() if resolved else self)
 
 
 # --------------------------------------------------------------------------- loading
@@ -405,8 +721,9 @@ def load_scenario(path: str | Path) -> Scenario:
     Raises
     ------
     ConfigError
-        For a missing file, TOML syntax errors, unknown keys, wrong types and values
-        out of range; the message names the field and the value.
+        For a missing file or TOML syntax errors; `ConfigErrors` (a `ConfigError`)
+        with every unknown key, wrong type and value out of range; each names the
+        field and the value.
     """
     path = Path(path)
     data = read_toml(path, "scenario")
@@ -431,88 +748,193 @@ def read_toml(path: Path, what: str) -> dict[str, Any]:
 
 
 def scenario_from_dict(data: dict[str, Any], base_dir: str | Path = ".") -> Scenario:
-    """Build a validated `Scenario` from a (TOML-shaped) dict."""
+    """Build a validated `Scenario` from a (TOML-shaped) dict.
+
+    Raises `ConfigErrors` with every error found (see `load_scenario`).
+    """
     data = dict(data)
     data.pop("base_dir", None)
-    sc = _build(Scenario, data, "")
+    col = Collector()
+    sc = _build(Scenario, data, "", col)
     sc = dataclasses.replace(sc, base_dir=str(base_dir))
-    _validate_tree(sc, "")
+    _validate_tree(sc, "", col)
+    col.raise_if_any()
     return sc
 
 
 def apply_overrides(sc: Scenario, overrides: dict[str, Any]) -> Scenario:
-    """Set dotted fields (``{"ego.time_gap_s": 1.2}``), with the same checks as a file."""
-    data = sc.to_dict()
+    """Set dotted fields (``{"ego.time_gap_s": 1.2}``), with the same checks as a file.
+
+    Works on the scenario as given (not resolved), so an automatic value follows
+    the fields it depends on.  Changing ``lead.profile.kind`` drops the profile fields
+    the new kind does not read (unless they are overridden too).
+    """
+    data = _to_dict(sc)
+    col = Collector()
     for dotted, value in overrides.items():
         keys = dotted.split(".")
+        reason = _unknown_path(keys)
+        if reason is not None:
+            col.add(dotted, value, reason)
+            continue
         node = data
         for k in keys[:-1]:
-            if not isinstance(node.get(k), dict):
-                raise ConfigError(dotted, value, "unknown field")
-            node = node[k]
-        if keys[-1] not in node and not _is_vehicle_path(keys):
-            raise ConfigError(dotted, value, "unknown field")
+            node = node.setdefault(k, {})
         node[keys[-1]] = value
+    col.raise_if_any()
+    kind = overrides.get("lead.profile.kind")
+    if isinstance(kind, str) and kind in PROFILE_FIELDS and kind != sc.lead.profile.kind:
+        prof = data["lead"]["profile"]
+        for k in list(prof):
+            keep = k == "kind" or k in PROFILE_FIELDS[kind] or f"lead.profile.{k}" in overrides
+            if not keep:
+                del prof[k]
     return scenario_from_dict(data, base_dir=sc.base_dir)
 
 
-def _is_vehicle_path(keys: list[str]) -> bool:
-    return len(keys) == 3 and keys[0] == "ego" and keys[1] == "vehicle"
+def _unknown_path(keys: list[str]) -> str | None:
+    """Why a dotted override path names no field (with a suggestion), or None."""
+    cls: Any = Scenario
+    for i, k in enumerate(keys):
+        if cls is VehicleOverrides:
+            if i == len(keys) - 1:
+                return None  # [ego.vehicle] keys are checked against VehicleParams
+            return "unknown field"
+        if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
+            return "unknown field"
+        names = _field_names(cls)
+        if k not in names:
+            return _unknown_reason(cls, k, ".".join(keys[:i]))
+        cls = typing.get_type_hints(cls)[k]
+    return None
 
 
-def _vehicle_params(sc: Scenario) -> Any:
+def _field_names(cls: type) -> list[str]:
+    return [f.name for f in dataclasses.fields(cls) if f.name != "base_dir"]  # type: ignore[arg-type]
+
+
+def _all_paths(cls: type = Scenario, prefix: str = "") -> list[str]:
+    """Every dotted field of the schema (sections included)."""
+    out = []
+    hints = typing.get_type_hints(cls)
+    for name in _field_names(cls):
+        dotted = _dotted(prefix, name)
+        out.append(dotted)
+        tp = hints[name]
+        if dataclasses.is_dataclass(tp) and tp is not VehicleOverrides:
+            out.extend(_all_paths(tp, dotted))  # type: ignore[arg-type]
+    return out
+
+
+def _unknown_reason(cls: type, key: str, path: str) -> str:
+    """``unknown field``, with the closest name of the section or an exact one elsewhere."""
+    close = did_you_mean(key, _field_names(cls))
+    if close is not None:
+        return f"unknown field (did you mean {_dotted(path, close)}?)"
+    elsewhere = [p for p in _all_paths() if p.rsplit(".", 1)[-1] == key]
+    if elsewhere:
+        return f"unknown field (did you mean {elsewhere[0]}?)"
+    return "unknown field"
+
+
+def _check_vehicle(sc: Scenario, col: Collector) -> None:
+    """``[ego.vehicle]``: every key a field of `VehicleParams` with a valid value."""
     from acc_ctrl.params import VehicleParams
 
-    names = {f.name for f in dataclasses.fields(VehicleParams)}
-    kw = dict(sc.ego.vehicle.values)
-    for k, v in kw.items():
+    names = [f.name for f in dataclasses.fields(VehicleParams)]
+    if not col.ok("ego.vehicle"):
+        return
+    for k, v in sc.ego.vehicle.values:
+        fp = _dotted("ego.vehicle", k)
         if k not in names:
-            raise ConfigError(_dotted("ego.vehicle", k), v, "unknown field")
-    try:
-        return VehicleParams(**kw)
-    except ConfigError as exc:
-        raise ConfigError(f"ego.vehicle.{exc.field}", exc.value, exc.reason) from None
+            close = did_you_mean(k, names)
+            col.add(fp, v, "unknown field" + (f" (did you mean ego.vehicle.{close}?)"
+                                              if close else ""))
+            continue
+        try:
+            VehicleParams(**{k: v})
+        except ConfigError as exc:
+            col.add(f"ego.vehicle.{exc.field}", exc.value, exc.reason)
 
 
 def vehicle_params(sc: Scenario) -> Any:
     """The egos' nominal `VehicleParams` (defaults overridden by ``[ego.vehicle]``)."""
-    return _vehicle_params(sc)
+    from acc_ctrl.params import VehicleParams
+
+    col = Collector()
+    _check_vehicle(sc, col)
+    col.raise_if_any()
+    return VehicleParams(**dict(sc.ego.vehicle.values))
 
 
-def _build(cls: type, data: Any, path: str) -> Any:
+class _Bad(Exception):
+    """A value was rejected (and recorded): leave the field at its default."""
+
+
+def _build(cls: type, data: Any, path: str, col: Collector) -> Any:
     if cls is VehicleOverrides:
         if not isinstance(data, dict):
-            raise ConfigError(path, data, "must be a table")
+            col.add(path, data, "must be a table")
+            return VehicleOverrides()
         vals = []
         for k, v in data.items():
+            fp = _dotted(path, k)
             if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ConfigError(_dotted(path, k), v, "must be a number")
-            vals.append((k, _as_float(v, _dotted(path, k))))
+                col.add(fp, v, "must be a number")
+                continue
+            try:
+                vals.append((k, _as_float(v, fp)))
+            except ConfigError as exc:
+                col.add_error(exc)
         return VehicleOverrides(values=tuple(vals))
     if not isinstance(data, dict):
-        raise ConfigError(path or "scenario", data, "must be a table")
+        col.add(path or "scenario", data, "must be a table")
+        return cls()
     hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls) if f.name != "base_dir"]
+    names = _field_names(cls)
+    if cls is ProfileConfig:
+        ProfileConfig.check_given(data, path, col)
     kwargs: dict[str, Any] = {}
     for key, value in data.items():
         fp = _dotted(path, key)
         if key not in names:
-            raise ConfigError(fp, value, "unknown field")
-        kwargs[key] = _coerce(hints[key], value, fp)
+            col.add(fp, value, _unknown_reason(cls, key, path))
+            continue
+        if not col.ok(fp):
+            continue
+        try:
+            kwargs[key] = _coerce(hints[key], value, fp, col)
+        except _Bad:
+            col.broken.add(fp)
     return cls(**kwargs)
 
 
-def _coerce(tp: Any, value: Any, fp: str) -> Any:
+def _coerce(tp: Any, value: Any, fp: str, col: Collector) -> Any:
     origin = get_origin(tp)
     if dataclasses.is_dataclass(tp):
-        return _build(tp, value, fp)  # type: ignore[arg-type]
+        return _build(tp, value, fp, col)  # type: ignore[arg-type]
+    if origin in (typing.Union, types.UnionType):
+        inner = [a for a in get_args(tp) if a is not type(None)]
+        if len(inner) != 1:
+            raise TypeError(f"unsupported union at {fp}")
+        if value is None:  # a dict may say "left out" so
+            return None
+        return _coerce(inner[0], value, fp, col)
+    try:
+        return _scalar(tp, origin, value, fp, col)
+    except ConfigError as exc:
+        col.add_error(exc)
+        raise _Bad from None
+
+
+def _scalar(tp: Any, origin: Any, value: Any, fp: str, col: Collector) -> Any:
     if origin is Literal:
         allowed = get_args(tp)
-        if value not in allowed:
-            raise ConfigError(fp, value, "must be one of " + ", ".join(map(str, allowed)))
+        if value not in allowed or isinstance(value, bool):
+            reason = "must be one of " + ", ".join(map(str, allowed))
+            close = did_you_mean(value, allowed) if isinstance(value, str) else None
+            raise ConfigError(fp, value, reason + (f" (did you mean {close}?)" if close else ""))
         return value
-    if origin in (typing.Union, types.UnionType):
-        raise TypeError(f"unsupported union at {fp}")
     if tp is bool:
         if not isinstance(value, bool):
             raise ConfigError(fp, value, "must be true or false")
@@ -536,7 +958,16 @@ def _coerce(tp: Any, value: Any, fp: str) -> Any:
         if not isinstance(value, (list, tuple)):
             raise ConfigError(fp, value, "must be a list")
         (inner, _ell) = get_args(tp)
-        return tuple(_coerce(inner, v, f"{fp}[{i}]") for i, v in enumerate(value))
+        out, bad = [], False
+        for i, v in enumerate(value):
+            try:
+                out.append(_scalar(inner, get_origin(inner), v, f"{fp}[{i}]", col))
+            except ConfigError as exc:
+                col.add_error(exc)
+                bad = True
+        if bad:
+            raise _Bad
+        return tuple(out)
     raise TypeError(f"unsupported type {tp!r} at {fp}")
 
 
@@ -554,47 +985,46 @@ def _as_float(value: int | float, fp: str) -> float:
         raise ConfigError(fp, value, "must be finite") from None
 
 
-def _validate_tree(obj: Any, path: str) -> None:
+def _validate_tree(obj: Any, path: str, col: Collector) -> None:
     for f in dataclasses.fields(obj):
         child = getattr(obj, f.name)
         if dataclasses.is_dataclass(child) and hasattr(child, "validate"):
-            _validate_tree(child, f"{path}.{f.name}" if path else f.name)
-    obj.validate(path)
+            _validate_tree(child, _dotted(path, f.name), col)
+    _check_bounds(obj, path, col)
+    obj.validate(path, col)
 
 
 def _to_dict(obj: Any) -> Any:
     if isinstance(obj, VehicleOverrides):
         return dict(obj.values)
     if dataclasses.is_dataclass(obj):
-        return {f.name: _to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        names = [f.name for f in dataclasses.fields(obj)]
+        if isinstance(obj, ProfileConfig):
+            names = ["kind", *PROFILE_FIELDS[obj.kind]]
+        out = {n: _to_dict(getattr(obj, n)) for n in names}
+        return {k: v for k, v in out.items() if v is not None}
     if isinstance(obj, tuple):
         return [_to_dict(v) for v in obj]
     return obj
-
-
-# --------------------------------------------------------------------------- checks
-# The shared checks of `acc_ctrl.errors`, with the field named by its dotted path.
-def _finite(p: str, name: str, v: float) -> None:
-    check_finite(f"{p}.{name}", v)
-
-
-def _positive(p: str, name: str, v: float) -> None:
-    check_positive(f"{p}.{name}", v)
-
-
-def _nonneg(p: str, name: str, v: float) -> None:
-    check_nonnegative(f"{p}.{name}", v)
-
-
-def _range(p: str, name: str, v: float, lo: float, hi: float) -> None:
-    check_range(f"{p}.{name}", v, lo, hi)
 
 
 def bundled_scenario_path(name: str) -> Path:
     """Path of a bundled scenario (``highway`` -> ``scenarios/highway.toml``)."""
     here = Path(__file__).resolve().parents[1]  # scenarios/: the bundled catalog
     p = here / (name if name.endswith(".toml") else f"{name}.toml")
-    if not p.is_file():
+    if "/" in name or "\\" in name or not p.is_file():
         avail = sorted(q.stem for q in here.glob("*.toml"))
-        raise ConfigError("scenario", name, "no bundled scenario; have " + ", ".join(avail))
+        close = did_you_mean(name.removesuffix(".toml"), avail)
+        hint = f" (did you mean {close}?)" if close else ""
+        raise ConfigError("scenario", name,
+                          f"no bundled scenario{hint}; have " + ", ".join(avail))
     return p
+
+
+__all__ = [
+    "PROFILE_FIELDS", "BackgroundConfig", "ConfigError", "ConfigErrors", "Controller",
+    "CutInConfig", "EgoConfig", "HeterogeneityConfig", "LeadConfig", "OutputConfig",
+    "PidConfig", "ProfileConfig", "ProfileKind", "RoadConfig", "Scenario", "SimulationConfig",
+    "SmcConfig", "V2VConfig", "VehicleOverrides", "apply_overrides", "bundled_scenario_path",
+    "load_scenario", "read_toml", "scenario_from_dict", "vehicle_params",
+]

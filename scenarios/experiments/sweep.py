@@ -300,13 +300,14 @@ def expand_runs(spec: SweepSpec) -> list[RunSpec]:
     ConfigError
         If the base scenario or ``[overrides]`` is invalid (every run would fail).
     """
+    from scenarios.config.errors import ConfigErrors, error_list
     from scenarios.config.schema import apply_overrides, load_scenario
 
     base = load_scenario(spec.base_path)
     try:
         base = apply_overrides(base, {**SWEEP_DEFAULT_OVERRIDES, **dict(spec.overrides)})
     except ConfigError as exc:
-        raise ConfigError(f"overrides.{exc.field}", exc.value, exc.reason) from None
+        raise ConfigErrors(error_list(exc)).prefixed("overrides") from None
     base_dict = base.to_dict()
     keys = spec.grid_keys
     runs: list[RunSpec] = []

@@ -1,10 +1,11 @@
 """Bad input, fuzzed: every invalid scenario or road file ends the same way.
 
-``hev-acc run`` on bad input exits with status 2 and prints exactly one line,
+``hev-acc run`` on bad input exits with status 2 and prints exactly one line per error,
 ``hev-acc: error: field: value: reason``, naming the dotted field (or the road file's
 ``row N``) and the value's ``repr``; no traceback, nothing on stdout, and no output
 directory that looks complete: neither ``--out`` nor a ``.<name>.tmp-*`` sibling is
-left behind.
+left behind.  A file with one defect gives exactly one line (no follow-up errors); a
+file with several defects gives exactly one line for each, all at once.
 
 Inputs are generated with hypothesis: a valid scenario (the bundled ``highway``, with
 a few ``[ego.vehicle]`` entries so that section has fields too) is mutated at a random
@@ -63,12 +64,20 @@ class Outcome:
     out: Path
 
     @property
+    def lines(self) -> list[str]:
+        """The error lines without their prefix (every line of stderr must have it)."""
+        lines = self.stderr.splitlines()
+        assert lines, "expected an error on stderr, got nothing"
+        for line in lines:
+            assert line.startswith(ERROR_PREFIX), line
+        return [line[len(ERROR_PREFIX):] for line in lines]
+
+    @property
     def line(self) -> str:
         """The error line without its prefix (after checking there is exactly one)."""
-        lines = self.stderr.splitlines()
+        lines = self.lines
         assert len(lines) == 1, f"expected one line on stderr, got {self.stderr!r}"
-        assert lines[0].startswith(ERROR_PREFIX), lines[0]
-        return lines[0][len(ERROR_PREFIX):]
+        return lines[0]
 
 
 def run_cli(workdir: Path, *args: str) -> Outcome:
@@ -80,23 +89,28 @@ def run_cli(workdir: Path, *args: str) -> Outcome:
     return Outcome(code, so.getvalue(), se.getvalue(), out_dir)
 
 
+def assert_nothing_left(res: Outcome) -> None:
+    assert "Traceback" not in res.stderr, res.stderr
+    assert res.code == cli.EXIT_BAD_INPUT, (res.code, res.stderr)
+    assert res.stdout == "", res.stdout
+    assert not res.out.exists(), "a failed run left its --out directory"
+    left = sorted(res.out.parent.glob(f".{res.out.name}.tmp-*"))
+    assert not left, f"a failed run left its temporary directory: {left}"
+
+
 def assert_rejected(
     res: Outcome, field: str | None = None, value: str | None = None, reason: str | None = None
 ) -> str:
     """Exit 2, one ``hev-acc: error:`` line, no output left; return the line."""
     assert "Traceback" not in res.stderr, res.stderr
     line = res.line
-    assert res.code == cli.EXIT_BAD_INPUT, (res.code, line)
-    assert res.stdout == "", res.stdout
+    assert_nothing_left(res)
     if field is not None and value is not None:
         assert line.startswith(f"{field}: {value}: "), line
     elif field is not None:
         assert line.startswith(f"{field}: "), line
     if reason is not None:
         assert reason in line, line
-    assert not res.out.exists(), "a failed run left its --out directory"
-    left = sorted(res.out.parent.glob(f".{res.out.name}.tmp-*"))
-    assert not left, f"a failed run left its temporary directory: {left}"
     return line
 
 
@@ -109,6 +123,7 @@ def workdir() -> Iterator[Path]:
 
 # ------------------------------------------------------------- scenario strategies
 def _base_scenario() -> dict[str, Any]:
+    # Resolved: the automatic values (lead start and speed, initial gap) are fields too.
     d = load_scenario(bundled_scenario_path("highway")).to_dict()
     d.pop("base_dir")
     d["ego"]["vehicle"] = {
@@ -153,6 +168,14 @@ def _deep_copy(d: Any) -> Any:
         return {k: _deep_copy(v) for k, v in d.items()}
     if isinstance(d, list):
         return [_deep_copy(v) for v in d]
+    return d
+
+
+def with_profile(d: dict[str, Any], **profile: Any) -> dict[str, Any]:
+    """``d`` with a new ``[lead.profile]`` (the old one's fields may not apply to its kind)
+    and an automatic initial lead speed (the new profile's)."""
+    d["lead"]["profile"] = profile
+    d["lead"].pop("initial_speed_mps", None)
     return d
 
 
@@ -238,6 +261,7 @@ def test_unknown_key_at_any_level_is_rejected(
     for k in section:
         node = node[k]
     assume(key not in node and not (section == () and key == "base_dir"))
+    assume(key not in section_fields(section))  # a real field the base leaves out
     d = with_value((*section, key), value) if section else {**_deep_copy(BASE), key: value}
     with workdir() as wd:
         p = write_scenario(d, wd)
@@ -251,6 +275,69 @@ def test_unknown_key_at_any_level_is_rejected(
         else:  # quoted in the message, so it stays one line
             quoted = (dotted(section) + "." if section else "") + repr(key)
             assert_rejected(res, quoted, shown(section + (key,), value))
+
+
+def section_fields(section: tuple[str, ...]) -> set[str]:
+    """The field names of a section of the schema (``[ego.vehicle]``: VehicleParams')."""
+    import dataclasses
+    import typing
+
+    from acc_ctrl.params import VehicleParams
+    from scenarios.config.schema import Scenario, VehicleOverrides
+
+    cls: Any = Scenario
+    for k in section:
+        cls = typing.get_type_hints(cls)[k]
+    if cls is VehicleOverrides:
+        cls = VehicleParams
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+@FUZZ
+@given(data=st.data(), n=st.integers(2, 5))
+def test_every_error_of_a_file_at_once(data: st.DataObject, n: int) -> None:
+    """Several wrong types in one file: exactly one line for each, none for anything else."""
+    leaves = data.draw(st.lists(st.sampled_from(LEAVES), min_size=n, max_size=n,
+                                unique_by=lambda leaf: leaf[0]))
+    d = _deep_copy(BASE)
+    expected = set()
+    for path, original in leaves:
+        value, suffix = data.draw(wrong_type(original))
+        node = d
+        for k in path[:-1]:
+            node = node[k]
+        node[path[-1]] = value
+        expected.add(f"{dotted(path) + suffix}: {shown(path, value[0] if suffix else value)}: ")
+    with workdir() as wd:
+        res = run_cli(wd, str(write_scenario(d, wd)), *SHORT)
+        assert_nothing_left(res)
+        lines = res.lines
+        assert len(lines) == len(leaves), lines
+        heads = {next((e for e in expected if line.startswith(e)), line) for line in lines}
+        assert heads == expected, lines
+
+
+def test_every_kind_of_error_at_once(tmp_path: Path) -> None:
+    """Unknown fields with a suggestion, a wrong type, out of range, a field the profile's
+    kind does not read, an unknown vehicle field: one line each, in one go."""
+    p = tmp_path / "many.toml"
+    p.write_text(
+        "[simulation]\nstep_s = 0.1\n"
+        "[ego]\ncontroler = 'pid'\ncount = 2.5\ntime_gap_s = -1.0\n"
+        "[ego.vehicle]\nmass = 1500.0\n"
+        "[lead.profile]\nkind = 'paper'\namplitude_mps = 2.0\n"
+    )
+    res = run_cli(tmp_path, str(p), *SHORT)
+    assert_nothing_left(res)
+    assert sorted(res.lines) == sorted([
+        "simulation.step_s: 0.1: unknown field (did you mean simulation.step_length_s?)",
+        "ego.controler: 'pid': unknown field (did you mean ego.controller?)",
+        "ego.count: 2.5: must be an integer",
+        "ego.time_gap_s: -1.0: must be in [0.001, 10.0]",
+        "ego.vehicle.mass: 1500.0: unknown field (did you mean ego.vehicle.mass_kg?)",
+        "lead.profile.amplitude_mps: 2.0: does not apply to kind 'paper' "
+        "(it reads scale, filter_time_s)",
+    ])
 
 
 @FUZZ
@@ -373,8 +460,7 @@ def test_nonpositive_time_gap(gap: float, as_flag: bool) -> None:
 def test_lead_faster_than_the_road_allows(limit: float, excess: float, kind: str) -> None:
     """``speed_mps`` above 1.3 x the limit: rejected by `check_against_road`, before SUMO."""
     speed = min(1.3 * limit + excess * (70.0 - 1.3 * limit), 70.0)
-    d = with_value(("road", "speed_limit_mps"), limit)
-    d["lead"]["profile"].update(kind=kind, speed_mps=speed)
+    d = with_profile(with_value(("road", "speed_limit_mps"), limit), kind=kind, speed_mps=speed)
     with workdir() as wd:
         p = write_scenario(d, wd)
         scenario_from_dict(d)  # valid as a file: the road check catches it
@@ -400,8 +486,8 @@ def test_duration_that_drives_the_lead_off_the_road(
     """The lead starts at 300 m (one ego behind it) and must stay 20 m short of the end."""
     with workdir() as wd:
         _flat_road_csv(wd, length_m)
-        d = with_value(("road", "csv"), "road.csv")
-        d["lead"]["profile"].update(kind="constant", speed_mps=speed, filter_time_s=0.0)
+        d = with_profile(with_value(("road", "csv"), "road.csv"),
+                         kind="constant", speed_mps=speed, filter_time_s=0.0)
         p = write_scenario(d, wd)
         duration = round((length_m - 20.0 - 300.0) / speed + extra_s, 3)
         res = run_cli(wd, str(p), "--duration", repr(duration))

@@ -8,6 +8,7 @@ import pytest
 
 from acc_ctrl.errors import ConfigError
 from scenarios.config.schema import (
+    PROFILE_FIELDS,
     Scenario,
     apply_overrides,
     bundled_scenario_path,
@@ -77,8 +78,10 @@ def test_round_trip_through_dict_is_identity() -> None:
     sc = apply_overrides(
         load_scenario(bundled_scenario_path("cut_in")), {"ego.vehicle.mass_kg": 1600.0}
     )
-    again = scenario_from_dict(sc.to_dict(), base_dir=sc.base_dir)
+    again = scenario_from_dict(sc.to_dict(resolved=False), base_dir=sc.base_dir)
     assert again == sc
+    resolved = scenario_from_dict(sc.to_dict(), base_dir=sc.base_dir)
+    assert resolved == sc.resolved() == resolved.resolved()  # idempotent
 
 
 def test_missing_and_broken_files(tmp_path: Path) -> None:
@@ -88,3 +91,314 @@ def test_missing_and_broken_files(tmp_path: Path) -> None:
     bad.write_text("[ego\ncount = 3\n")
     with pytest.raises(ConfigError, match="invalid TOML"):
         load_scenario(bad)
+
+
+# ------------------------------------------------------------------ resolved values
+AUTO = ("lead.start_pos_m", "lead.initial_speed_mps", "ego.initial_gap_m")
+
+
+def _get(d: dict, dotted: str):
+    for k in dotted.split("."):
+        d = d[k]
+    return d
+
+
+def _leaves(d: dict, prefix: str = ""):
+    for k, v in d.items():
+        if isinstance(v, dict):
+            yield from _leaves(v, f"{prefix}{k}.")
+        else:
+            yield f"{prefix}{k}", v
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_written_form_holds_the_values_used_and_no_sentinel(name: str) -> None:
+    """`to_dict` (what a run writes to scenario.toml) has the resolved values, no -1.0."""
+    from scenarios.config import resolve
+
+    sc = load_scenario(bundled_scenario_path(name))
+    d = sc.to_dict()
+    assert _get(d, "lead.start_pos_m") == resolve.lead_start_pos_m(sc)
+    assert _get(d, "lead.initial_speed_mps") == resolve.initial_lead_speed_mps(sc)
+    assert _get(d, "ego.initial_gap_m") == resolve.initial_gap_m(sc)
+    assert not [(k, v) for k, v in _leaves(d) if v is None or (
+        isinstance(v, float) and v < 0 and k != "ego.vehicle.headwind_mps")]
+    assert "grade_smoothing_m" not in d["road"]  # left out: each car's own length
+    again = scenario_from_dict(d, base_dir=sc.base_dir)
+    for f in AUTO:  # a reloaded resolved scenario resolves to the same values
+        assert _get(again.to_dict(), f) == _get(d, f)
+    assert (resolve.grade_smoothing_m(again), resolve.delay_bounds_s(again)) == (
+        resolve.grade_smoothing_m(sc), resolve.delay_bounds_s(sc))
+
+
+def test_overrides_move_automatic_values() -> None:
+    """Overrides apply to the scenario as given: an automatic gap follows the time gap."""
+    from scenarios.config import resolve
+
+    sc = load_scenario(bundled_scenario_path("highway"))
+    assert sc.ego.initial_gap_m is None and sc.lead.start_pos_m is None
+    v0 = resolve.initial_lead_speed_mps(sc)
+    for h in (1.0, 2.0):
+        sc_h = apply_overrides(sc, {"ego.time_gap_s": h})
+        assert sc_h.to_dict()["ego"]["initial_gap_m"] == pytest.approx(5.0 + h * v0)
+    fixed = apply_overrides(sc, {"ego.initial_gap_m": 12.0, "ego.count": 40})
+    assert resolve.initial_gap_m(fixed) == 12.0
+    assert resolve.lead_start_pos_m(fixed) == pytest.approx(40 * (12.0 + 4.54) + 100.0)
+
+
+def test_old_sentinels_are_refused_with_a_hint() -> None:
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict({"lead": {"start_pos_m": -1.0}, "ego": {"initial_gap_m": -1.0}})
+    hint = "must be >= 0 (leave it out for the automatic value)"
+    assert str(exc.value).splitlines() == [f"lead.start_pos_m: -1.0: {hint}",
+                                           f"ego.initial_gap_m: -1.0: {hint}"]
+
+
+def test_delay_bounds_both_or_neither() -> None:
+    from scenarios.config.resolve import delay_bounds_s
+
+    with pytest.raises(ConfigError, match=r"^ego\.heterogeneity\.delay_min_s: 0\.1: give both"):
+        scenario_from_dict({"ego": {"heterogeneity": {"delay_min_s": 0.1}}})
+    with pytest.raises(ConfigError, match=r"delay_max_s: 0\.1: must be >= delay_min_s"):
+        scenario_from_dict({"ego": {"heterogeneity": {"delay_min_s": 0.2, "delay_max_s": 0.1}}})
+    sc = scenario_from_dict({"ego": {"heterogeneity": {"delay_min_s": 0.1, "delay_max_s": 0.3}}})
+    assert delay_bounds_s(sc) == (0.1, 0.3)
+    assert delay_bounds_s(scenario_from_dict({})) is None
+
+
+# ------------------------------------------------------------------ every error at once
+def test_every_error_at_once_one_line_each() -> None:
+    from scenarios.config.errors import ConfigErrors
+
+    with pytest.raises(ConfigErrors) as exc:
+        scenario_from_dict({
+            "ego": {"controler": "pid", "time_gap_s": 0.0, "count": -3},
+            "road": {"lanes": 0, "grade_smoothing_m": -2.0},
+            "simulation": {"seed": -1},
+        })
+    fields = [e.field for e in exc.value.errors]
+    assert sorted(fields) == sorted(["ego.controler", "ego.time_gap_s", "ego.count", "road.lanes",
+                                     "road.grade_smoothing_m", "simulation.seed"])
+    assert str(exc.value).splitlines() == [str(e) for e in exc.value.errors]
+
+
+def test_one_defect_gives_no_follow_up_errors() -> None:
+    """A broken field's dependent checks are skipped (no cascade)."""
+    with pytest.raises(ConfigError) as exc:  # would also fail 'must divide step_length_s'
+        scenario_from_dict({"simulation": {"step_length_s": "fast", "plant_substep_s": 0.03}})
+    assert str(exc.value) == "simulation.step_length_s: 'fast': must be a number"
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict({"lead": {"profile": {"kind": 3, "amplitude_mps": 1.0}}})
+    assert str(exc.value).startswith("lead.profile.kind: 3: must be one of paper, ")
+    with pytest.raises(ConfigError) as exc:  # a table (unhashable) as the kind
+        scenario_from_dict({"lead": {"profile": {"kind": {}, "scale": 1.0}}})
+    assert str(exc.value).startswith("lead.profile.kind: {}: must be one of paper, ")
+
+
+@pytest.mark.parametrize(
+    ("data", "line"),
+    [
+        ({"ego": {"controler": "pid"}},
+         "ego.controler: 'pid': unknown field (did you mean ego.controller?)"),
+        ({"ego": {"step_length_s": 0.1}},
+         "ego.step_length_s: 0.1: unknown field (did you mean simulation.step_length_s?)"),
+        ({"ego": {"controller": "sumo-ac"}},
+         "ego.controller: 'sumo-ac': must be one of pid, smc, sumo-acc, sumo-cacc, idm, krauss "
+         "(did you mean sumo-acc?)"),
+        ({"ego": {"vehicle": {"mas_kg": 1.0}}},
+         "ego.vehicle.mas_kg: 1.0: unknown field (did you mean ego.vehicle.mass_kg?)"),
+        ({"lead": {"profile": {"kind": "sin"}}},
+         "lead.profile.kind: 'sin': must be one of paper, constant, steps, sine, brake, "
+         "stop_and_go (did you mean sine?)"),
+        ({"zzz": 1}, "zzz: 1: unknown field"),
+    ],
+)
+def test_did_you_mean(data: dict, line: str) -> None:
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict(data)
+    assert str(exc.value) == line
+
+
+def test_overrides_report_every_unknown_field_with_a_suggestion() -> None:
+    sc = load_scenario(bundled_scenario_path("highway"))
+    with pytest.raises(ConfigError) as exc:
+        apply_overrides(sc, {"ego.controler": "pid", "egg.count": 2, "ego.count": 3})
+    assert str(exc.value).splitlines() == [
+        "ego.controler: 'pid': unknown field (did you mean ego.controller?)",
+        "egg.count: 2: unknown field (did you mean ego?)",
+    ]
+
+
+# ------------------------------------------------------------------ profile kinds
+KIND_BASE = {"kind": "paper", "speed_mps": 25.0, "times_s": (20.0, 80.0),
+             "speeds_mps": (26.0, 22.0), "amplitude_mps": 2.0, "frequency_hz": 0.05,
+             "start_s": 20.0, "decel_mps2": 4.0, "low_speed_mps": 0.0, "hold_s": 10.0,
+             "period_s": 60.0, "accel_mps2": 1.5, "filter_time_s": 2.0, "scale": 1.0}
+PERTURBED = {"speed_mps": 22.0, "times_s": (30.0, 80.0), "speeds_mps": (27.0, 22.0),
+             "amplitude_mps": 1.0, "frequency_hz": 0.07, "start_s": 25.0, "decel_mps2": 3.0,
+             "low_speed_mps": 5.0, "hold_s": 12.0, "period_s": 50.0, "accel_mps2": 1.0,
+             "filter_time_s": 1.0, "scale": 1.5}
+
+
+@pytest.mark.parametrize("kind", list(PROFILE_FIELDS))
+def test_profile_fields_per_kind_are_those_the_profile_reads(kind: str) -> None:
+    """`PROFILE_FIELDS` agrees with `scenarios.config.profiles`: a field applies to a kind
+    exactly when changing it changes the sampled profile (the filter applies to every
+    kind, though a constant profile does not show it)."""
+    import dataclasses
+
+    import numpy as np
+
+    from scenarios.config.profiles import sample_profile
+    from scenarios.config.schema import ProfileConfig
+
+    assert set(PERTURBED) == set(KIND_BASE) - {"kind"}
+    t = np.arange(0.0, 400.0, 0.5)
+    base = ProfileConfig(**{**KIND_BASE, "kind": kind})
+    ref = sample_profile(base, t).speed_mps
+    reads = {f for f, v in PERTURBED.items()
+             if not np.array_equal(
+                 sample_profile(dataclasses.replace(base, **{f: v}), t).speed_mps, ref)}
+    assert reads | {"filter_time_s"} == set(PROFILE_FIELDS[kind])
+    assert "filter_time_s" in PROFILE_FIELDS[kind]
+
+
+@pytest.mark.parametrize("kind", list(PROFILE_FIELDS))
+def test_fields_a_kind_does_not_read_are_rejected(kind: str) -> None:
+    extra = sorted(set(PERTURBED) - set(PROFILE_FIELDS[kind]))
+    good = {f: list(v) if isinstance(v, tuple) else v
+            for f, v in KIND_BASE.items() if f in PROFILE_FIELDS[kind]}
+    sc = scenario_from_dict({"lead": {"profile": {"kind": kind, **good}}})
+    assert sorted(sc.to_dict()["lead"]["profile"]) == sorted(["kind", *PROFILE_FIELDS[kind]])
+    bad = {f: list(KIND_BASE[f]) if isinstance(KIND_BASE[f], tuple) else KIND_BASE[f]
+           for f in extra}
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict({"lead": {"profile": {"kind": kind, **good, **bad}}})
+    assert sorted(e.field for e in exc.value.errors) == [f"lead.profile.{f}" for f in extra]
+    assert all(f"does not apply to kind {kind!r}" in e.reason for e in exc.value.errors)
+
+
+def test_a_missing_kind_is_paper() -> None:
+    with pytest.raises(ConfigError, match=r"^lead\.profile\.speed_mps: 20\.0: does not apply"):
+        scenario_from_dict({"lead": {"profile": {"speed_mps": 20.0}}})
+
+
+def test_changing_the_kind_by_override_drops_the_old_kinds_fields() -> None:
+    sc = load_scenario(bundled_scenario_path("platoon_sine"))  # sine: amplitude, frequency
+    const = apply_overrides(sc, {"lead.profile.kind": "constant"})
+    assert const.to_dict()["lead"]["profile"] == {"kind": "constant", "speed_mps": 25.0,
+                                                  "filter_time_s": 0.0}
+    with pytest.raises(ConfigError, match="frequency_hz: 0.1: does not apply"):
+        apply_overrides(sc, {"lead.profile.kind": "constant", "lead.profile.frequency_hz": 0.1})
+    with pytest.raises(ConfigError, match="frequency_hz: 0.1: does not apply to kind 'paper'"):
+        apply_overrides(load_scenario(bundled_scenario_path("highway")),
+                        {"lead.profile.frequency_hz": 0.1})
+
+
+# ------------------------------------------------------------------ JSON Schema
+def _validate(instance, schema, path="") -> list[str]:
+    """The subset of JSON Schema that `scenario_json_schema` uses, checked by hand."""
+    errs = []
+    t = schema.get("type")
+    types = {"object": dict, "array": list, "string": str, "boolean": bool}
+    if t in types and not isinstance(instance, types[t]):
+        return [f"{path}: not {t}"]
+    if t in ("number", "integer"):
+        if isinstance(instance, bool) or not isinstance(instance, int if t == "integer" else (
+                int, float)):
+            return [f"{path}: not {t}"]
+        if "minimum" in schema and instance < schema["minimum"]:
+            errs.append(f"{path}: < minimum")
+        if "exclusiveMinimum" in schema and instance <= schema["exclusiveMinimum"]:
+            errs.append(f"{path}: <= exclusiveMinimum")
+        if "maximum" in schema and instance > schema["maximum"]:
+            errs.append(f"{path}: > maximum")
+    if "enum" in schema and instance not in schema["enum"]:
+        errs.append(f"{path}: not in enum")
+    if "const" in schema and instance != schema["const"]:
+        errs.append(f"{path}: not const")
+    if t == "array":
+        for i, v in enumerate(instance):
+            errs += _validate(v, schema.get("items", {}), f"{path}[{i}]")
+    if isinstance(instance, dict):
+        props = schema.get("properties", {})
+        for k, v in instance.items():
+            if k in props:
+                errs += _validate(v, props[k], f"{path}.{k}")
+            elif schema.get("additionalProperties") is False:
+                errs.append(f"{path}.{k}: not allowed")
+        for k in schema.get("required", []):
+            if k not in instance:
+                errs.append(f"{path}.{k}: required")
+        if "propertyNames" in schema:
+            for k in instance:
+                errs += _validate(k, schema["propertyNames"], f"{path}.{k}")
+        for rule in schema.get("allOf", []):
+            if "if" in rule and not _validate(instance, rule["if"], path):
+                errs += _validate(instance, rule["then"], path)
+    return errs
+
+
+def _walk_schema(schema, path=""):
+    yield path, schema
+    for k, v in schema.get("properties", {}).items():
+        yield from _walk_schema(v, f"{path}.{k}" if path else k)
+
+
+def test_json_schema_documents_every_field() -> None:
+    import json
+
+    from scenarios.config.controllers import CONTROLLERS
+    from scenarios.config.jsonschema import scenario_json_schema
+
+    schema = scenario_json_schema()
+    json.dumps(schema)  # JSON-serialisable
+    props = dict(_walk_schema(schema))
+    for path, prop in props.items():
+        if path:
+            assert prop.get("description"), f"{path} has no description"
+            assert "type" in prop, path
+    assert props["ego.controller"]["enum"] == list(CONTROLLERS)
+    assert props["ego.controller"]["default"] == "smc"
+    tg = props["ego.time_gap_s"]
+    assert (tg["type"], tg["unit"], tg["minimum"], tg["maximum"], tg["default"]) == (
+        "number", "s", 0.001, 10.0, 1.5)
+    assert props["ego.count"]["type"] == "integer"
+    assert props["lead.start_pos_m"]["unit"] == "m" and "default" not in props["lead.start_pos_m"]
+    assert "Left out" in props["lead.start_pos_m"]["description"]
+    assert props["ego.vehicle.mass_kg"]["exclusiveMinimum"] == 0.0
+    assert props["ego.vehicle.mass_kg"]["unit"] == "kg"
+
+
+@pytest.mark.parametrize("name", BUNDLED)
+def test_bundled_scenarios_and_their_written_form_satisfy_the_json_schema(name: str) -> None:
+    import tomllib
+
+    from scenarios.config.jsonschema import scenario_json_schema
+
+    schema = scenario_json_schema()
+    path = bundled_scenario_path(name)
+    assert _validate(tomllib.loads(path.read_text()), schema) == []
+    written = load_scenario(path).to_dict()
+    written.pop("base_dir")
+    assert _validate(written, schema) == []
+
+
+@pytest.mark.parametrize(
+    "data",
+    [
+        {"ego": {"controler": "pid"}},
+        {"ego": {"time_gap_s": 0.0}},
+        {"ego": {"count": 2.5}},
+        {"lead": {"profile": {"amplitude_mps": 1.0}}},  # paper by default
+        {"lead": {"profile": {"kind": "constant", "scale": 1.0}}},
+        {"ego": {"vehicle": {"wings": 2.0}}},
+        {"simulation": {"step_length_s": 2.0}},
+    ],
+)
+def test_json_schema_refuses_what_the_tool_refuses(data: dict) -> None:
+    from scenarios.config.jsonschema import scenario_json_schema
+
+    with pytest.raises(ConfigError):
+        scenario_from_dict(data)
+    assert _validate(data, scenario_json_schema()) != []
