@@ -1,11 +1,13 @@
-"""The ``hev-acc`` command line.
+"""The ``hev-acc`` command line: parses flags, calls the typed functions, prints.
 
-Sub-commands: ``run`` (a scenario in SUMO), ``paper`` (the paper's experiments, no
-SUMO), ``tune`` (PSO tuning of the PID), ``net`` (road CSV to a SUMO network),
-``view`` (open a run's recording in Rerun), ``string-stability`` and ``sweep``.
+Nothing else imports this module.  Each command turns its flags into arguments of a
+typed function (`scenarios.config.load`, `scenarios.outputs.writer.run_to_dir`,
+`scenarios.experiments.string_study.string_stability_study`,
+`scenarios.experiments.sweep.run_sweep`, ...) and prints what it returns.
 
-Bad input ends with one line ``hev-acc: error: field: value: reason`` on stderr and
-exit status 2, never a traceback.  A SUMO failure or an incomplete run exits 1.
+Bad input (a flag, a scenario or road file, an output path) ends with one line per
+error ``hev-acc: error: field: value: reason`` on stderr and exit status 2, never a
+traceback.  A SUMO failure or an incomplete run exits 1.
 """
 
 from __future__ import annotations
@@ -14,34 +16,116 @@ import argparse
 import contextlib
 import signal
 import sys
+import textwrap
 import threading
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from acc_ctrl.errors import ConfigError
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
+PROG = "hev-acc"
+
+DESCRIPTION = """\
+hev-acc: adaptive cruise control of hybrid electric vehicles in Eclipse SUMO traffic.
+
+Runs scenarios in which SUMO drives a lead car and background traffic on a road built
+from (x, y, z) data while a HEV plant under a PID or sliding mode controller (or one of
+SUMO's own ACC, CACC, IDM, Krauss models) drives a string of ego cars behind it; the
+paper's experiments without SUMO; string-stability analysis confirmed in SUMO; and
+parameter sweeps on Dask.  Outputs: Parquet tables, JSON metrics, plots, Rerun
+recordings."""
+
+EPILOG = """\
+examples:
+  hev-acc run --out runs/highway             the bundled highway scenario
+  hev-acc run cut_in --out runs/cut_in       a bundled scenario by name (hev-acc list)
+  hev-acc run my.toml --controller pid --time-gap 1.2 --dry-run
+  hev-acc sweep time_gap --out runs/sweep    the bundled time-gap sweep
+
+exit status: 0 success, 1 a run or a tool failed, 2 bad input, 128+N signal N.
+environment: HEV_ACC_VERBOSITY (-1..2, set by -q / -v for child processes),
+HEV_ACC_CACHE (where built SUMO networks are cached)."""
+
+
+# ----------------------------------------------------------------------------- parsing
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps the description's paragraphs; adds ``(default: X)`` where there is one."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if ("%(default)" not in text and "default:" not in text and action.option_strings
+                and default is not None and default is not False
+                and default is not argparse.SUPPRESS
+                and not isinstance(action, argparse._CountAction)):  # noqa: SLF001
+            text += " (default: %(default)s)"
+        return text
+
+
+class _TopFormatter(_Formatter):
+    """The top-level help: room for the longest command name on its help's line."""
+
+    def __init__(self, prog: str) -> None:
+        super().__init__(prog, max_help_position=30)
+        self._action_max_length = 22  # argparse leaves the commands' indent out
+
+
+class _Parser(argparse.ArgumentParser):
+    """An `ArgumentParser` whose errors are one line: ``hev-acc: error: ...``, exit 2."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _Formatter)
+        kwargs.setdefault("allow_abbrev", False)  # --dur is not --duration: no guessing
+        super().__init__(*args, **kwargs)
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_BAD_INPUT, f"{PROG}: error: {' '.join(message.split())}\n")
+
+
+def _verbosity_flags(p: argparse.ArgumentParser, default: Any) -> None:
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("-v", "--verbose", action="count", default=default,
+                   help="say more: -v shows SUMO's own warnings")
+    g.add_argument("-q", "--quiet", action="store_true", default=default,
+                   help="errors only: no progress bar, no summary")
 
 
 def _add_scenario_overrides(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--controller", choices=["pid", "smc", "sumo-acc", "sumo-cacc", "idm", "krauss"])
-    p.add_argument("--vehicles", type=int, metavar="N", help="egos in the string behind the lead")
-    p.add_argument("--time-gap", type=float, metavar="S", help="ACC time gap, s")
-    p.add_argument("--road", type=Path, metavar="CSV", help="road file (Table 1 or metres layout)")
-    p.add_argument("--duration", type=float, metavar="S", help="simulated time, s")
-    p.add_argument("--seed", type=int, metavar="N")
-    p.add_argument("--cooperative", action="store_true",
-                   help="V2V feed-forward of the predecessor's acceleration")
-    p.add_argument("--frequency", type=float, metavar="HZ",
-                   help="lead sinusoid frequency (sine profiles)")
+    from scenarios.config.controllers import CONTROLLERS
+
+    g = p.add_argument_group("scenario overrides (default: the scenario file's values)")
+    g.add_argument("--controller", choices=list(CONTROLLERS), metavar="KIND",
+                   help="who drives the egos: " + ", ".join(CONTROLLERS) + " (ego.controller)")
+    g.add_argument("--vehicles", type=int, metavar="N",
+                   help="egos in the string behind the lead (ego.count)")
+    g.add_argument("--time-gap", type=float, metavar="S",
+                   help="time gap of the spacing policy, s (ego.time_gap_s)")
+    g.add_argument("--road", type=Path, metavar="CSV",
+                   help="road file, Table 1 or metres layout (road.csv)")
+    g.add_argument("--duration", type=float, metavar="S",
+                   help="simulated time, s (simulation.duration_s)")
+    g.add_argument("--seed", type=int, metavar="N",
+                   help="seed of SUMO and of every random draw (simulation.seed)")
+    g.add_argument("--cooperative", action="store_true",
+                   help="V2V feed-forward of the predecessor's acceleration (ego.cooperative)")
+    g.add_argument("--frequency", type=float, metavar="HZ",
+                   help="the lead's sine frequency, Hz, sine profiles only "
+                        "(lead.profile.frequency_hz)")
 
 
 def _add_overwrite(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="replace a previous output of this command in --out (never a "
                         "directory holding files hev-acc did not write)")
+
+
+def _add_dry_run(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--dry-run", action="store_true",
+                   help=f"check the input and print the resolved {what} as TOML; "
+                        "run nothing, write nothing")
 
 
 def scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -66,27 +150,263 @@ def scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
     return o
 
 
-def load_with_overrides(path: Path | None, args: argparse.Namespace) -> Any:
-    """Load a scenario file (default: the bundled ``highway``) and apply the flags."""
-    from scenarios.config.schema import apply_overrides, bundled_scenario_path, load_scenario
+def version_text() -> str:
+    """``hev-acc X (SUMO Y, Rerun Z, Python W)``, from the installed packages' metadata."""
+    from importlib.metadata import PackageNotFoundError, version
 
-    sc = load_scenario(path if path is not None else bundled_scenario_path("highway"))
-    return apply_overrides(sc, scenario_overrides(args))
+    def ver(dist: str) -> str:
+        try:
+            return version(dist)
+        except PackageNotFoundError:
+            return "not installed"
+
+    py = ".".join(map(str, sys.version_info[:3]))
+    return (f"{PROG} {ver('hev-acc')} (SUMO {ver('eclipse-sumo')}, libsumo {ver('libsumo')}, "
+            f"Rerun {ver('rerun-sdk')}, Python {py})")
 
 
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``hev-acc`` and its commands."""
+    ap = _Parser(prog=PROG, description=DESCRIPTION, epilog=EPILOG,
+                 formatter_class=_TopFormatter)
+    ap.add_argument("--version", action="version", version=version_text(),
+                    help="print the hev-acc, SUMO and Rerun versions")
+    _verbosity_flags(ap, default=None)
+    sub = ap.add_subparsers(title="commands", dest="command", metavar="COMMAND",
+                            parser_class=_Parser)
+
+    def command(name: str, help_: str, description: str | None = None) -> _Parser:
+        text = textwrap.fill(description or help_[0].upper() + help_[1:] + ".", 79)
+        p = sub.add_parser(name, help=help_, description=text,
+                           formatter_class=_Formatter, allow_abbrev=False)
+        _verbosity_flags(p, default=argparse.SUPPRESS)
+        return p
+
+    p = command("run", "run a scenario in SUMO and write its outputs",
+                "Run a scenario in SUMO (default: the bundled highway) and write its "
+                "outputs to --out: timeseries.parquet, metrics.json, scenario.toml (the "
+                "values used), recording.rrd, speed_gap.png.")
+    p.add_argument("scenario", nargs="?", metavar="SCENARIO",
+                   help="scenario file, or the name of a bundled one (hev-acc list) "
+                        "(default: highway)")
+    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (required)")
+    _add_overwrite(p)
+    _add_dry_run(p, "scenario")
+    _add_scenario_overrides(p)
+    p.add_argument("--gui", action="store_true", help="run in sumo-gui over traci")
+    p.add_argument("--traci", action="store_true", help="use traci (socket) instead of libsumo")
+    p.add_argument("--no-recording", action="store_true", help="skip the Rerun recording")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_run)
+
+    p = command("paper", "reproduce the paper's experiments (no SUMO)",
+                "Reproduce the paper's experiments without SUMO (Eq. 18, Figs. 6-9) and "
+                "the paper-vs-hev-acc table.")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    _add_overwrite(p)
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the PSO")
+    p.add_argument("--quick", action="store_true", help="fewer PSO iterations (for tests)")
+    p.set_defaults(func=_cmd_paper)
+
+    p = command("tune", "tune the PID by hybrid chaotic PSO (paper settings)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    _add_overwrite(p)
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="seed of the swarm")
+    p.add_argument("--particles", type=int, default=30, metavar="N", help="swarm size")
+    p.add_argument("--iterations", type=int, default=100, metavar="N", help="PSO iterations")
+    p.set_defaults(func=_cmd_tune)
+
+    p = command("net", "build a SUMO network from a road CSV")
+    p.add_argument("csv", type=Path, metavar="CSV", help="road file (Table 1 or metres layout)")
+    p.add_argument("--out", type=Path, required=True, metavar="NET",
+                   help="network file to write (.net.xml)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a network file that hev-acc net wrote before")
+    p.add_argument("--lanes", type=int, default=3, metavar="N", help="lanes of the road")
+    p.add_argument("--speed-limit", type=float, default=33.33, metavar="MPS",
+                   help="speed limit, m/s")
+    p.set_defaults(func=_cmd_net)
+
+    p = command("view", "open a run's recording in the Rerun viewer",
+                "Open DIR/recording.rrd in the Rerun viewer and wait for it to close.")
+    p.add_argument("dir", type=Path, metavar="DIR", help="output directory of hev-acc run")
+    p.set_defaults(func=_cmd_view)
+
+    p = command("string-stability", "string stability: analysis and SUMO runs",
+                "Is the string stable at a time gap? |Gamma(jw)| of the linearised "
+                "follower, the minimum string-stable time gap, and SUMO runs that "
+                "confirm it.")
+    p.add_argument("scenario", nargs="?", metavar="SCENARIO",
+                   help="platoon scenario file or bundled name (default: platoon_sine)")
+    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (required)")
+    _add_overwrite(p)
+    _add_dry_run(p, "scenario")
+    _add_scenario_overrides(p)
+    p.add_argument("--time-gaps", type=float, nargs="+", metavar="S",
+                   help="time gaps to study, s (default: the scenario's ego.time_gap_s)")
+    p.add_argument("--no-sumo", action="store_true", help="frequency-domain analysis only")
+    p.set_defaults(func=_cmd_string_stability)
+
+    p = command("sweep", "run a parameter sweep on a Dask cluster",
+                "Run a grid of scenario runs on dask.distributed; a rerun into the same "
+                "--out resumes it.")
+    p.add_argument("sweep", metavar="SWEEP", help="sweep file, or the name of a bundled one")
+    p.add_argument("--out", type=Path, metavar="DIR", help="output directory (required)")
+    _add_dry_run(p, "sweep and its runs")
+    p.add_argument("--workers", type=int, default=2, metavar="N",
+                   help="worker processes of the local cluster")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="use a running Dask scheduler (tcp://host:8786) instead")
+    p.add_argument("--isolation", choices=["subprocess", "worker"],
+                   help="each run in a fresh child process, or in the worker itself "
+                        "(default: the sweep file's, else subprocess)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sweep)
+
+    p = command("list", "list the bundled scenarios and sweeps")
+    p.set_defaults(func=_cmd_list)
+
+    p = command("schema", "print the JSON Schema of scenario files (for editors)")
+    p.set_defaults(func=_cmd_schema)
+    return ap
+
+
+def _subparsers(ap: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    for action in ap._actions:  # noqa: SLF001
+        if isinstance(action, argparse._SubParsersAction):  # noqa: SLF001
+            return dict(action.choices)
+    return {}
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
+def _unknown_options(p: argparse.ArgumentParser, tokens: Sequence[str]) -> list[str]:
+    """Option-like tokens that ``p`` does not know, with a "did you mean" each."""
+    from scenarios.config.errors import did_you_mean
+
+    known = p._option_string_actions  # noqa: SLF001
+    out = []
+    for t in tokens:
+        if t == "--":
+            break
+        if not t.startswith("-") or t == "-" or _is_number(t):
+            continue
+        opt = t.split("=", 1)[0] if t.startswith("--") else t[:2]
+        if opt in known:
+            continue
+        longs = {o.lstrip("-"): o for o in known if o.startswith("--")}
+        word = opt.lstrip("-")
+        starts = [o for o in longs if o.startswith(word)] if len(word) >= 2 else []
+        # an unambiguous prefix, else the closest (the dashes are not a likeness)
+        close = starts[0] if len(starts) == 1 else did_you_mean(word, longs)
+        out.append(opt + (f" (did you mean {longs[close]}?)" if close else ""))
+    return out
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    """Parse ``argv``; a bad flag is one line on stderr and `SystemExit` 2.
+
+    Unknown options are reported first (with a "did you mean"), before argparse's
+    own complaints such as a missing required option.
+    """
+    from scenarios.config.errors import did_you_mean
+
+    ap = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
+    subs = _subparsers(ap)
+    i = 0
+    while i < len(argv) and argv[i].startswith("-") and argv[i] != "--":
+        i += 1
+    unknown = _unknown_options(ap, argv[:i])
+    if i < len(argv):
+        name = argv[i]
+        if name not in subs:
+            close = did_you_mean(name, subs)
+            ap.error(f"unknown command {name!r}" + (f" (did you mean {close}?)" if close else "")
+                     + "; the commands: " + ", ".join(subs))
+        unknown += _unknown_options(subs[name], argv[i + 1:])
+    if unknown:
+        ap.error(f"unrecognized argument{'s' if len(unknown) > 1 else ''} " + ", ".join(unknown))
+    if i == len(argv) and not {"-h", "--help", "--version"} & set(argv):
+        ap.error("no command given; the commands: " + ", ".join(subs) + " (hev-acc --help)")
+    args = ap.parse_args(argv)
+    needs_out = args.command in ("run", "string-stability", "sweep")
+    if needs_out and args.out is None and not getattr(args, "dry_run", False):
+        subs[args.command].error("the following arguments are required: --out")
+    return args
+
+
+def _verbosity(args: argparse.Namespace) -> int:
+    from scenarios.config import settings
+
+    if getattr(args, "quiet", None):
+        return settings.QUIET
+    return int(getattr(args, "verbose", None) or 0)
+
+
+# ----------------------------------------------------------------------------- output
+def _say(*lines: str) -> None:
+    """Print summary lines on stdout, unless ``-q``."""
+    from scenarios.config import settings
+
+    if not settings.quiet():
+        for line in lines:
+            print(line)
+
+
+def _warn(line: str) -> None:
+    print(f"{PROG}: {line}", file=sys.stderr)
+
+
+def _toml(d: dict[str, Any], header: Sequence[str] = ()) -> str:
+    import tomli_w
+
+    body = tomli_w.dumps({k: v for k, v in d.items() if k != "base_dir"})
+    return "".join(f"# {h}\n" for h in header) + body
+
+
+def _check_road(sc: Any) -> None:
+    """Read the scenario's road file (what a run reads first): bad rows are errors."""
+    from sumo_nets.road import read_road_csv
+
+    if sc.road.csv == "bundled":
+        return
+    p = Path(sc.road.csv)
+    if not p.is_absolute():
+        p = Path(sc.base_dir) / p
+    if not p.is_file():
+        raise ConfigError("road.csv", sc.road.csv, "no such file")
+    read_road_csv(p)
+
+
+# ----------------------------------------------------------------------------- commands
 def _cmd_run(args: argparse.Namespace) -> int:
+    from scenarios.config import catalog, settings
+
+    path = catalog.scenario_path(args.scenario)
+    sc = catalog.load(path, scenario_overrides(args))
+    if args.dry_run:
+        _check_road(sc)
+        print(_toml(sc.to_dict(), [f"hev-acc run --dry-run: {path}, resolved; nothing was run"]),
+              end="")
+        return 0
     from scenarios.outputs.writer import run_to_dir
 
-    sc = load_with_overrides(args.scenario, args)
     metrics = run_to_dir(
-        sc, args.out, gui=args.gui, use_traci=args.traci, progress=not args.no_progress,
+        sc, args.out, gui=args.gui, use_traci=args.traci,
+        progress=settings.show_progress() and not args.no_progress,
         recording=False if args.no_recording else None, overwrite=args.overwrite,
-        protect=[args.scenario] if args.scenario is not None else [],
+        protect=[path] if args.scenario is not None else [],
     )
-    print(summary_table(metrics))
-    print(f"outputs: {args.out}")
+    _say(summary_table(metrics), f"outputs: {args.out}")
     if not metrics.get("complete", False):
-        print(f"hev-acc: run incomplete: {metrics.get('error')}", file=sys.stderr)
+        _warn(f"run incomplete: {metrics.get('error')}")
         return EXIT_FAILED
     return 0
 
@@ -142,7 +462,7 @@ def _cmd_net(args: argparse.Namespace) -> int:
 
     out = write_network_file(args.csv, args.out, lanes=args.lanes,
                              speed_limit_mps=args.speed_limit, overwrite=args.overwrite)
-    print(f"network: {out}")
+    _say(f"network: {out}")
     return 0
 
 
@@ -150,7 +470,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
     from analysis.recording import view_main
 
     viewer = view_main(args.dir)
-    print(f"Rerun viewer started (pid {viewer.pid}) on {args.dir / 'recording.rrd'}")
+    _say(f"Rerun viewer started (pid {viewer.pid}) on {args.dir / 'recording.rrd'}")
     return int(viewer.wait())
 
 
@@ -158,8 +478,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
     from scenarios.experiments.paper import run_paper
 
     result = run_paper(args.out, seed=args.seed, quick=args.quick, overwrite=args.overwrite)
-    print(result["table_markdown"])
-    print(f"outputs: {args.out}")
+    _say(result["table_markdown"], f"outputs: {args.out}")
     return 0
 
 
@@ -168,89 +487,97 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
     res = run_tune(args.out, seed=args.seed, particles=args.particles, iterations=args.iterations,
                    overwrite=args.overwrite)
-    print(f"Kp={res['kp']:.4f} Ki={res['ki']:.4f} Kd={res['kd']:.4f} cost={res['cost']:.4f} "
-          f"({res['elapsed_s']:.2f} s)")
-    print(f"outputs: {args.out}")
+    _say(f"Kp={res['kp']:.4f} Ki={res['ki']:.4f} Kd={res['kd']:.4f} cost={res['cost']:.4f} "
+         f"({res['elapsed_s']:.2f} s)", f"outputs: {args.out}")
     return 0
 
 
 def _cmd_string_stability(args: argparse.Namespace) -> int:
-    from scenarios.experiments.string_study import string_stability_main
+    from scenarios.config import catalog
+    from scenarios.experiments import string_study as ss
 
-    return int(string_stability_main(args))
+    path = catalog.scenario_path(args.scenario, default="platoon_sine")
+    sc = catalog.load(path, scenario_overrides(args))
+    try:
+        gaps = ss.check_time_gaps(args.time_gaps, sc)
+    except ConfigError as exc:
+        raise ConfigError("--time-gaps", exc.value, exc.reason) from None
+    gaps = ss.check_study(sc, gaps, sumo=not args.no_sumo)
+    if args.dry_run:
+        runs = "SUMO runs at each" if not args.no_sumo else "no SUMO runs"
+        print(_toml(sc.to_dict(), [
+            f"hev-acc string-stability --dry-run: {path}, resolved; nothing was run",
+            f"time gaps: {', '.join(f'{h:g}' for h in gaps)} s; {runs}"]), end="")
+        return 0
+    report = ss.string_stability_study(
+        sc, args.out, time_gaps_s=gaps, sumo=not args.no_sumo, overwrite=args.overwrite,
+        protect=[path] if args.scenario is not None else [])
+    _say(ss.format_report(report), f"outputs: {args.out}")
+    if not report["complete"]:
+        _warn("a SUMO run ended early (see string_stability.json)")
+        return EXIT_FAILED
+    return 0
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from scenarios.experiments.sweep import sweep_main
+    from scenarios.config import catalog, settings
+    from scenarios.experiments import sweep
 
-    return int(sweep_main(args))
-
-
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="hev-acc", description=__doc__.split("\n\n")[0])
-    sub = ap.add_subparsers(dest="command", required=True)
-
-    p = sub.add_parser("run", help="run a scenario in SUMO (default: the bundled highway)")
-    p.add_argument("scenario", nargs="?", type=Path,
-                   help="scenario TOML (default: scenarios/highway.toml)")
-    p.add_argument("--out", type=Path, required=True, help="output directory")
-    _add_overwrite(p)
-    _add_scenario_overrides(p)
-    p.add_argument("--gui", action="store_true", help="run in sumo-gui over traci")
-    p.add_argument("--traci", action="store_true", help="use traci (socket) instead of libsumo")
-    p.add_argument("--no-recording", action="store_true", help="skip the Rerun recording")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_run)
-
-    p = sub.add_parser("paper", help="reproduce the paper's experiments (no SUMO)")
-    p.add_argument("--out", type=Path, required=True)
-    _add_overwrite(p)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quick", action="store_true", help="fewer PSO iterations (for tests)")
-    p.set_defaults(func=_cmd_paper)
-
-    p = sub.add_parser("tune", help="tune the PID with hybrid chaotic PSO (paper settings)")
-    p.add_argument("--out", type=Path, required=True)
-    _add_overwrite(p)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--particles", type=int, default=30)
-    p.add_argument("--iterations", type=int, default=100)
-    p.set_defaults(func=_cmd_tune)
-
-    p = sub.add_parser("net", help="build a SUMO network from a road CSV")
-    p.add_argument("csv", type=Path)
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace a network file that hev-acc net wrote before")
-    p.add_argument("--lanes", type=int, default=3)
-    p.add_argument("--speed-limit", type=float, default=33.33, metavar="MPS")
-    p.set_defaults(func=_cmd_net)
-
-    p = sub.add_parser("view", help="open DIR/recording.rrd in the Rerun viewer")
-    p.add_argument("dir", type=Path)
-    p.set_defaults(func=_cmd_view)
-
-    p = sub.add_parser("string-stability", help="string stability: analysis and SUMO runs")
-    p.add_argument("scenario", nargs="?", type=Path,
-                   help="platoon scenario (default: platoon_sine)")
-    p.add_argument("--out", type=Path, required=True)
-    _add_overwrite(p)
-    _add_scenario_overrides(p)
-    p.add_argument("--time-gaps", type=float, nargs="*", metavar="S",
-                   help="time gaps to check in SUMO")
-    p.add_argument("--no-sumo", action="store_true", help="frequency-domain analysis only")
-    p.set_defaults(func=_cmd_string_stability)
-
-    p = sub.add_parser("sweep", help="run a parameter sweep on a Dask cluster")
-    p.add_argument("sweep", type=Path)
-    p.add_argument("--out", type=Path, required=True)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--scheduler", metavar="ADDRESS", help="use an existing Dask scheduler")
-    p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(func=_cmd_sweep)
-    return ap
+    path = catalog.sweep_path(args.sweep)
+    if args.dry_run:
+        return _sweep_dry_run(path)
+    df = sweep.run_sweep(path, args.out, workers=args.workers, scheduler=args.scheduler,
+                         progress=settings.show_progress() and not args.no_progress,
+                         isolation=args.isolation)
+    counts = sweep.status_counts(df)
+    _say(f"sweep: {len(df)} runs: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
+    for _, row in df[df["status"] == "failed"].iterrows():
+        lines = str(row["error"]).splitlines() or [""]
+        print(f"  failed {row['key']}: {lines[0]}")
+        for more in lines[1:]:
+            print(f"    {more}")
+    _say(f"outputs: {Path(args.out) / 'summary.parquet'}")
+    return 0 if counts["complete"] == len(df) else EXIT_FAILED
 
 
+def _sweep_dry_run(path: Path) -> int:
+    from scenarios.experiments import sweep
+
+    spec = sweep.load_sweep(path)
+    runs = sweep.expand_runs(spec)
+    d = spec.to_dict()
+    d["runs"] = [{"key": r.key, "params": r.params, **({"error": r.error} if r.error else {})}
+                 for r in runs]
+    bad = [r for r in runs if r.error]
+    print(_toml(d, [f"hev-acc sweep --dry-run: {path}, resolved; {len(runs)} runs "
+                    f"({len(bad)} refused by the scenario schema); nothing was run"]), end="")
+    for r in bad:
+        _warn(f"warning: run {r.key} would fail: {' / '.join(str(r.error).splitlines())}")
+    return 0
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from scenarios.config import catalog
+
+    for title, entries in (("scenarios (hev-acc run NAME)", catalog.bundled_scenarios()),
+                           ("sweeps (hev-acc sweep NAME)", catalog.bundled_sweeps())):
+        print(f"bundled {title}:")
+        width = max((len(e.name) for e in entries), default=0)
+        for e in entries:
+            print(f"  {e.name:<{width}}  {e.description}".rstrip())
+    return 0
+
+
+def _cmd_schema(args: argparse.Namespace) -> int:
+    import json
+
+    from scenarios.config.jsonschema import scenario_json_schema
+
+    print(json.dumps(scenario_json_schema(), indent=2))
+    return 0
+
+
+# ----------------------------------------------------------------------------- main
 class Terminated(BaseException):
     """SIGTERM or SIGHUP arrived: unwinds like KeyboardInterrupt (files cleaned, SUMO closed)."""
 
@@ -291,32 +618,36 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     0 success; 1 a run or a tool failed (SUMO, netconvert, a write during the run);
     2 bad input (a scenario, a flag, an output path); 128 + N when signal N (SIGINT,
-    SIGTERM, SIGHUP) ended it.  Every failure is one line on stderr.
+    SIGTERM, SIGHUP) ended it.  Every failure is one line on stderr (bad input: one
+    line per error).
     """
-    ap = build_parser()
-    args = ap.parse_args(argv)
+    from scenarios.config import settings
+    from scenarios.config.errors import error_list
+
     try:
-        with _terminate_like_interrupt():
+        args = parse_args(argv)
+    except SystemExit as exc:  # --help, --version, or a bad flag (already printed)
+        return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
+    try:
+        with settings.verbosity_set(_verbosity(args)), _terminate_like_interrupt():
             return int(args.func(args))
     except ConfigError as exc:
-        from scenarios.config.errors import error_list
-
-        for err in error_list(exc):  # one line per error (a scenario file: every error)
-            print(f"hev-acc: error: {err}", file=sys.stderr)
+        for err in error_list(exc):
+            print(f"{PROG}: error: {err}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
-        print("hev-acc: interrupted (SIGINT)", file=sys.stderr)
+        print(f"{PROG}: interrupted (SIGINT)", file=sys.stderr)
         return 128 + signal.SIGINT
     except Terminated as exc:
-        print(f"hev-acc: terminated ({signal.Signals(exc.signum).name})", file=sys.stderr)
+        print(f"{PROG}: terminated ({signal.Signals(exc.signum).name})", file=sys.stderr)
         return 128 + exc.signum
     except OSError as exc:  # a write failed during the run: disk full, I/O error
-        print(f"hev-acc: failed: {_os_error_line(exc)}", file=sys.stderr)
+        print(f"{PROG}: failed: {_os_error_line(exc)}", file=sys.stderr)
         return EXIT_FAILED
     except Exception as exc:  # SUMO / netconvert / numerical failures: one line
         name = type(exc).__name__
         if name in ("SumoError", "NetBuildError", "NumericalError"):
-            print(f"hev-acc: failed: {' '.join(str(exc).split())}", file=sys.stderr)
+            print(f"{PROG}: failed: {' '.join(str(exc).split())}", file=sys.stderr)
             return EXIT_FAILED
         raise
 

@@ -23,10 +23,9 @@ and the SUMO runs decide.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
-import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -41,27 +40,35 @@ from analysis.string_freq import (
     gamma_peak,
     min_stable_time_gap,
     min_stable_time_gap_sumo,
-    sumo_acc_gamma,
-    sumo_cacc_gamma,
 )
 from analysis.string_stability import empirical_gain_at_frequency
-from scenarios.config.controllers import controller_params, loop_kwargs
+from scenarios.config.controllers import (
+    CONTROLLERS,
+    ControllerKind,
+    controller_kind,
+    controller_params,
+    loop_kwargs,
+)
 from scenarios.config.schema import Scenario
 from scenarios.outputs.files import StagedOutput
 from scenarios.outputs.jsonable import jsonable
-
-#: Regimes of SUMO's models that a string below the speed limit actually visits.
-ACTIVE_REGIMES = {
-    "sumo-acc": ("gap_closing", "collision_avoidance"),
-    "sumo-cacc": ("gap_control", "gap_closing", "collision_avoidance"),
-}
 
 #: Settled part of a sine run for the amplitude fit: from ``start_s`` plus this many
 #: excitation periods (and at least `SETTLE_MIN_S`), to the end of the record.
 SETTLE_PERIODS = 3.0
 SETTLE_MIN_S = 30.0
 
-_NO_MODEL = "no string-stability model (pid, smc, sumo-acc, sumo-cacc)"
+#: Time gaps the study accepts, s (those of ``ego.time_gap_s``).
+TIME_GAP_RANGE_S = (1e-3, 10.0)
+
+
+def _modelled(name: str) -> ControllerKind:
+    """The registry entry of a controller with a string-stability model, else ConfigError."""
+    kind = controller_kind(name)
+    if not kind.has_gamma:
+        have = ", ".join(k for k, c in CONTROLLERS.items() if c.has_gamma)
+        raise ConfigError("ego.controller", name, f"no string-stability model ({have})")
+    return kind
 
 
 # ----------------------------------------------------------------------------- model
@@ -73,19 +80,14 @@ def excitation_hz(sc: Scenario) -> float | None:
 
 def gamma_curve(sc: Scenario, time_gap_s: float, omega_rad_s: np.ndarray,
                 sampled: bool = True, regime: str | None = None) -> np.ndarray:
-    """``Gamma(jw)`` of the scenario's egos at ``time_gap_s`` (complex)."""
-    ctrl = sc.ego.controller
-    dt = sc.simulation.step_length_s if sampled else None
-    if ctrl in ("pid", "smc"):
-        return gamma_frequency_response(controller_params(sc), omega_rad_s, time_gap_s=time_gap_s,
-                                        sample_time_s=dt, **loop_kwargs(sc))
-    if ctrl == "sumo-acc":
-        return sumo_acc_gamma(omega_rad_s, time_gap_s=time_gap_s, regime=regime or "gap_closing",
-                              sample_time_s=dt)
-    if ctrl == "sumo-cacc":
-        return sumo_cacc_gamma(omega_rad_s, time_gap_s=time_gap_s, regime=regime or "gap_control",
-                               sample_time_s=sc.simulation.step_length_s)
-    raise ConfigError("ego.controller", ctrl, _NO_MODEL)
+    """``Gamma(jw)`` of the scenario's egos at ``time_gap_s`` (complex).
+
+    ``sampled``: the form sampled at the step length (as the co-simulation runs), else
+    continuous time (`ConfigError` for SUMO's CACC, a per-step law).  ``regime``: of a
+    switching SUMO law, default its first (`ControllerKind.regimes`).
+    """
+    return _modelled(sc.ego.controller).gamma(sc, time_gap_s, omega_rad_s, sampled=sampled,
+                                             regime=regime)
 
 
 def _peak(mag: np.ndarray, w: np.ndarray) -> tuple[float, float]:
@@ -96,11 +98,12 @@ def _peak(mag: np.ndarray, w: np.ndarray) -> tuple[float, float]:
 def analytic_report(sc: Scenario, time_gaps_s: list[float]) -> dict[str, Any]:
     """Peak ``|Gamma|``, verdict, ``|Gamma(j w0)|`` per time gap, and the minimum gap."""
     ctrl = sc.ego.controller
+    kind = _modelled(ctrl)
     dt = sc.simulation.step_length_s
     f0 = excitation_hz(sc)
     out: dict[str, Any] = {"controller": ctrl, "sample_time_s": dt, "excitation_hz": f0,
                            "peak_tol": PEAK_TOL, "time_gaps": {}}
-    if ctrl in ("pid", "smc"):
+    if kind.plant_driven:
         params = controller_params(sc)
         kw = loop_kwargs(sc)
         out["operating_speed_mps"] = kw["v0_mps"]
@@ -121,13 +124,11 @@ def analytic_report(sc: Scenario, time_gaps_s: list[float]) -> dict[str, Any]:
             row["stable"] = row["sampled"]["stable"]
             out["time_gaps"][_key(h)] = row
         return out
-    # SUMO's switching models: one linear Gamma per regime.
-    regimes = ACTIVE_REGIMES.get(ctrl)
-    if regimes is None:
-        raise ConfigError("ego.controller", ctrl, _NO_MODEL)
-    model = "sumo-acc" if ctrl == "sumo-acc" else "sumo-cacc"
+    # SUMO's switching models: one linear Gamma per regime the string visits.
+    regimes = kind.regimes
     w = DEFAULT_OMEGA_RAD_S[DEFAULT_OMEGA_RAD_S < 0.999 * math.pi / dt]
-    out["regimes"] = {r: min_stable_time_gap_sumo(model, r, sample_time_s=dt) for r in regimes}
+    out["regimes"] = {r: min_stable_time_gap_sumo(kind.name, r, sample_time_s=dt)
+                      for r in regimes}
     h_min = max(out["regimes"].values())
     out["min_stable_time_gap_s"] = {"sampled": h_min, "note": (
         "largest over the regimes the switching law visits; a switching law can be "
@@ -229,7 +230,7 @@ def plot_gammas(sc: Scenario, time_gaps_s: list[float], out_png: Path) -> None:
     dt = sc.simulation.step_length_s
     w = DEFAULT_OMEGA_RAD_S[DEFAULT_OMEGA_RAD_S < 0.999 * math.pi / dt][::8]
     ctrl = sc.ego.controller
-    regimes = ACTIVE_REGIMES.get(ctrl, (None,))
+    regimes: Sequence[str | None] = _modelled(ctrl).regimes or (None,)
     curves = [(h, r, np.abs(gamma_curve(sc, h, w, regime=r))) for h in time_gaps_s for r in regimes]
     fig = plot_gamma(w, curves[0][2], out_png)
     ax = fig.axes[0]
@@ -246,18 +247,34 @@ def plot_gammas(sc: Scenario, time_gaps_s: list[float], out_png: Path) -> None:
 
 
 def _label(ctrl: str, h: float, regime: str | None) -> str:
-    return f"h = {h:g} s" + (f" ({regime})" if regime else "")
+    """Legend entry of one curve: ``smc, h = 1.5 s`` or ``sumo-acc, h = 1 s (gap_closing)``."""
+    return f"{ctrl}, h = {h:g} s" + (f" ({regime})" if regime else "")
 
 
 # ----------------------------------------------------------------------------- main
-def _time_gaps(args: argparse.Namespace, sc: Scenario) -> list[float]:
-    gaps = list(getattr(args, "time_gaps", None) or [])
-    if not gaps:
-        gaps = [float(sc.ego.time_gap_s)]
+def check_time_gaps(time_gaps_s: Sequence[float] | None, sc: Scenario) -> list[float]:
+    """The time gaps to study (s): as given, or the scenario's ``ego.time_gap_s``."""
+    gaps = [float(sc.ego.time_gap_s)] if not time_gaps_s else list(time_gaps_s)
+    lo, hi = TIME_GAP_RANGE_S
     for h in gaps:
-        if not (math.isfinite(h) and 1e-3 <= h <= 10.0):
-            raise ConfigError("--time-gaps", h, "must be in [0.001, 10] s")
+        if isinstance(h, bool) or not isinstance(h, (int, float)) or not (
+                math.isfinite(h) and lo <= h <= hi):
+            raise ConfigError("time_gaps_s", h, f"must be in [{lo:g}, {hi:g}] s")
     return [float(h) for h in gaps]
+
+
+def check_study(sc: Scenario, time_gaps_s: Sequence[float] | None = None, *,
+                sumo: bool = True) -> list[float]:
+    """Check that ``sc`` can be studied; return the time gaps (`check_time_gaps`).
+
+    Raises `ConfigError` for a controller without a string-stability model, a time gap
+    out of range, or (with ``sumo``) fewer than two egos.
+    """
+    _modelled(sc.ego.controller)
+    gaps = check_time_gaps(time_gaps_s, sc)
+    if sumo and sc.ego.count < 2:
+        raise ConfigError("ego.count", sc.ego.count, "needs at least 2 egos for a string")
+    return gaps
 
 
 def format_report(report: dict[str, Any]) -> str:
@@ -307,13 +324,12 @@ def format_report(report: dict[str, Any]) -> str:
 
 def _study_into(
     out: Path, sc: Scenario, gaps: list[float], sumo: bool
-) -> tuple[dict[str, Any], int]:
-    """The study's files written into ``out`` (a staging directory); (report, status)."""
+) -> dict[str, Any]:
+    """The study's files written into ``out`` (a staging directory); the report."""
     report: dict[str, Any] = {
         "scenario": sc.name, "analysis": analytic_report(sc, gaps), "sumo": {},
     }
     plot_gammas(sc, gaps, out / "gamma.png")
-    status = 0
     if sumo:
         for i, h in enumerate(gaps):
             rel = Path("runs") / _dirname(h)
@@ -321,43 +337,50 @@ def _study_into(
             res = run_sumo(sc, h, run_dir)
             res["dir"] = rel.as_posix()
             report["sumo"][_key(h)] = res
-            if not res["complete"]:
-                status = 1
             if i == 0 and (run_dir / "timeseries.parquet").is_file():
                 from analysis.plots import plot_string
 
                 df = pd.read_parquet(run_dir / "timeseries.parquet")
                 plot_string(df, ["lead"] + [f"ego{k}" for k in range(sc.ego.count)],
                             out / "string_speeds.png")
+    report["complete"] = all(r["complete"] for r in report["sumo"].values())
     (out / "string_stability.json").write_text(json.dumps(jsonable(report), indent=2))
-    return report, status
+    return report
 
 
-def string_stability_main(args: argparse.Namespace) -> int:
-    """Entry point of ``hev-acc string-stability`` (see the module docstring).
+def string_stability_study(
+    sc: Scenario, out: str | Path, *, time_gaps_s: Sequence[float] | None = None,
+    sumo: bool = True, overwrite: bool = False, protect: Sequence[str | Path] = (),
+) -> dict[str, Any]:
+    """Is the string of ``sc`` stable at each time gap, by analysis and in SUMO?
+
+    See the module docstring for what is computed and written.
+
+    Parameters
+    ----------
+    sc : Scenario
+        A platoon scenario whose controller has a string-stability model (pid, smc,
+        sumo-acc, sumo-cacc) and, with ``sumo``, at least two egos.
+    out : path
+        Output directory (staged: it appears complete or not at all).
+    time_gaps_s : sequence of float, optional
+        Time gaps to study, s (default: the scenario's ``ego.time_gap_s``).
+    sumo : bool
+        Also run the scenario in SUMO at each time gap (``DIR/runs/h_<gap>``).
+    overwrite : bool
+        Replace an earlier output of this study in ``out``.
+    protect : sequence of path
+        Input files ``out`` must not be or hold (the scenario file).
 
     Returns
     -------
-    int
-        0, or 1 if a SUMO run ended early.
+    dict
+        The report of ``string_stability.json``; ``report["complete"]`` is False if a
+        SUMO run ended early.  `format_report` makes it a text table.
     """
-    from scenarios.cli import load_with_overrides
-    from scenarios.config.schema import bundled_scenario_path
-
-    path = args.scenario if args.scenario is not None else bundled_scenario_path("platoon_sine")
-    sc = load_with_overrides(path, args)
-    if sc.ego.controller not in ("pid", "smc", "sumo-acc", "sumo-cacc"):
-        raise ConfigError("--controller", sc.ego.controller, _NO_MODEL)
-    gaps = _time_gaps(args, sc)
-    if not getattr(args, "no_sumo", False) and sc.ego.count < 2:
-        raise ConfigError("ego.count", sc.ego.count, "needs at least 2 egos for a string")
-    protect = [Path(path)] if args.scenario is not None else []
-    with StagedOutput(Path(args.out), "string-stability",
-                      overwrite=getattr(args, "overwrite", False), protect=protect) as stage:
-        report, status = _study_into(stage.path, sc, gaps, sumo=not getattr(args, "no_sumo", False))
+    gaps = check_study(sc, time_gaps_s, sumo=sumo)
+    with StagedOutput(Path(out), "string-stability", overwrite=overwrite,
+                      protect=[Path(p) for p in protect]) as stage:
+        report = _study_into(stage.path, sc, gaps, sumo=sumo)
         stage.commit()
-    print(format_report(report))
-    print(f"outputs: {args.out}")
-    if status:
-        print("hev-acc: a SUMO run ended early (see string_stability.json)", file=sys.stderr)
-    return status
+    return report

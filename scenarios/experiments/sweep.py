@@ -51,7 +51,6 @@ the task is retried once (local cluster), and a hang cannot be timed out.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import hashlib
 import itertools
@@ -163,13 +162,16 @@ def load_sweep(path: str | Path) -> SweepSpec:
         non-table ``[overrides]`` / ``[grid]``.  Whether the dotted fields exist is
         checked per run (an unknown field fails every run that uses it).
     """
+    from scenarios.config.errors import did_you_mean
     from scenarios.config.schema import bundled_scenario_path, read_toml
 
     path = Path(path)
     data = read_toml(path, "sweep")
     for key, value in data.items():
         if key not in SWEEP_KEYS:
-            raise ConfigError(key, value, "unknown key (have " + ", ".join(SWEEP_KEYS) + ")")
+            close = did_you_mean(key, SWEEP_KEYS)
+            hint = f"did you mean {close}? " if close else ""
+            raise ConfigError(key, value, f"unknown key ({hint}have " + ", ".join(SWEEP_KEYS) + ")")
     if "base" not in data:
         raise ConfigError("base", None, "missing (a bundled scenario name or a scenario path)")
     base = data["base"]
@@ -893,23 +895,10 @@ def _remove_stale(runs_dir: Path, keys: Sequence[str]) -> None:
                 p.unlink(missing_ok=True)
 
 
-def sweep_main(args: argparse.Namespace) -> int:
-    """``hev-acc sweep``: run the sweep and print a status count.
-
-    Returns 0 if every run is complete, 1 if any is incomplete or failed (the sweep
-    itself still ran every other run).
-    """
-    df = run_sweep(
-        args.sweep, args.out, workers=args.workers, scheduler=args.scheduler,
-        progress=not args.no_progress,
-    )
-    counts = df["status"].value_counts().to_dict()
-    parts = [f"{counts.get(s, 0)} {s}" for s in ("complete", "incomplete", "failed")]
-    print(f"sweep: {len(df)} runs: " + ", ".join(parts))
-    for _, row in df[df["status"] == "failed"].iterrows():
-        print(f"  failed {row['key']}: {row['error']}")
-    print(f"outputs: {Path(args.out) / 'summary.parquet'}")
-    return 0 if counts.get("complete", 0) == len(df) else 1
+def status_counts(df: Any) -> dict[str, int]:
+    """Runs of a sweep summary per status (complete, incomplete, failed)."""
+    counts = df["status"].value_counts().to_dict() if len(df) else {}
+    return {s: int(counts.get(s, 0)) for s in ("complete", "incomplete", "failed")}
 
 
 if __name__ == "__main__":
