@@ -25,9 +25,10 @@ from __future__ import annotations
 
 import json
 import math
+import typing
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -127,8 +128,8 @@ def analytic_report(sc: Scenario, time_gaps_s: list[float]) -> dict[str, Any]:
     # SUMO's switching models: one linear Gamma per regime the string visits.
     regimes = kind.regimes
     w = DEFAULT_OMEGA_RAD_S[DEFAULT_OMEGA_RAD_S < 0.999 * math.pi / dt]
-    out["regimes"] = {r: min_stable_time_gap_sumo(kind.name, r, sample_time_s=dt)
-                      for r in regimes}
+    model = typing.cast(Literal["sumo-acc", "sumo-cacc"], kind.name)
+    out["regimes"] = {r: min_stable_time_gap_sumo(model, r, sample_time_s=dt) for r in regimes}
     h_min = max(out["regimes"].values())
     out["min_stable_time_gap_s"] = {"sampled": h_min, "note": (
         "largest over the regimes the switching law visits; a switching law can be "
