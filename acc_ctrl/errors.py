@@ -31,6 +31,14 @@ class ConfigError(ValueError):
         super().__init__(f"{field}: {value!r}: {reason}")
 
 
+def one_line(exc: BaseException | str, limit: int = 300) -> str:
+    """An error's text on one line, at most ``limit`` characters (its type if empty)."""
+    text = " ".join(str(exc).split())
+    if not text and isinstance(exc, BaseException):
+        text = type(exc).__name__
+    return text[:limit]
+
+
 def check_finite(field: str, value: float) -> float:
     """Return ``float(value)`` or raise `ConfigError` if it is not a finite number."""
     try:

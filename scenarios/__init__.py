@@ -2,14 +2,14 @@
 
 The Python API (`scenarios.api`), imported lazily so the command line starts fast::
 
-    from scenarios import run, load, Result
+    from scenarios import run, load, Result, string_stability, sweep
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["Result", "load", "run"]
+__all__ = ["Result", "load", "run", "string_stability", "sweep"]
 
 
 def __getattr__(name: str) -> Any:

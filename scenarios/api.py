@@ -5,6 +5,8 @@
 >>> res.timeseries.query("vehicle == 'ego0'")[["time_s", "gap_m"]].head()  # doctest: +SKIP
 >>> res.metrics["overall"]["min_gap_m"]                                     # doctest: +SKIP
 >>> res.save("runs/cut_in")                                                 # doctest: +SKIP
+>>> report = string_stability("platoon_sine", time_gaps_s=[1.0, 2.0])      # doctest: +SKIP
+>>> summary = sweep("time_gap", workers=2)                                  # doctest: +SKIP
 
 Nothing is written unless ``out`` is given (or `Result.save` is called); the rules
 for output directories are those of the command line (`scenarios.outputs.files`).
@@ -20,7 +22,7 @@ from typing import Any
 from scenarios.config.schema import Scenario
 from scenarios.outputs.writer import Result
 
-__all__ = ["Result", "load", "run"]
+__all__ = ["Result", "load", "run", "string_stability", "sweep"]
 
 
 def load(scenario: str | Path | Scenario | None = None,
@@ -30,17 +32,12 @@ def load(scenario: str | Path | Scenario | None = None,
 
     A path that exists wins over a bundled name.
     """
-    from scenarios.config.schema import apply_overrides, bundled_scenario_path, load_scenario
+    from scenarios.config import catalog
+    from scenarios.config.schema import apply_overrides
 
     if isinstance(scenario, Scenario):
-        sc = scenario
-    elif scenario is None:
-        sc = load_scenario(bundled_scenario_path("highway"))
-    elif Path(scenario).is_file():
-        sc = load_scenario(Path(scenario))
-    else:
-        sc = load_scenario(bundled_scenario_path(str(scenario)))
-    return apply_overrides(sc, dict(overrides)) if overrides else sc
+        return apply_overrides(scenario, dict(overrides)) if overrides else scenario
+    return catalog.load(scenario, dict(overrides) if overrides else None)
 
 
 def run(scenario: str | Path | Scenario | None = None, overrides: Mapping[str, Any] | None = None,
@@ -75,3 +72,47 @@ def run(scenario: str | Path | Scenario | None = None, overrides: Mapping[str, A
     sc = load(scenario, overrides)
     return run_scenario(sc, out, overwrite=overwrite, progress=progress, recording=recording,
                         command_line="python: scenarios.run")
+
+
+def string_stability(scenario: str | Path | Scenario | None = "platoon_sine",
+                     overrides: Mapping[str, Any] | None = None, *,
+                     time_gaps_s: list[float] | None = None, sumo: bool = True,
+                     out: str | Path | None = None, overwrite: bool = False) -> dict[str, Any]:
+    """The string-stability study (``hev-acc string-stability``) as a report dict.
+
+    The analytic ``|Gamma(jw)|`` at each time gap (default: the scenario's) and, with
+    ``sumo``, a SUMO run at each; files only with ``out``.  See
+    `scenarios.experiments.string_study.string_stability_study`.
+    """
+    from scenarios.experiments.string_study import string_stability_study
+
+    sc = load(scenario, overrides)
+    return string_stability_study(sc, out, time_gaps_s=time_gaps_s, sumo=sumo,
+                                  overwrite=overwrite)
+
+
+def sweep(sweep_file: str | Path = "time_gap", out: str | Path | None = None, *,
+          workers: int = 2, scheduler: str | None = None, progress: bool = False,
+          isolation: str | None = None) -> Any:
+    """A sweep (``hev-acc sweep``) on Dask; returns the summary (a pandas DataFrame).
+
+    ``sweep_file``: a sweep TOML or a bundled sweep's name.  Without ``out`` the runs
+    go to a temporary directory, removed afterwards (only on a local cluster: the
+    workers of a remote ``scheduler`` must see ``out``).
+    """
+    from acc_ctrl.errors import ConfigError
+    from scenarios.config import catalog
+    from scenarios.experiments.sweep import run_sweep
+
+    path = catalog.sweep_path(sweep_file)
+    if out is not None:
+        return run_sweep(path, out, workers=workers, scheduler=scheduler, progress=progress,
+                         isolation=isolation)  # type: ignore[arg-type]
+    if scheduler is not None:
+        raise ConfigError("out", None, "a sweep on a scheduler needs an out directory that "
+                          "every worker sees")
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="hev-acc-sweep-") as tmp:
+        return run_sweep(path, Path(tmp) / "sweep", workers=workers, progress=progress,
+                         isolation=isolation)  # type: ignore[arg-type]

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import shlex
 import signal
 import sys
 import textwrap
@@ -372,17 +373,10 @@ def _toml(d: dict[str, Any], header: Sequence[str] = ()) -> str:
 
 
 def _check_road(sc: Any) -> None:
-    """Read the scenario's road file (what a run reads first): bad rows are errors."""
-    from sumo_nets.road import read_road_csv
+    """What a run checks before SUMO starts: the road file, and that the scenario fits it."""
+    from scenarios.cosim.setup import check_fits_road
 
-    if sc.road.csv == "bundled":
-        return
-    p = Path(sc.road.csv)
-    if not p.is_absolute():
-        p = Path(sc.base_dir) / p
-    if not p.is_file():
-        raise ConfigError("road.csv", sc.road.csv, "no such file")
-    read_road_csv(p)
+    check_fits_road(sc)
 
 
 # ----------------------------------------------------------------------------- commands
@@ -396,14 +390,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(_toml(sc.to_dict(), [f"hev-acc run --dry-run: {path}, resolved; nothing was run"]),
               end="")
         return 0
-    from scenarios.outputs.writer import run_to_dir
+    from scenarios.outputs.writer import run_scenario
 
-    metrics = run_to_dir(
+    metrics = run_scenario(
         sc, args.out, gui=args.gui, use_traci=args.traci,
         progress=settings.show_progress() and not args.no_progress,
         recording=False if args.no_recording else None, overwrite=args.overwrite,
-        protect=[path] if args.scenario is not None else [],
-    )
+        protect=[path] if args.scenario is not None else [], command_line=args.command_line,
+    ).metrics
     _say(summary_table(metrics), f"outputs: {args.out}")
     if not metrics.get("complete", False):
         _warn(f"run incomplete: {metrics.get('error')}")
@@ -458,7 +452,7 @@ def summary_table(metrics: dict[str, Any]) -> str:
 
 
 def _cmd_net(args: argparse.Namespace) -> int:
-    from scenarios.cosim.roads import write_network_file
+    from scenarios.outputs.network import write_network_file
 
     out = write_network_file(args.csv, args.out, lanes=args.lanes,
                              speed_limit_mps=args.speed_limit, overwrite=args.overwrite)
@@ -628,6 +622,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parse_args(argv)
     except SystemExit as exc:  # --help, --version, or a bad flag (already printed)
         return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
+    args.command_line = shlex.join([PROG, *(sys.argv[1:] if argv is None else argv)])
     try:
         with settings.verbosity_set(_verbosity(args)), _terminate_like_interrupt():
             return int(args.func(args))

@@ -173,8 +173,25 @@ def write_routes(
     root = ET.Element("routes")
     _vtypes(sc, root, ego_params)
     ET.SubElement(root, "route", id=ROUTE_ID, edges=" ".join(edges))
-    lead, ego = sc.lead, sc.ego
+    v0 = lead_speed0_mps
+    ids, pos = departure_positions_m(sc, ego_params, v0)
+    lane_s = str(sc.lead.lane)
+    for vid, p in zip(ids, pos, strict=True):
+        ET.SubElement(
+            root, "vehicle", id=vid, type="lead" if vid == "lead" else "ego", route=ROUTE_ID,
+            depart="0", departPos=f"{p:.3f}", departSpeed=f"{v0:.4f}", departLane=lane_s,
+        )
+    _background(sc, root, rng, road_length_m, pos, v0)
+    ET.indent(root)
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
+    return ids, np.asarray(pos)
 
+
+def departure_positions_m(sc: Scenario, ego_params: VehicleParams,
+                          lead_speed0_mps: float) -> tuple[list[str], list[float]]:
+    """The string's ids and lane positions (m) at t = 0: each ego ``initial_gap_m`` behind
+    the one ahead.  `ConfigError` if the last ego would start off the road."""
+    lead, ego = sc.lead, sc.ego
     v0 = lead_speed0_mps
     ids = ["lead"]
     gap0 = initial_gap_m(sc, v0)
@@ -191,21 +208,11 @@ def write_routes(
         prev_len = float(np.asarray(ego_params.length_m).reshape(-1)[i % max(ego.count, 1)])
     if ego.count and pos[-1] - prev_len < ROAD_START_CLEARANCE_M:
         raise ConfigError(
-            "lead.start_pos_m", lead.start_pos_m,
+            "lead.start_pos_m", start,
             f"too close to the road start for {ego.count} egos "
             f"(needs >= {start - pos[-1] + prev_len + ROAD_START_CLEARANCE_M:.0f} m)",
         )
-
-    lane_s = str(lead.lane)
-    for vid, p in zip(ids, pos, strict=True):
-        ET.SubElement(
-            root, "vehicle", id=vid, type="lead" if vid == "lead" else "ego", route=ROUTE_ID,
-            depart="0", departPos=f"{p:.3f}", departSpeed=f"{v0:.4f}", departLane=lane_s,
-        )
-    _background(sc, root, rng, road_length_m, pos, v0)
-    ET.indent(root)
-    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
-    return ids, np.asarray(pos)
+    return ids, pos
 
 
 def _background(sc: Scenario, root: ET.Element, rng: np.random.Generator,

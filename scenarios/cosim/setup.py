@@ -17,6 +17,7 @@ from scenarios.cosim import sumo_io
 from scenarios.cosim.roads import ScenarioNetwork, load_road, network_for
 from scenarios.cosim.routes import (
     check_against_road,
+    departure_positions_m,
     ego_lengths_m,
     ego_vehicle_params,
     write_routes,
@@ -48,6 +49,18 @@ class RunSetup:
     @property
     def n_steps(self) -> int:
         return self.time_s.size - 1
+
+
+def check_fits_road(sc: Scenario) -> None:
+    """Every check of `prepare_run` that needs no SUMO and no network: the road file
+    reads, the lead stays within the road's speed limit and length, the string starts
+    on the road.  `ConfigError` otherwise (``--dry-run`` calls it)."""
+    road = load_road(sc)
+    v_lead0 = initial_lead_speed_mps(sc)
+    ego_params = ego_vehicle_params(sc, np.random.default_rng(sc.simulation.seed))
+    check_against_road(sc, float(road.length3d_m), sc.road.speed_limit_mps,
+                       lead_start_pos_m(sc, v_lead0, float(np.mean(ego_params.length_m))))
+    departure_positions_m(sc, ego_params, v_lead0)
 
 
 def prepare_run(sc: Scenario, work_dir: Path, *, gui: bool = False) -> RunSetup:

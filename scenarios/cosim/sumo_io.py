@@ -19,6 +19,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from acc_ctrl.errors import one_line
+from scenarios.config import settings
+
 _LABEL_COUNTER = [0]
 #: Signals that end a run like Ctrl-C; held while SUMO starts and while outputs move.
 DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
@@ -66,7 +69,8 @@ def sumo_command(
 
     Collisions are only warned about (``--collision.action warn``) so that they are
     reported by `getCollisions` and the vehicles stay, never teleported away;
-    teleporting of jammed vehicles is off for the same reason.
+    teleporting of jammed vehicles is off for the same reason.  SUMO's own warnings
+    are shown from ``-v`` on, its step log from ``-vv`` (`scenarios.config.settings`).
     """
     cmd = [
         sumo_binary(gui),
@@ -77,8 +81,8 @@ def sumo_command(
         "--collision.action", "warn",
         "--collision.check-junctions", "true",
         "--time-to-teleport", "-1",
-        "--no-step-log", "true",
-        "--no-warnings", "true",
+        "--no-step-log", "false" if settings.verbosity() >= settings.DEBUG else "true",
+        "--no-warnings", "false" if settings.sumo_warnings() else "true",
         "--duration-log.disable", "true",
         "--default.speeddev", "0",
     ]
@@ -215,8 +219,3 @@ def sumo_exceptions() -> tuple[type[BaseException], ...]:
     except ImportError:  # pragma: no cover
         pass
     return tuple(types) or (RuntimeError,)
-
-
-def one_line(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return text[:300] or type(exc).__name__

@@ -350,7 +350,7 @@ def _study_into(
 
 
 def string_stability_study(
-    sc: Scenario, out: str | Path, *, time_gaps_s: Sequence[float] | None = None,
+    sc: Scenario, out: str | Path | None, *, time_gaps_s: Sequence[float] | None = None,
     sumo: bool = True, overwrite: bool = False, protect: Sequence[str | Path] = (),
 ) -> dict[str, Any]:
     """Is the string of ``sc`` stable at each time gap, by analysis and in SUMO?
@@ -362,8 +362,9 @@ def string_stability_study(
     sc : Scenario
         A platoon scenario whose controller has a string-stability model (pid, smc,
         sumo-acc, sumo-cacc) and, with ``sumo``, at least two egos.
-    out : path
-        Output directory (staged: it appears complete or not at all).
+    out : path or None
+        Output directory (staged: it appears complete or not at all); None: nothing
+        is kept (the SUMO runs go to a temporary directory).
     time_gaps_s : sequence of float, optional
         Time gaps to study, s (default: the scenario's ``ego.time_gap_s``).
     sumo : bool
@@ -380,6 +381,11 @@ def string_stability_study(
         SUMO run ended early.  `format_report` makes it a text table.
     """
     gaps = check_study(sc, time_gaps_s, sumo=sumo)
+    if out is None:
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="hev-acc-") as tmp:
+            return _study_into(Path(tmp), sc, gaps, sumo=sumo)
     with StagedOutput(Path(out), "string-stability", overwrite=overwrite,
                       protect=[Path(p) for p in protect]) as stage:
         report = _study_into(stage.path, sc, gaps, sumo=sumo)

@@ -52,7 +52,6 @@ the task is retried once (local cluster), and a hang cannot be timed out.
 from __future__ import annotations
 
 import contextlib
-import hashlib
 import itertools
 import json
 import math
@@ -70,10 +69,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from acc_ctrl.errors import ConfigError
+from acc_ctrl.errors import ConfigError, one_line
 from scenarios.outputs.files import atomic_write, atomic_write_text, prepare_sweep_dir
 from scenarios.outputs.jsonable import from_json_number, jsonable
+from scenarios.outputs.provenance import canonical_hash, scenario_hash
 
+#: Longest error text a sweep keeps per run (characters).
+ERROR_LIMIT = 500
 Isolation = Literal["subprocess", "worker"]
 Status = Literal["complete", "incomplete", "failed"]
 
@@ -259,28 +261,10 @@ class RunSpec:
     error: str | None
 
 
-def _canonical(obj: Any) -> str:
-    # default=str: TOML dates in a grid are rejected by the schema but still keyed
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, default=str)
-
-
-def _hash(obj: Any) -> str:
-    return hashlib.sha256(_canonical(obj).encode()).hexdigest()[:16]
-
-
 def run_key(scenario: dict[str, Any]) -> str:
-    """Key of a resolved scenario: 16 hex digits of the sha256 of its canonical JSON.
-
-    ``base_dir`` (where the scenario file lies) is left out and a relative
-    ``road.csv`` is made absolute, so the key names what is simulated, not where the
-    files are.
-    """
-    d = json.loads(json.dumps(scenario))
-    base_dir = d.pop("base_dir", ".")
-    csv = d.get("road", {}).get("csv", "bundled")
-    if csv != "bundled" and not Path(csv).is_absolute():
-        d["road"]["csv"] = str((Path(base_dir) / csv).resolve())
-    return _hash(d)
+    """Key of a resolved scenario: its hash (`scenarios.outputs.provenance.scenario_hash`,
+    which metrics.json records too), so a run directory names what is simulated."""
+    return scenario_hash(scenario)
 
 
 def _dotted_get(d: dict[str, Any], dotted: str) -> Any:
@@ -319,7 +303,7 @@ def expand_runs(spec: SweepSpec) -> list[RunSpec]:
         try:
             sc = apply_overrides(base, params)
         except ConfigError as exc:
-            key = "x" + _hash({"base": run_key(base_dict), "params": params})[1:]
+            key = "x" + canonical_hash({"base": run_key(base_dict), "params": params})[1:]
             run = RunSpec(key=key, params=params, scenario=None, error=str(exc))
         else:
             d = sc.to_dict()
@@ -359,7 +343,8 @@ def _run_here(job: dict[str, Any]) -> dict[str, Any]:
     except ConfigError as exc:  # e.g. the string does not fit on the road: a bad combination
         return {"ok": False, "failure": "config", "error": str(exc)}
     except Exception as exc:  # noqa: BLE001 - recorded as the run's error
-        return {"ok": False, "failure": "error", "error": f"{type(exc).__name__}: {_one_line(exc)}"}
+        return {"ok": False, "failure": "error",
+                "error": f"{type(exc).__name__}: {one_line(exc, ERROR_LIMIT)}"}
     return {
         "ok": True,
         "complete": bool(metrics.get("complete")),
@@ -375,10 +360,6 @@ def _peak_rss_mib() -> float:
 
     kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
     return float(kib) / 1024.0
-
-
-def _one_line(exc: BaseException | str) -> str:
-    return " ".join(str(exc).split())[:500]
 
 
 def _child_command() -> list[str]:
@@ -419,7 +400,7 @@ def _run_in_child(
     else:
         how = f"exit status {proc.returncode}"
     tail = [ln for ln in proc.stderr.splitlines() if ln.strip()][-1:]
-    detail = f": {_one_line(tail[0])}" if tail else ""
+    detail = f": {one_line(tail[0], ERROR_LIMIT)}" if tail else ""
     return {"ok": False, "failure": "crash", "error": f"run process {how}{detail}"}
 
 
@@ -862,7 +843,8 @@ def _execute(
                         rec = fut.result()
                     except Exception as exc:  # noqa: BLE001 - the worker died (KilledWorker)
                         outcome = {"ok": False, "failure": "crash",
-                                   "error": f"{type(exc).__name__}: {_one_line(exc)}"}
+                                   "error": f"{type(exc).__name__}: "
+                                            f"{one_line(exc, ERROR_LIMIT)}"}
                         rec = result_record(job, outcome, 0.0, allowed_failures + 1)
                         write_result(runs_dir / run.key, rec)
                     records[run.key] = rec

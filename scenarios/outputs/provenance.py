@@ -40,7 +40,13 @@ def scenario_hash(scenario: dict[str, Any]) -> str:
     csv = d.get("road", {}).get("csv", "bundled")
     if csv != "bundled" and not Path(csv).is_absolute():
         d["road"]["csv"] = str((Path(base_dir) / csv).resolve())
-    text = json.dumps(d, sort_keys=True, separators=(",", ":"), ensure_ascii=True, default=str)
+    return canonical_hash(d)
+
+
+def canonical_hash(obj: Any) -> str:
+    """16 hex digits of the sha256 of ``obj``'s canonical JSON (sorted keys; values JSON
+    cannot hold, such as TOML dates, as their text)."""
+    text = json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 

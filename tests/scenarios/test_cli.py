@@ -19,6 +19,7 @@ import re
 import subprocess
 import sys
 import tomllib
+import types
 from pathlib import Path
 from typing import Any
 
@@ -310,12 +311,18 @@ def test_verbosity_reaches_the_run_and_is_restored(
 
     seen: list[tuple[Any, ...]] = []
 
-    def fake_run_to_dir(sc: Any, out: Any, **kw: Any) -> dict[str, Any]:
-        seen.append((settings.verbosity(), settings.sumo_warnings(), kw["progress"],
-                     os.environ.get(settings.ENV_VAR)))
-        return {"complete": True, "scenario": sc.name, "controller": sc.ego.controller}
+    def fake_run_scenario(sc: Any, out: Any, **kw: Any) -> Any:
+        from scenarios.cosim.sumo_io import sumo_command
 
-    monkeypatch.setattr(writer, "run_to_dir", fake_run_to_dir)
+        cmd = sumo_command(Path("n.net.xml"), Path("r.rou.xml"), 0.1, 0)
+        warnings_on = cmd[cmd.index("--no-warnings") + 1] == "false"
+        assert warnings_on == settings.sumo_warnings()  # what SUMO is told
+        seen.append((settings.verbosity(), warnings_on, kw["progress"],
+                     os.environ.get(settings.ENV_VAR)))
+        metrics = {"complete": True, "scenario": sc.name, "controller": sc.ego.controller}
+        return types.SimpleNamespace(metrics=metrics)
+
+    monkeypatch.setattr(writer, "run_scenario", fake_run_scenario)
     monkeypatch.delenv(settings.ENV_VAR, raising=False)
     before = settings.verbosity()
     for argv, want in ((["run"], (0, False, True, "0")),

@@ -149,3 +149,24 @@ def test_readme_python_example_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     namespace: dict[str, object] = {}
     exec(compile(block.group(1), "README.md", "exec"), namespace)  # noqa: S102
     assert isinstance(namespace["res"], Result)
+
+
+def test_string_stability_and_sweep_from_python(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from scenarios import string_stability, sweep
+
+    monkeypatch.chdir(tmp_path)
+    report = string_stability("platoon_sine", {"simulation.duration_s": 40.0, "ego.count": 2},
+                              time_gaps_s=[1.0, 2.0])
+    assert set(report["analysis"]["time_gaps"]) == {"1.000", "2.000"}
+    assert report["sumo"]["2.000"]["complete"]
+    no_sumo = string_stability("platoon_sine", time_gaps_s=[2.0], sumo=False)
+    assert no_sumo["sumo"] == {} and no_sumo["analysis"]["time_gaps"]["2.000"]["stable"]
+    (tmp_path / "s.toml").write_text(
+        'base = "highway"\nisolation = "worker"\n'
+        '[overrides]\n"simulation.duration_s" = 5.0\n'
+        '[grid]\n"ego.controller" = ["pid", "smc"]\n')
+    df = sweep(tmp_path / "s.toml", workers=1)
+    assert sorted(df["ego.controller"]) == ["pid", "smc"] and (df["status"] == "complete").all()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.toml"]  # nothing written
