@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import shlex
 import signal
 import sys
@@ -636,6 +637,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Terminated as exc:
         print(f"{PROG}: terminated ({signal.Signals(exc.signum).name})", file=sys.stderr)
         return 128 + exc.signum
+    except BrokenPipeError:  # the reader went away (``hev-acc schema | head``): say nothing
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     except OSError as exc:  # a write failed during the run: disk full, I/O error
         print(f"{PROG}: failed: {_os_error_line(exc)}", file=sys.stderr)
         return EXIT_FAILED

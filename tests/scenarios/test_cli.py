@@ -375,3 +375,18 @@ def test_the_written_scenario_reloads_to_the_same_run(tmp_path: Path) -> None:
     b = pd.read_parquet(tmp_path / "b" / "timeseries.parquet")
     pd.testing.assert_frame_equal(a, b)
     assert (tmp_path / "b" / "scenario.toml").read_text() == written  # a fixed point
+
+
+def test_a_closed_pipe_ends_quietly() -> None:
+    """``hev-acc schema | head``: the reader goes away; no error line, exit 128 + SIGPIPE."""
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "scenarios.cli", "schema"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    assert proc.wait() == 128 + signal.SIGPIPE
+    assert err == ""
