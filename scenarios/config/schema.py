@@ -354,9 +354,6 @@ class LeadConfig:
     length_m: float = _positive(4.54)
     profile: ProfileConfig = field(default_factory=ProfileConfig)
 
-    def validate(self, p: str, col: Collector) -> None:
-        pass
-
 
 @dataclass(frozen=True)
 class VehicleOverrides:
@@ -428,9 +425,6 @@ class PidConfig:
     derivative_filter_s: float = _positive(0.1)
     derivative_on: Literal["measurement", "error"] = "measurement"
 
-    def validate(self, p: str, col: Collector) -> None:
-        pass
-
 
 @dataclass(frozen=True)
 class SmcConfig:
@@ -452,9 +446,6 @@ class SmcConfig:
     k2_per_s: float = _positive(1.5)
     eta_n_per_s: float = _nonneg(0.0)
     boundary_layer_n: float = _positive(200.0)
-
-    def validate(self, p: str, col: Collector) -> None:
-        pass
 
 
 @dataclass(frozen=True)
@@ -515,9 +506,6 @@ class EgoConfig:
     pid: PidConfig = field(default_factory=PidConfig)
     smc: SmcConfig = field(default_factory=SmcConfig)
 
-    def validate(self, p: str, col: Collector) -> None:
-        pass
-
 
 @dataclass(frozen=True)
 class V2VConfig:
@@ -536,9 +524,6 @@ class V2VConfig:
     period_s: float = _positive(0.1)
     latency_s: float = _nonneg(0.1)
     packet_loss: float = _within(0.0, 0.0, 1.0)
-
-    def validate(self, p: str, col: Collector) -> None:
-        pass
 
 
 @dataclass(frozen=True)
@@ -568,9 +553,6 @@ class BackgroundConfig:
     speed_factor_std: float = _within(0.1, 0.0, 0.5)
     spread_m: float = _positive(2000.0)
 
-    def validate(self, p: str, col: Collector) -> None:
-        pass
-
 
 @dataclass(frozen=True)
 class CutInConfig:
@@ -596,9 +578,6 @@ class CutInConfig:
     gap_fraction: float = _within(0.5, 0.1, 0.9)
     duration_s: float = _within(3.0, 0.1, 10.0)
 
-    def validate(self, p: str, col: Collector) -> None:
-        pass
-
 
 @dataclass(frozen=True)
 class OutputConfig:
@@ -617,9 +596,6 @@ class OutputConfig:
     recording: bool = True
     background_every_s: float = _positive(1.0)
     plots: bool = True
-
-    def validate(self, p: str, col: Collector) -> None:
-        pass
 
 
 @dataclass(frozen=True)
@@ -986,12 +962,16 @@ def _as_float(value: int | float, fp: str) -> float:
 
 
 def _validate_tree(obj: Any, path: str, col: Collector) -> None:
+    """Each section's field bounds, then its cross-field rules (a ``validate`` method,
+    for the sections that have one), depth first."""
     for f in dataclasses.fields(obj):
         child = getattr(obj, f.name)
-        if dataclasses.is_dataclass(child) and hasattr(child, "validate"):
+        if dataclasses.is_dataclass(child) and not isinstance(child, VehicleOverrides):
             _validate_tree(child, _dotted(path, f.name), col)
     _check_bounds(obj, path, col)
-    obj.validate(path, col)
+    rules = getattr(obj, "validate", None)
+    if rules is not None:
+        rules(path, col)
 
 
 def _to_dict(obj: Any) -> Any:
