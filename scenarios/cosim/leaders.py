@@ -71,7 +71,7 @@ class LeaderMatch:
 
 def match_leaders(
     leader_ids: np.ndarray, seen: np.ndarray, predecessor_ids: np.ndarray,
-    index_of: Mapping[str, int],
+    index_of: Mapping[str, int], rank: np.ndarray | None = None,
 ) -> LeaderMatch:
     """Match each ego's radar leader to the string.
 
@@ -85,14 +85,20 @@ def match_leaders(
         Each ego's string predecessor (the lead for the first ego).
     index_of : mapping
         String index of every string vehicle's id (lead 0, egos 1..).
+    rank : ndarray of int, optional
+        ``arange(1, n_egos + 1)``, each ego's string index (given by a caller that
+        matches every step, to spare the allocation).
 
     A leader that is in the string but not ahead of the ego in string order (possible
     after a fault) counts as foreign: its values are read from SUMO, never taken from a
     vehicle whose update comes later.
     """
-    n = len(leader_ids)
-    rank = np.arange(1, n + 1)
+    if rank is None:
+        rank = np.arange(1, len(leader_ids) + 1)
     is_pred = leader_ids == predecessor_ids
+    if is_pred.all():  # the usual case: every ego behind its string predecessor
+        return LeaderMatch(index=np.where(seen, rank - 1, -1), in_string=seen,
+                           foreign=np.zeros_like(seen), is_predecessor=seen)
     index = np.where(is_pred, rank - 1, -1)
     for j in np.flatnonzero(~is_pred & seen).tolist():
         index[j] = index_of.get(leader_ids[j], -1)

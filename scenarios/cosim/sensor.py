@@ -57,6 +57,7 @@ class SumoSensor:
         self._index_of = {vid: i for i, vid in enumerate(ids)}
         self._predecessor_ids = np.array(ids[:-1], dtype=object)
         self._ego_gap = np.zeros(len(ids) - 1)
+        self._rank = np.arange(1, len(ids))
 
     # ------------------------------------------------------------------ the string
     def read(self, state: StringState, plant: Any = None) -> None:
@@ -95,7 +96,7 @@ class SumoSensor:
         seen = radar_gaps(distances, ids, self._ego_min_gap_m, radar, self._ego_gap)
         state.gap_m[1:] = self._ego_gap
         state.has_leader[1:] = seen
-        match = match_leaders(ids, seen, self._predecessor_ids, self._index_of)
+        match = match_leaders(ids, seen, self._predecessor_ids, self._index_of, self._rank)
         safe = np.where(match.in_string, match.index, 0)
         state.leader_speed_mps[1:] = np.where(match.in_string, state.speed_mps[safe], 0.0)
         state.leader_accel_mps2[1:] = np.where(match.in_string, state.accel_mps2[safe], 0.0)
