@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import platform
@@ -16,6 +17,7 @@ _VERSIONED = {"hev_acc": "hev-acc", "sumo": "eclipse-sumo", "libsumo": "libsumo"
               "python_control": "control"}
 
 
+@functools.cache
 def versions() -> dict[str, str | None]:
     """Installed versions of hev-acc and what it builds on (None: not installed)."""
     out: dict[str, str | None] = {}
@@ -53,7 +55,7 @@ def canonical_hash(obj: Any) -> str:
 def provenance(scenario: dict[str, Any], seed: int, command_line: str | None) -> dict[str, Any]:
     """The provenance block of metrics.json."""
     return {
-        "versions": versions(),
+        "versions": dict(versions()),
         "platform": platform.platform(),
         "command_line": command_line if command_line is not None else _python_call(),
         "scenario_hash": scenario_hash(scenario),

@@ -97,10 +97,8 @@ def tidy_frame(run: RunData, *, consume: bool = False) -> pd.DataFrame:
     for c in signal_names():
         bg_part = b[c] if (b is not None and c in BACKGROUND_SIGNALS) else None
         values = column(run.signals[c], bg_part)
-        if is_flag(c):
-            flags = pd.array(values > 0.5, dtype="boolean")
-            flags[np.isnan(values)] = pd.NA
-            frame[c] = flags
+        if is_flag(c):  # a nullable boolean: the values, and NA where NaN
+            frame[c] = pd.arrays.BooleanArray(values > 0.5, np.isnan(values))
         else:
             frame[c] = values
         if consume:
