@@ -8,7 +8,10 @@ then, for every repeat and configuration, the bench scenario of
 `benchmarks/bench_cosim.py` runs once in each tree (each run a fresh process:
 ``bench_cosim.py --one`` of that tree, alternating which tree goes first), and the
 ratio this / base of the loop time and of the whole ``run_to_dir`` is taken run by
-run.  Prints the medians with min and max; nothing is written.
+run: of the loop, of the loop without SUMO's own steps (``own``: the co-simulation's
+Python side, what a change of this project moves; SUMO's step time is the same code in
+both trees and only adds its noise), and of the whole ``run_to_dir``.  Prints the
+medians with min and max; nothing is written.
 """
 
 from __future__ import annotations
@@ -61,8 +64,10 @@ def main(argv: list[str] | None = None) -> int:
                         order = [TREE, base] if rep % 2 else [base, TREE]
                         res = {str(t): _child(t, cfg) for t in order}
                         now, then = res[str(TREE)], res[str(base)]
-                        r = ratios.setdefault((n, ctrl), {"loop": [], "total": []})
+                        r = ratios.setdefault((n, ctrl), {"loop": [], "own": [], "total": []})
                         r["loop"].append(now["loop_s"] / then["loop_s"])
+                        r["own"].append((now["loop_s"] - now["sumo_s"])
+                                        / (then["loop_s"] - then["sumo_s"]))
                         r["total"].append(now["total_s"] / then["total_s"])
                         print(f"rep {rep} N={n} {ctrl}: loop {now['loop_s']:.3f} s vs "
                               f"{then['loop_s']:.3f} s", file=sys.stderr)
@@ -71,13 +76,14 @@ def main(argv: list[str] | None = None) -> int:
                            check=False)
     print(f"this tree / {args.base}, {args.repeats} runs each, {args.duration:g} s simulated "
           "(median, min-max; < 1 is faster)")
-    print(f"{'N':>5} {'controller':>10} {'loop':>22} {'run_to_dir':>22}")
+    print(f"{'N':>5} {'controller':>10} {'loop':>22} {'own (loop - SUMO)':>22} "
+          f"{'run_to_dir':>22}")
     for (n, ctrl), r in ratios.items():
         cells = []
-        for key in ("loop", "total"):
+        for key in ("loop", "own", "total"):
             xs = r[key]
             cells.append(f"{statistics.median(xs):.3f} ({min(xs):.3f}-{max(xs):.3f})")
-        print(f"{n:>5} {ctrl:>10} {cells[0]:>22} {cells[1]:>22}")
+        print(f"{n:>5} {ctrl:>10} {cells[0]:>22} {cells[1]:>22} {cells[2]:>22}")
     return 0
 
 
