@@ -31,6 +31,12 @@ def load(scenario: str | Path | Scenario | None = None,
     with dotted ``overrides`` applied (``{"ego.count": 5}``).  None: ``highway``.
 
     A path that exists wins over a bundled name.
+
+    Examples
+    --------
+    >>> sc = load("cut_in", {"ego.controller": "pid"})
+    >>> sc.ego.controller, sc.cut_in.enabled
+    ('pid', True)
     """
     from scenarios.config import catalog
     from scenarios.config.schema import apply_overrides
@@ -66,6 +72,13 @@ def run(scenario: str | Path | Scenario | None = None, overrides: Mapping[str, A
     Result
         ``.timeseries`` (pandas DataFrame, the Parquet table), ``.metrics`` (dict, as
         metrics.json), ``.scenario``, ``.save(dir)``.
+
+    Examples
+    --------
+    >>> res = run("cut_in", {"simulation.duration_s": 60})            # doctest: +SKIP
+    >>> res.metrics["overall"]["collisions"]                           # doctest: +SKIP
+    0
+    >>> res.timeseries.groupby("vehicle")["gap_m"].min()               # doctest: +SKIP
     """
     from scenarios.outputs.writer import run_scenario
 
@@ -83,6 +96,13 @@ def string_stability(scenario: str | Path | Scenario | None = "platoon_sine",
     The analytic ``|Gamma(jw)|`` at each time gap (default: the scenario's) and, with
     ``sumo``, a SUMO run at each; files only with ``out``.  See
     `scenarios.experiments.string_study.string_stability_study`.
+
+    Examples
+    --------
+    >>> rep = string_stability("platoon_sine", {"ego.controller": "pid"},
+    ...                        time_gaps_s=[1.2, 2.0], sumo=False)
+    >>> rep["analysis"]["time_gaps"]["2.000"]["stable"]
+    True
     """
     from scenarios.experiments.string_study import string_stability_study
 
@@ -99,6 +119,11 @@ def sweep(sweep_file: str | Path = "time_gap", out: str | Path | None = None, *,
     ``sweep_file``: a sweep TOML or a bundled sweep's name.  Without ``out`` the runs
     go to a temporary directory, removed afterwards (only on a local cluster: the
     workers of a remote ``scheduler`` must see ``out``).
+
+    Examples
+    --------
+    >>> df = sweep("time_gap", workers=2)                              # doctest: +SKIP
+    >>> df.groupby("ego.controller")["string_stability.l2_gain_max"].max()  # doctest: +SKIP
     """
     from acc_ctrl.errors import ConfigError
     from scenarios.config import catalog

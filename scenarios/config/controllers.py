@@ -101,8 +101,12 @@ class ControllerKind:
         use = regime or self.regimes[0]
         if use not in self.regimes:
             raise ConfigError("regime", use, "must be one of " + ", ".join(self.regimes))
-        fun = string_freq.sumo_acc_gamma if self.name == "sumo-acc" else string_freq.sumo_cacc_gamma
-        return fun(omega_rad_s, time_gap_s=time_gap_s, regime=use, sample_time_s=dt)
+        if self.continuous_gamma:  # SUMO's ACC: continuous or sampled
+            return string_freq.sumo_acc_gamma(omega_rad_s, time_gap_s=time_gap_s, regime=use,
+                                              sample_time_s=dt)
+        assert dt is not None  # a per-step law (CACC): sampled only, checked above
+        return string_freq.sumo_cacc_gamma(omega_rad_s, time_gap_s=time_gap_s, regime=use,
+                                           sample_time_s=dt)
 
 
 _SUMO_VTYPE = {"accel": f"{SUMO_EGO_ACCEL_MPS2}", "decel": f"{SUMO_EGO_DECEL_MPS2}",

@@ -130,25 +130,26 @@ def _vtypes(sc: Scenario, root: ET.Element, ego_params: VehicleParams) -> None:
     kind = controller_kind(sc.ego.controller)
     ego = sc.ego
     ego_len = round(float(np.mean(ego_params.length_m)), 3)
-    common = dict(vClass=vclass, length=f"{ego_len}", maxSpeed=max_speed, speedFactor="1")
+    common: dict[str, str] = dict(vClass=vclass, length=f"{ego_len}", maxSpeed=max_speed,
+                                  speedFactor="1")
     if kind.plant_driven:
         # SUMO only moves these: the plant owns speed, SUMO's safety model is disabled;
         # tau = one step lets SUMO insert them at the small gaps of a tight string.
         limit = f"{PLANT_EGO_ACCEL_LIMIT_MPS2:g}"
-        ET.SubElement(
-            root, "vType", id="ego", sigma="0", accel=limit, decel=limit, emergencyDecel=limit,
+        ET.SubElement(root, "vType", attrib=dict(
+            id="ego", sigma="0", accel=limit, decel=limit, emergencyDecel=limit,
             minGap=f"{EGO_MIN_GAP_M}", color=COLOURS["plant_ego"],
             tau=f"{sc.simulation.step_length_s}", **common,
-        )
+        ))
     else:
-        attrs = dict(
-            carFollowModel=kind.sumo_model, tau=f"{ego.time_gap_s}",
+        attrs: dict[str, str] = dict(
+            carFollowModel=str(kind.sumo_model), tau=f"{ego.time_gap_s}",
             minGap=f"{ego.standstill_gap_m}", sigma="0", color=COLOURS["sumo_ego"],
             **kind.vtype, **common,
         )
         if kind.sumo_model == "CACC":
             attrs["tauCACCToACC"] = f"{ego.time_gap_s}"
-        ET.SubElement(root, "vType", id="ego", **attrs)
+        ET.SubElement(root, "vType", attrib={"id": "ego", **attrs})
     bg = sc.background
     lo, hi = BG_SPEED_FACTOR_CLIP
     ET.SubElement(

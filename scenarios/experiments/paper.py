@@ -167,7 +167,7 @@ def _tune(seed: int, particles: int, iterations: int) -> dict[str, Any]:
         },
     }
     return {
-        **_gains_dict(res.gains),
+        **_gains_dict([float(g) for g in res.gains]),
         "cost": float(res.cost),
         "paper_gains": _gains_dict(PAPER_GAINS),
         "paper_gains_cost": paper_cost,

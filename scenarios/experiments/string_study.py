@@ -186,7 +186,7 @@ def empirical_gains(df: pd.DataFrame, order: list[str], freq_hz: float,
     t = speed.index.to_numpy(dtype=float)
     pairs = []
     for a, b in zip(order[:-1], order[1:], strict=True):
-        g, ph = empirical_gain_at_frequency(
+        g, ph = empirical_gain_at_frequency(  # type: ignore[misc]  # (gain, phase) here
             t, speed[a].to_numpy(float), speed[b].to_numpy(float), freq_hz,
             t_settled_s=t_settled_s, return_phase=True)
         pairs.append({"predecessor": a, "follower": b, "gain": float(g), "phase_rad": float(ph)})
@@ -303,7 +303,8 @@ def format_report(report: dict[str, Any]) -> str:
         else:
             pk = max(v["peak"] for k, v in row.items() if isinstance(v, dict))
             g0s = [v.get("gain_at_excitation") for v in row.values() if isinstance(v, dict)]
-            g0 = min(g0s) if g0s and None not in g0s else None
+            known = [g for g in g0s if g is not None]
+            g0 = min(known) if known and len(known) == len(g0s) else None
         line = f"{float(key):>7.3f} {pk:>9.4f} {'stable' if row['stable'] else 'UNSTABLE':>9}"
         s = report.get("sumo", {}).get(key)
         if f0 is not None:
@@ -315,7 +316,8 @@ def format_report(report: dict[str, Any]) -> str:
                 line += f" {'-':>9} {'-':>9}"
             td = (s or {}).get("time_domain")
             verdict = td.get("string_stable") if td else None
-            word = "-" if not td else {True: "stable", False: "UNSTABLE"}.get(verdict, "n/a")
+            word = "-" if not td else ("n/a" if verdict is None else
+                                       "stable" if verdict else "UNSTABLE")
             line += f" {word:>9}"
         lines.append(line)
     if "regimes" in a:

@@ -225,7 +225,7 @@ def clean_leftovers(target: Path) -> list[Path]:
     Only hidden siblings ``.NAME.tmp-*`` / ``.NAME.old-*`` that carry the staging marker
     (or the output marker) of a process that no longer runs on this host are removed.
     """
-    removed = []
+    removed: list[Path] = []
     parent, name = target.parent, target.name
     if not parent.is_dir():
         return removed
