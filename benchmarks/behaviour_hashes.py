@@ -39,8 +39,9 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 RECORD = HERE / "behaviour_hashes.json"
 
-#: metrics.json entries that are wall-clock times, not results.
-TIMINGS = ("wall_time_s", "sumo_time_s", "loop_time_s", "recording_time_s")
+#: metrics.json entries that are not results: wall-clock times, and the provenance
+#: (versions, platform, the command line that made the file).
+TIMINGS = ("wall_time_s", "sumo_time_s", "loop_time_s", "recording_time_s", "provenance")
 
 #: Significant digits kept of every number before hashing.
 SIGNIFICANT = 12
@@ -116,6 +117,8 @@ def compare(name: str, old: dict[str, Any], new: dict[str, Any]) -> list[str]:
         elif now != h:
             diffs.append(f"{name}: column {col} changed")
     for key, h in old["metrics"].items():
+        if key in TIMINGS:
+            continue
         now = new["metrics"].get(key)
         if now is None:
             diffs.append(f"{name}: metrics.{key} missing")

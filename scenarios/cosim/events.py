@@ -79,7 +79,7 @@ class CollisionLog:
         self.events: list[dict[str, Any]] = []
         self._in_contact: set[tuple[str, str]] = set()
 
-    def update(self, collisions: list[Any], t_s: float) -> None:
+    def update(self, collisions: Any, t_s: float) -> None:
         """Record the new contacts among SUMO's collisions of the step that ended at ``t_s``."""
         touching = set()
         for c in collisions:

@@ -12,8 +12,7 @@ which are foreign (a cut-in, background traffic) so that the sensor reads them.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -53,8 +52,7 @@ def radar_gaps(
     return seen
 
 
-@dataclass(frozen=True)
-class LeaderMatch:
+class LeaderMatch(NamedTuple):
     """Result of `match_leaders`, arrays over the egos.
 
     ``index``: the leader's string index where it belongs to the string and drives

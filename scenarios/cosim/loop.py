@@ -108,7 +108,7 @@ def run_cosim(
         try:
             _insert(p)
             t_loop0 = time.perf_counter()
-            _loop(p, held, lambda k: step_hook(k, conn) if step_hook is not None else None,
+            _loop(p, held, None if step_hook is None else lambda k: step_hook(k, conn),
                   _progress_bar(run, progress))
             loop_s = time.perf_counter() - t_loop0
         except errors as exc:
@@ -149,7 +149,8 @@ def _loop(p: _Pipeline, held: list[int], hook: Any, bar: Any) -> None:
         p.cut_in.on_step(k * dt, state, p.sensor, p.actuator)
         p.sumo.step((k + 1) * dt)
         p.collisions.update(p.sensor.collisions(), (k + 1) * dt)
-        hook(k)  # fault injection and instrumentation (tests)
+        if hook is not None:
+            hook(k)  # fault injection and instrumentation (tests)
         if bar is not None and k % PROGRESS_EVERY == 0:
             bar.update(PROGRESS_EVERY)
         if held:

@@ -101,13 +101,12 @@ class Recorder:
         b["accel_mps2"][r] = state.accel_mps2
         b["gap_m"][r] = state.gap_m
         b["grade_pct"][r] = np.tan(state.grade_rad) * 100.0
-        b["leader_speed_mps"][r] = np.where(state.has_leader, state.leader_speed_mps, np.nan)
+        b["leader_speed_mps"][r] = state.leader_speed_mps  # masked where no leader: finish
         b["desired_speed_mps"][r, 0] = state.desired_speed_mps[0]
         b["desired_gap_m"][r, 1:] = state.desired_gap_m[1:]
         if decided:
             b["desired_speed_mps"][r, 1:] = state.desired_speed_mps[1:]
-            b["leader_accel_mps2"][r] = np.where(state.has_leader, state.leader_accel_mps2,
-                                                 np.nan)
+            b["leader_accel_mps2"][r] = state.leader_accel_mps2
             for name in _DECIDED:
                 b[name][r, 1:] = getattr(state, name)[1:]
         self.rows_done = r + 1
@@ -162,6 +161,12 @@ class Recorder:
             self._powertrain_block(min(rows, self.buffers["pos_m"].shape[0] - 1))
             energy = {k: np.asarray(v) for k, v in self._powertrain.summary().items()}
         b = self.buffers
+        # No leader in radar range (the gap is inf), and the lead (its leader is not
+        # read): no leader values.
+        no_leader = ~np.isfinite(b["gap_m"])
+        no_leader[:, 0] = True
+        for name in ("leader_speed_mps", "leader_accel_mps2"):
+            b[name][no_leader] = np.nan
         d = b["pos_m"]
         road = net.road
         x, y, z = road.xyz_at(net.dist_m(np.nan_to_num(d, nan=0.0)))

@@ -97,13 +97,13 @@ class SumoSensor:
         state.gap_m[1:] = self._ego_gap
         state.has_leader[1:] = seen
         match = match_leaders(ids, seen, self._predecessor_ids, self._index_of, self._rank)
-        safe = np.where(match.in_string, match.index, 0)
-        state.leader_speed_mps[1:] = np.where(match.in_string, state.speed_mps[safe], 0.0)
-        state.leader_accel_mps2[1:] = np.where(match.in_string, state.accel_mps2[safe], 0.0)
+        # index is -1 outside the string: a valid position, masked out by in_string
+        state.leader_speed_mps[1:] = np.where(match.in_string, state.speed_mps[match.index], 0.0)
+        state.leader_accel_mps2[1:] = np.where(match.in_string, state.accel_mps2[match.index],
+                                               0.0)
         for j in np.flatnonzero(match.foreign).tolist():  # a cut-in, background traffic
             state.leader_speed_mps[j + 1] = self._get_speed(leader_ids[j])
             state.leader_accel_mps2[j + 1] = self._get_acceleration(leader_ids[j])
-        state.leader_index[1:] = match.index
         state.predecessor_is_leader[1:] = match.is_predecessor
 
     def lane_positions_m(self) -> list[float]:
@@ -129,7 +129,7 @@ class SumoSensor:
                         self._get_lane_index(vid), self._get_lane_position(vid)))
         return out
 
-    def collisions(self) -> list[Any]:
+    def collisions(self) -> Any:
         """SUMO's collisions of the last step (``collision.action warn``: every step of a
-        contact)."""
-        return list(self._simulation.getCollisions())
+        contact), a sequence."""
+        return self._simulation.getCollisions()

@@ -16,9 +16,9 @@ class StringState:
     Measured (at the step's time ``t_k``)
         ``pos_m`` (SUMO lane position, m), ``dist_m`` (road chainage, m), ``speed_mps``,
         ``accel_mps2``, ``gap_m`` (inf: no leader in radar range), ``has_leader``,
-        ``leader_speed_mps``, ``leader_accel_mps2``, ``leader_index`` (string index of
-        the radar leader, -1 outside the string), ``predecessor_is_leader`` (the radar
-        leader is the string predecessor), ``grade_rad`` (under the car),
+        ``leader_speed_mps``, ``leader_accel_mps2`` (0 without a leader),
+        ``predecessor_is_leader`` (the radar leader is the string predecessor),
+        ``grade_rad`` (under the car),
         ``grade_ahead_rad`` (one step of travel ahead: the grade rate).
     Decided (for the step ``t_k -> t_(k+1)``; NaN where nothing decides)
         ``desired_speed_mps``, ``desired_gap_m``, ``gap_mode``, ``control_u``,
@@ -36,7 +36,6 @@ class StringState:
         self.has_leader = np.zeros(n, dtype=bool)
         self.leader_speed_mps = np.zeros(n)
         self.leader_accel_mps2 = np.zeros(n)
-        self.leader_index = np.full(n, -1)
         self.predecessor_is_leader = np.zeros(n, dtype=bool)
         self.grade_rad = np.zeros(n)
         self.grade_ahead_rad = np.zeros(n)

@@ -132,7 +132,6 @@ def _control(n_egos: int, **over: object) -> tuple[StringControl, object]:
 
 def _following(state: StringState, v_mps: float, gap_error_m: np.ndarray, sc) -> None:
     e = sc.ego
-    n = state.n
     state.speed_mps[:] = v_mps
     state.accel_mps2[:] = 0.0
     state.gap_m[1:] = e.standstill_gap_m + e.time_gap_s * v_mps + gap_error_m
@@ -140,7 +139,6 @@ def _following(state: StringState, v_mps: float, gap_error_m: np.ndarray, sc) ->
     state.leader_speed_mps[1:] = v_mps
     state.leader_accel_mps2[1:] = 0.0
     state.predecessor_is_leader[1:] = True
-    state.leader_index[1:] = np.arange(n - 1)
     state.grade_rad[:] = 0.0
     state.grade_ahead_rad[:] = 0.0
 
