@@ -383,12 +383,14 @@ def _check_road(sc: Any) -> None:
 # ----------------------------------------------------------------------------- commands
 def _cmd_run(args: argparse.Namespace) -> int:
     from scenarios.config import catalog, settings
+    from scenarios.config.resolve import resolved
 
     path = catalog.scenario_path(args.scenario)
     sc = catalog.load(path, scenario_overrides(args))
     if args.dry_run:
         _check_road(sc)
-        print(_toml(sc.to_dict(), [f"hev-acc run --dry-run: {path}, resolved; nothing was run"]),
+        print(_toml(resolved(sc).to_dict(),
+                    [f"hev-acc run --dry-run: {path}, resolved; nothing was run"]),
               end="")
         return 0
     from scenarios.outputs.writer import run_scenario
@@ -489,6 +491,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 def _cmd_string_stability(args: argparse.Namespace) -> int:
     from scenarios.config import catalog
+    from scenarios.config.resolve import resolved
     from scenarios.experiments import string_study as ss
 
     path = catalog.scenario_path(args.scenario, default="platoon_sine")
@@ -500,7 +503,7 @@ def _cmd_string_stability(args: argparse.Namespace) -> int:
     gaps = ss.check_study(sc, gaps, sumo=not args.no_sumo)
     if args.dry_run:
         runs = "SUMO runs at each" if not args.no_sumo else "no SUMO runs"
-        print(_toml(sc.to_dict(), [
+        print(_toml(resolved(sc).to_dict(), [
             f"hev-acc string-stability --dry-run: {path}, resolved; nothing was run",
             f"time gaps: {', '.join(f'{h:g}' for h in gaps)} s; {runs}"]), end="")
         return 0

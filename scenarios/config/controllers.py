@@ -134,6 +134,17 @@ CONTROLLERS: dict[str, ControllerKind] = {
 }
 
 
+def _check_the_schema() -> None:
+    from typing import get_args
+
+    from scenarios.config.schema import Controller
+
+    assert set(get_args(Controller)) == set(CONTROLLERS), "ego.controller's Literal: the registry"
+
+
+_check_the_schema()
+
+
 def controller_kind(name: str) -> ControllerKind:
     """The registry entry of ``name``; `ConfigError` for an unknown kind."""
     try:

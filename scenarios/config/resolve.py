@@ -8,6 +8,9 @@ uses.  They are pure (no SUMO, no road): the co-simulation and the written
 
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 
 from scenarios.config.schema import Scenario, vehicle_params
@@ -73,3 +76,22 @@ def delay_bounds_s(sc: Scenario) -> tuple[float, float] | None:
     if het.delay_min_s is None or het.delay_max_s is None:
         return None
     return float(het.delay_min_s), float(het.delay_max_s)
+
+
+def resolved(sc: Scenario) -> Scenario:
+    """The scenario with every value the tool would choose filled in.
+
+    ``lead.initial_speed_mps``, ``ego.initial_gap_m`` and ``lead.start_pos_m`` take the
+    values of the functions above (those a run uses), and a relative ``road.csv``
+    becomes absolute.  ``road.grade_smoothing_m`` stays None (each car's own length:
+    not one number) and so do the heterogeneity delay bounds without a spread.
+    Idempotent; a resolved scenario loads and runs the same as the one it came from.
+    ``resolved(sc).to_dict()`` is what a run writes to ``scenario.toml``.
+    """
+    lead = dataclasses.replace(sc.lead, initial_speed_mps=initial_lead_speed_mps(sc),
+                               start_pos_m=lead_start_pos_m(sc))
+    ego = dataclasses.replace(sc.ego, initial_gap_m=initial_gap_m(sc))
+    road = sc.road
+    if road.csv != "bundled" and not Path(road.csv).is_absolute():
+        road = dataclasses.replace(road, csv=str((Path(sc.base_dir) / road.csv).resolve()))
+    return dataclasses.replace(sc, lead=lead, ego=ego, road=road)

@@ -25,9 +25,9 @@ texts, the types, the defaults and the bounds in the fields' metadata are also w
 Values left to the tool ("auto") are ``None`` in the configuration and absent from a
 file: ``lead.start_pos_m``, ``lead.initial_speed_mps``, ``ego.initial_gap_m`` (computed
 by `scenarios.config.resolve`), ``road.grade_smoothing_m`` (each car's own length) and
-``ego.heterogeneity.delay_min_s`` / ``delay_max_s`` (no spread).  `Scenario.resolved`
-fills in the first three; `Scenario.to_dict` gives that resolved form (what a run
-writes to ``scenario.toml``), and `apply_overrides` works on the scenario as given, so
+``ego.heterogeneity.delay_min_s`` / ``delay_max_s`` (no spread).
+``scenarios.config.resolve.resolved`` fills in the first three (what a run writes to
+``scenario.toml``), and `apply_overrides` works on the scenario as given, so
 overriding ``ego.time_gap_s`` still moves an automatic initial gap.
 
 Why hand-written and not a validation library
@@ -70,11 +70,9 @@ from acc_ctrl.errors import (
     check_positive,
     check_range,
 )
-from scenarios.config.controllers import CONTROLLERS
 from scenarios.config.errors import Collector, ConfigErrors, did_you_mean
 
 Controller = Literal["pid", "smc", "sumo-acc", "sumo-cacc", "idm", "krauss"]
-assert set(get_args(Controller)) == set(CONTROLLERS), "the Literal follows the registry"
 ProfileKind = Literal["paper", "constant", "steps", "sine", "brake", "stop_and_go"]
 
 #: The ``[lead.profile]`` fields each kind reads (`scenarios.config.profiles`); any
@@ -658,36 +656,14 @@ class Scenario:
         col.raise_if_any()
         return new
 
-    def resolved(self) -> Scenario:
-        """The scenario with every value the tool would choose filled in.
-
-        ``lead.initial_speed_mps``, ``ego.initial_gap_m`` and ``lead.start_pos_m``
-        take the values of `scenarios.config.resolve` (those a run uses), and a
-        relative ``road.csv`` becomes absolute.  ``road.grade_smoothing_m`` stays
-        None (each car's own length: not one number) and so do the heterogeneity
-        delay bounds without a spread.  Idempotent; a resolved scenario loads and
-        runs the same as the one it came from.
-        """
-        from scenarios.config import resolve
-
-        lead = dataclasses.replace(
-            self.lead, initial_speed_mps=resolve.initial_lead_speed_mps(self),
-            start_pos_m=resolve.lead_start_pos_m(self))
-        ego = dataclasses.replace(self.ego, initial_gap_m=resolve.initial_gap_m(self))
-        road = self.road
-        if road.csv != "bundled" and not Path(road.csv).is_absolute():
-            road = dataclasses.replace(road, csv=str((Path(self.base_dir) / road.csv).resolve()))
-        return dataclasses.replace(self, lead=lead, ego=ego, road=road)
-
-    def to_dict(self, resolved: bool = True) -> dict[str, Any]:
-        """Plain dict (TOML-serialisable): the resolved scenario (`resolved`) by default.
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (TOML-serialisable) of the scenario as given.
 
         Left-out values (None) are left out; ``[lead.profile]`` holds only the fields
-        its kind reads.  ``resolved=False``: the scenario as given (what
-        `apply_overrides` edits).  Either reloads with `scenario_from_dict` to the same
-        run; ``scenario_from_dict(sc.to_dict(resolved=False)) == sc``.
+        its kind reads; ``scenario_from_dict(sc.to_dict()) == sc``.  The values a run
+        uses (automatic ones filled in): ``scenarios.config.resolve.resolved(sc)``.
         """
-        return _to_dict(self.resolved() if resolved else self)
+        return _to_dict(self)
 
 
 # --------------------------------------------------------------------------- loading

@@ -287,6 +287,7 @@ def expand_runs(spec: SweepSpec) -> list[RunSpec]:
         If the base scenario or ``[overrides]`` is invalid (every run would fail).
     """
     from scenarios.config.errors import ConfigErrors, error_list
+    from scenarios.config.resolve import resolved
     from scenarios.config.schema import apply_overrides, load_scenario
 
     base = load_scenario(spec.base_path)
@@ -294,7 +295,7 @@ def expand_runs(spec: SweepSpec) -> list[RunSpec]:
         base = apply_overrides(base, {**SWEEP_DEFAULT_OVERRIDES, **dict(spec.overrides)})
     except ConfigError as exc:
         raise ConfigErrors(error_list(exc)).prefixed("overrides") from None
-    base_dict = base.to_dict()
+    base_dict = resolved(base).to_dict()
     keys = spec.grid_keys
     runs: list[RunSpec] = []
     seen: set[str] = set()
@@ -306,9 +307,9 @@ def expand_runs(spec: SweepSpec) -> list[RunSpec]:
             key = "x" + canonical_hash({"base": run_key(base_dict), "params": params})[1:]
             run = RunSpec(key=key, params=params, scenario=None, error=str(exc))
         else:
-            d = sc.to_dict()
-            resolved = {k: _dotted_get(d, k) for k in keys}
-            run = RunSpec(key=run_key(d), params=resolved, scenario=d, error=None)
+            d = resolved(sc).to_dict()
+            values = {k: _dotted_get(d, k) for k in keys}
+            run = RunSpec(key=run_key(d), params=values, scenario=d, error=None)
         if run.key not in seen:
             seen.add(run.key)
             runs.append(run)

@@ -42,6 +42,7 @@ from analysis.signals import (
     is_flag,
     signal_names,
 )
+from scenarios.config.resolve import resolved
 from scenarios.config.schema import Scenario
 from scenarios.cosim.loop import RunData, run_cosim
 from scenarios.outputs.files import StagedOutput
@@ -133,10 +134,11 @@ def write_timeseries(df: pd.DataFrame, path: Path) -> Path:
 
 
 def scenario_toml(sc: Scenario) -> str:
-    """The scenario as TOML (reloadable; ``base_dir`` left out)."""
+    """The scenario as run, as TOML: every value used, automatic ones filled in
+    (reloads to the same run; ``base_dir`` left out)."""
     import tomli_w
 
-    d = sc.to_dict()
+    d = resolved(sc).to_dict()
     d.pop("base_dir", None)
     return tomli_w.dumps(_drop_none(d))
 
@@ -179,7 +181,8 @@ def run_metrics_of(run: RunData, df: pd.DataFrame, *, string_stability: dict[str
         metrics["ego_parameters"] = run.ego_parameters
     if string_stability is not None:
         metrics["string_stability"] = string_stability
-    metrics["provenance"] = provenance(sc.to_dict(), sc.simulation.seed, command_line)
+    metrics["provenance"] = provenance(resolved(sc).to_dict(), sc.simulation.seed,
+                                       command_line)
     return metrics
 
 

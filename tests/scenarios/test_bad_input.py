@@ -124,7 +124,9 @@ def workdir() -> Iterator[Path]:
 # ------------------------------------------------------------- scenario strategies
 def _base_scenario() -> dict[str, Any]:
     # Resolved: the automatic values (lead start and speed, initial gap) are fields too.
-    d = load_scenario(bundled_scenario_path("highway")).to_dict()
+    from scenarios.config.resolve import resolved
+
+    d = resolved(load_scenario(bundled_scenario_path("highway"))).to_dict()
     d.pop("base_dir")
     d["ego"]["vehicle"] = {
         "mass_kg": 1500.0, "actuator_lag_s": 1.0, "actuator_delay_s": 0.2, "length_m": 4.54,

@@ -265,8 +265,10 @@ def test_dry_run_prints_the_resolved_scenario_and_writes_nothing(
     assert d["lead"]["start_pos_m"] == 300.0 and d["lead"]["initial_speed_mps"] == 20.0
     assert "-1.0" not in out
     highway = load_scenario(bundled_scenario_path("highway"))
-    assert scenario_from_dict(d) == scenario_from_dict(
-        highway.to_dict() | {"ego": d["ego"]}).resolved()
+    from scenarios.config.resolve import resolved
+
+    assert scenario_from_dict(d) == resolved(scenario_from_dict(
+        highway.to_dict() | {"ego": d["ego"]}))
 
 
 def test_dry_run_checks_the_input(tmp_path: Path) -> None:

@@ -141,7 +141,10 @@ def test_outputs_and_recording_hold_the_run(tmp_path: Path) -> None:
         assert col in df.columns
     # The resolved scenario reloads to the same configuration.
     again = load_scenario(out / "scenario.toml")
-    assert again.to_dict() | {"base_dir": ""} == sc.to_dict() | {"base_dir": ""}
+    from scenarios.config.resolve import resolved
+
+    assert resolved(again).to_dict() | {"base_dir": ""} == resolved(sc).to_dict() | {
+        "base_dir": ""}
     assert json.loads((out / "metrics.json").read_text())["complete"] == m["complete"]
     summary = read_recording_summary(out / "recording.rrd")
     ents = summary["entities"]

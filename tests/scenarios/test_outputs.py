@@ -16,6 +16,7 @@ import pytest
 from analysis.metrics import time_to_collision_s
 from analysis.signals import INDEX_COLUMNS, STRING_SIGNALS
 from scenarios import Result, load, run
+from scenarios.config.resolve import resolved
 from scenarios.outputs.files import MARKER
 from scenarios.outputs.provenance import scenario_hash
 
@@ -74,12 +75,12 @@ def test_metrics_record_where_they_come_from(saved: tuple[Result, Path]) -> None
     for key in ("hev_acc", "sumo", "rerun", "numpy", "python"):
         assert re.fullmatch(r"\d+\.\d+.*", prov["versions"][key]), (key, prov["versions"])
     assert prov["platform"] and prov["seed"] == res.scenario.simulation.seed
-    assert prov["scenario_hash"] == scenario_hash(res.scenario.to_dict())
+    assert prov["scenario_hash"] == scenario_hash(resolved(res.scenario).to_dict())
     assert prov["command_line"] == "python: scenarios.run"
     # The hash names the simulation: another seed, another hash; the same, the same.
     other = load("cut_in", {**SHORT, "simulation.seed": 1})
-    assert scenario_hash(other.to_dict()) != prov["scenario_hash"]
-    assert scenario_hash(load("cut_in", SHORT).to_dict()) == prov["scenario_hash"]
+    assert scenario_hash(resolved(other).to_dict()) != prov["scenario_hash"]
+    assert scenario_hash(resolved(load("cut_in", SHORT)).to_dict()) == prov["scenario_hash"]
 
 
 def test_time_to_collision_only_while_closing_in() -> None:
@@ -130,8 +131,8 @@ def test_save_writes_a_run_directory_and_keeps_the_rules(tmp_path: Path) -> None
     assert {"timeseries.parquet", "metrics.json", "scenario.toml", "routes.rou.xml",
             "recording.rrd", MARKER} <= names
     pd.testing.assert_frame_equal(pd.read_parquet(out / "timeseries.parquet"), res.timeseries)
-    assert load(out / "scenario.toml").to_dict() | {"base_dir": ""} == \
-        res.scenario.to_dict() | {"base_dir": ""}
+    assert resolved(load(out / "scenario.toml")).to_dict() | {"base_dir": ""} == \
+        resolved(res.scenario).to_dict() | {"base_dir": ""}
     with pytest.raises(Exception, match="pass --overwrite"):
         res.save(out)
     (tmp_path / "mine").mkdir()

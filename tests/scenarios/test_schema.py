@@ -78,10 +78,12 @@ def test_round_trip_through_dict_is_identity() -> None:
     sc = apply_overrides(
         load_scenario(bundled_scenario_path("cut_in")), {"ego.vehicle.mass_kg": 1600.0}
     )
-    again = scenario_from_dict(sc.to_dict(resolved=False), base_dir=sc.base_dir)
+    from scenarios.config.resolve import resolved as resolve_all
+
+    again = scenario_from_dict(sc.to_dict(), base_dir=sc.base_dir)
     assert again == sc
-    resolved = scenario_from_dict(sc.to_dict(), base_dir=sc.base_dir)
-    assert resolved == sc.resolved() == resolved.resolved()  # idempotent
+    resolved = scenario_from_dict(resolve_all(sc).to_dict(), base_dir=sc.base_dir)
+    assert resolved == resolve_all(sc) == resolve_all(resolved)  # idempotent
 
 
 def test_missing_and_broken_files(tmp_path: Path) -> None:
@@ -113,11 +115,12 @@ def _leaves(d: dict, prefix: str = ""):
 
 @pytest.mark.parametrize("name", BUNDLED)
 def test_written_form_holds_the_values_used_and_no_sentinel(name: str) -> None:
-    """`to_dict` (what a run writes to scenario.toml) has the resolved values, no -1.0."""
+    """`resolved(sc).to_dict()` (what a run writes to scenario.toml) has the resolved
+    values, no -1.0."""
     from scenarios.config import resolve
 
     sc = load_scenario(bundled_scenario_path(name))
-    d = sc.to_dict()
+    d = resolve.resolved(sc).to_dict()
     assert _get(d, "lead.start_pos_m") == resolve.lead_start_pos_m(sc)
     assert _get(d, "lead.initial_speed_mps") == resolve.initial_lead_speed_mps(sc)
     assert _get(d, "ego.initial_gap_m") == resolve.initial_gap_m(sc)
@@ -126,7 +129,7 @@ def test_written_form_holds_the_values_used_and_no_sentinel(name: str) -> None:
     assert "grade_smoothing_m" not in d["road"]  # left out: each car's own length
     again = scenario_from_dict(d, base_dir=sc.base_dir)
     for f in AUTO:  # a reloaded resolved scenario resolves to the same values
-        assert _get(again.to_dict(), f) == _get(d, f)
+        assert _get(resolve.resolved(again).to_dict(), f) == _get(d, f)
     assert (resolve.grade_smoothing_m(again), resolve.delay_bounds_s(again)) == (
         resolve.grade_smoothing_m(sc), resolve.delay_bounds_s(sc))
 
@@ -140,7 +143,7 @@ def test_overrides_move_automatic_values() -> None:
     v0 = resolve.initial_lead_speed_mps(sc)
     for h in (1.0, 2.0):
         sc_h = apply_overrides(sc, {"ego.time_gap_s": h})
-        assert sc_h.to_dict()["ego"]["initial_gap_m"] == pytest.approx(5.0 + h * v0)
+        assert resolve.resolved(sc_h).ego.initial_gap_m == pytest.approx(5.0 + h * v0)
     fixed = apply_overrides(sc, {"ego.initial_gap_m": 12.0, "ego.count": 40})
     assert resolve.initial_gap_m(fixed) == 12.0
     assert resolve.lead_start_pos_m(fixed) == pytest.approx(40 * (12.0 + 4.54) + 100.0)
@@ -379,7 +382,9 @@ def test_bundled_scenarios_and_their_written_form_satisfy_the_json_schema(name: 
     schema = scenario_json_schema()
     path = bundled_scenario_path(name)
     assert _validate(tomllib.loads(path.read_text()), schema) == []
-    written = load_scenario(path).to_dict()
+    from scenarios.config.resolve import resolved
+
+    written = resolved(load_scenario(path)).to_dict()
     written.pop("base_dir")
     assert _validate(written, schema) == []
 
