@@ -1,7 +1,7 @@
 """The ``hev-acc`` command line: parses flags, calls the typed functions, prints.
 
 Nothing else imports this module.  Each command turns its flags into arguments of a
-typed function (`scenarios.config.load`, `scenarios.outputs.writer.run_to_dir`,
+typed function (`scenarios.config.load`, `scenarios.outputs.writer.run_scenario`,
 `scenarios.experiments.string_study.string_stability_study`,
 `scenarios.experiments.sweep.run_sweep`, ...) and prints what it returns.
 
