@@ -55,12 +55,16 @@ def check_fits_road(sc: Scenario) -> None:
     """Every check of `prepare_run` that needs no SUMO and no network: the road file
     reads, the lead stays within the road's speed limit and length, the string starts
     on the road.  `ConfigError` otherwise (``--dry-run`` calls it)."""
-    road = load_road(sc)
-    v_lead0 = initial_lead_speed_mps(sc)
     ego_params = ego_vehicle_params(sc, np.random.default_rng(sc.simulation.seed))
-    check_against_road(sc, float(road.length3d_m), sc.road.speed_limit_mps,
-                       lead_start_pos_m(sc, v_lead0, float(np.mean(ego_params.length_m))))
-    departure_positions_m(sc, ego_params, v_lead0)
+    _check_fits(sc, float(load_road(sc).length3d_m), ego_params, initial_lead_speed_mps(sc))
+
+
+def _check_fits(sc: Scenario, road_length_m: float, ego_params: VehicleParams,
+                lead_speed0_mps: float) -> None:
+    """The lead within the road's limit and length, the string's start on the road."""
+    lead_start = lead_start_pos_m(sc, lead_speed0_mps, float(np.mean(ego_params.length_m)))
+    check_against_road(sc, road_length_m, sc.road.speed_limit_mps, lead_start)
+    departure_positions_m(sc, ego_params, lead_speed0_mps)
 
 
 def prepare_run(sc: Scenario, work_dir: Path, *, gui: bool = False) -> RunSetup:
@@ -75,8 +79,7 @@ def prepare_run(sc: Scenario, work_dir: Path, *, gui: bool = False) -> RunSetup:
     prof = sample_profile(sc.lead.profile, time_s)
     v_lead0 = initial_lead_speed_mps(sc)
     ego_params = ego_vehicle_params(sc, rng)
-    check_against_road(sc, float(net.length_m), sc.road.speed_limit_mps,
-                       lead_start_pos_m(sc, v_lead0, float(np.mean(ego_params.length_m))))
+    _check_fits(sc, float(net.length_m), ego_params, v_lead0)
     route_file = work_dir / "routes.rou.xml"
     ids, _ = write_routes(sc, route_file, net.edge_ids, ego_params, rng, float(net.length_m),
                           v_lead0)

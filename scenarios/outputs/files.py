@@ -29,7 +29,6 @@ Single-file outputs (``net``) follow the same rule with the marker inside the fi
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import os
 import shutil
@@ -55,12 +54,9 @@ class OutputPathError(ConfigError):
 
 
 def _version() -> str:
-    try:
-        from importlib.metadata import version
+    from scenarios.outputs.provenance import versions
 
-        return version("hev-acc")
-    except Exception:  # noqa: BLE001 - not installed (a source tree on sys.path)
-        return "unknown"
+    return versions()["hev_acc"] or "unknown"
 
 
 # ----------------------------------------------------------------------------- files
@@ -84,13 +80,6 @@ def atomic_write(path: Path, write: Callable[[Path], Any]) -> Path:
 def atomic_write_text(path: Path, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     return atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
-
-
-def write_json(path: Path, data: Any) -> Path:
-    """Write ``data`` as indented JSON (NaN as null, inf as "inf") atomically."""
-    from scenarios.outputs.jsonable import jsonable
-
-    return atomic_write_text(path, json.dumps(jsonable(data), indent=2) + "\n")
 
 
 # ----------------------------------------------------------------------------- rules
@@ -402,8 +391,3 @@ def prepare_sweep_dir(out: Path, *, protect: Sequence[Path] = (), field: str = "
     except OSError as exc:
         raise OutputPathError(field, shown, os_reason(exc)) from None
     return target
-
-
-def is_disk_full(exc: BaseException) -> bool:
-    """True for ENOSPC / EDQUOT."""
-    return isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)

@@ -270,20 +270,34 @@ class Result:
         with StagedOutput(Path(out), "run", overwrite=overwrite, field="out") as stage:
             d = stage.path
             (d / "routes.rou.xml").write_text(self.routes_xml, encoding="utf-8")
-            (d / "scenario.toml").write_text(scenario_toml(sc), encoding="utf-8")
-            write_timeseries(self.timeseries, d / "timeseries.parquet")
-            (d / "metrics.json").write_text(json.dumps(jsonable(self.metrics), indent=2))
             if rec:
                 from analysis.recording import write_recording
 
                 write_recording(d / "recording.rrd", self.timeseries, self.road_xyz,
                                 recording_name=sc.name)
-            if sc.output.plots if plots is None else plots:
-                from analysis.plots import plot_speed_gap
-
-                plot_speed_gap(self.timeseries, d / "speed_gap.png")
+            _write_files(d, sc, self.timeseries, self.metrics,
+                         plots=sc.output.plots if plots is None else plots)
             self.saved_to = stage.commit()
         return self.saved_to
+
+
+def _results(run: RunData, command_line: str | None) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """The tidy table and the metrics of a run (the table takes over its arrays)."""
+    ss = _string_stability(run)  # from the arrays, before the table takes them
+    df = tidy_frame(run, consume=True)
+    return df, run_metrics_of(run, df, string_stability=ss, command_line=command_line)
+
+
+def _write_files(d: Path, sc: Scenario, df: pd.DataFrame, metrics: dict[str, Any], *,
+                 plots: bool) -> None:
+    """The files every run directory has (besides the route file and the recording)."""
+    (d / "scenario.toml").write_text(scenario_toml(sc), encoding="utf-8")
+    write_timeseries(df, d / "timeseries.parquet")
+    (d / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
+    if plots:
+        from analysis.plots import plot_speed_gap
+
+        plot_speed_gap(df, d / "speed_gap.png")
 
 
 def run_scenario(
@@ -311,28 +325,18 @@ def run_scenario(
         with tempfile.TemporaryDirectory(prefix="hev-acc-") as tmp:
             run = run_cosim(sc, Path(tmp), gui=gui, use_traci=use_traci, progress=progress)
             routes = (Path(tmp) / "routes.rou.xml").read_text(encoding="utf-8")
-        ss = _string_stability(run)
-        df = tidy_frame(run, consume=True)
-        metrics = run_metrics_of(run, df, string_stability=ss, command_line=command_line)
+        df, metrics = _results(run, command_line)
         return Result(sc, df, metrics, routes, run.road_xyz)
     with StagedOutput(Path(out), "run", overwrite=overwrite, protect=protect) as stage:
         d = stage.path
         run = run_cosim(sc, d, gui=gui, use_traci=use_traci, progress=progress)
-        (d / "scenario.toml").write_text(scenario_toml(sc), encoding="utf-8")
         # From the run's own arrays, before the tidy table takes them over.
         rec_s = _write_recording(run, d / "recording.rrd") if (
             sc.output.recording if recording is None else recording) else None
-        ss = _string_stability(run)
-        df = tidy_frame(run, consume=True)
-        write_timeseries(df, d / "timeseries.parquet")
-        metrics = run_metrics_of(run, df, string_stability=ss, command_line=command_line)
+        df, metrics = _results(run, command_line)
         if rec_s is not None:
             metrics["recording_time_s"] = rec_s
-        (d / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
-        if sc.output.plots:
-            from analysis.plots import plot_speed_gap
-
-            plot_speed_gap(df, d / "speed_gap.png")
+        _write_files(d, sc, df, metrics, plots=sc.output.plots)
         routes = (d / "routes.rou.xml").read_text(encoding="utf-8")
         saved = stage.commit()
     return Result(sc, df, metrics, routes, run.road_xyz, saved_to=saved)
