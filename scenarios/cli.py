@@ -373,13 +373,6 @@ def _toml(d: dict[str, Any], header: Sequence[str] = ()) -> str:
     return "".join(f"# {h}\n" for h in header) + body
 
 
-def _check_road(sc: Any) -> None:
-    """What a run checks before SUMO starts: the road file, and that the scenario fits it."""
-    from scenarios.cosim.setup import check_fits_road
-
-    check_fits_road(sc)
-
-
 # ----------------------------------------------------------------------------- commands
 def _cmd_run(args: argparse.Namespace) -> int:
     from scenarios.config import catalog, settings
@@ -388,7 +381,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     path = catalog.scenario_path(args.scenario)
     sc = catalog.load(path, scenario_overrides(args))
     if args.dry_run:
-        _check_road(sc)
+        from scenarios.cosim.setup import check_fits_road
+
+        check_fits_road(sc)  # what a run checks before SUMO starts
         print(_toml(resolved(sc).to_dict(),
                     [f"hev-acc run --dry-run: {path}, resolved; nothing was run"]),
               end="")
