@@ -16,7 +16,7 @@ import numpy as np
 
 from acc_ctrl.errors import ConfigError
 from acc_ctrl.params import VehicleParams
-from scenarios.config.controllers import controller_kind
+from scenarios.config.controllers import CONTROLLERS, controller_kind
 from scenarios.config.resolve import delay_bounds_s, initial_gap_m, lead_start_pos_m
 from scenarios.config.schema import Scenario, vehicle_params
 
@@ -50,9 +50,14 @@ BG_SLOT_RESERVE_M = 12.0
 SPEED_LIMIT_TOLERANCE = 1.3
 #: The lead must end this far short of the road's end, m.
 ROAD_END_MARGIN_M = 20.0
-#: Colours (r,g,b in [0, 1]) in sumo-gui.
-COLOURS = {"lead": "1,0,0", "plant_ego": "0,0.6,1", "sumo_ego": "0,0.8,0.3",
-           "background": "0.6,0.6,0.6", "cutter": "1,0.5,0"}
+#: Colours (r,g,b in [0, 1]) in sumo-gui, by role: the lead red, background cars grey
+#: (on sumo-gui's black lanes), the cut-in car orange.
+COLOURS = {"lead": "1,0,0", "background": "0.6,0.6,0.6", "cutter": "1,0.5,0"}
+#: The egos' colour by controller: our HEV plant blue (SMC) or violet (PID), SUMO's
+#: own models in greens.
+EGO_COLOURS = {"smc": "0,0.6,1", "pid": "0.7,0.3,1", "sumo-acc": "0,0.8,0.3",
+               "sumo-cacc": "0.6,1,0.2", "idm": "0,0.5,0.25", "krauss": "0.7,0.9,0.6"}
+assert set(EGO_COLOURS) == set(CONTROLLERS), "a colour for every controller kind"
 
 
 def ego_vehicle_params(sc: Scenario, rng: np.random.Generator) -> VehicleParams:
@@ -138,13 +143,13 @@ def _vtypes(sc: Scenario, root: ET.Element, ego_params: VehicleParams) -> None:
         limit = f"{PLANT_EGO_ACCEL_LIMIT_MPS2:g}"
         ET.SubElement(root, "vType", attrib=dict(
             id="ego", sigma="0", accel=limit, decel=limit, emergencyDecel=limit,
-            minGap=f"{EGO_MIN_GAP_M}", color=COLOURS["plant_ego"],
+            minGap=f"{EGO_MIN_GAP_M}", color=EGO_COLOURS[kind.name],
             tau=f"{sc.simulation.step_length_s}", **common,
         ))
     else:
         attrs: dict[str, str] = dict(
             carFollowModel=str(kind.sumo_model), tau=f"{ego.time_gap_s}",
-            minGap=f"{ego.standstill_gap_m}", sigma="0", color=COLOURS["sumo_ego"],
+            minGap=f"{ego.standstill_gap_m}", sigma="0", color=EGO_COLOURS[kind.name],
             **kind.vtype, **common,
         )
         if kind.sumo_model == "CACC":
