@@ -16,7 +16,7 @@ kind are all reported at once, as `scenarios.config.errors.ConfigErrors` (a
 ``[v2v]``         the simulated V2V link for the cooperative mode.
 ``[background]``  SUMO background traffic.
 ``[cut_in]``      an optional cut-in by a background vehicle.
-``[output]``      recording and sampling options.
+``[output]``      recording, plots, sampling and SUMO's own output files.
 
 Every field is documented in the ``Attributes`` section of its class below; those
 texts, the types, the defaults and the bounds in the fields' metadata are also what
@@ -74,6 +74,8 @@ from scenarios.config.errors import Collector, ConfigErrors, did_you_mean
 
 Controller = Literal["pid", "smc", "sumo-acc", "sumo-cacc", "idm", "krauss"]
 ProfileKind = Literal["paper", "constant", "steps", "sine", "brake", "stop_and_go"]
+#: SUMO's own output files a run can write (`scenarios.cosim.sumo_io.SUMO_OUTPUTS`).
+SumoOutput = Literal["fcd", "emission", "tripinfo", "summary"]
 
 #: The ``[lead.profile]`` fields each kind reads (`scenarios.config.profiles`); any
 #: other field given with that kind is an error.  ``kind`` itself always applies.
@@ -589,11 +591,25 @@ class OutputConfig:
         Sampling period of the background cars in ``timeseries.parquet``, s.
     plots : bool
         Write the plots (``speed_gap.png``).
+    sumo : list of str
+        SUMO's own output files to write into the run directory: any of ``fcd``,
+        ``emission``, ``tripinfo``, ``summary`` (``fcd.xml``, ... at every step of
+        the run).  Needs a run directory (``--out``).
     """
 
     recording: bool = True
     background_every_s: float = _positive(1.0)
     plots: bool = True
+    # Left out of files and hashes while empty: a run without SUMO outputs keeps the
+    # scenario hash it had before this field existed (sweeps resume by it).
+    sumo: tuple[SumoOutput, ...] = field(default=(), metadata={"omit_empty": True})
+
+    def validate(self, p: str, col: Collector) -> None:
+        where = f"{p}.sumo"
+        if col.ok(where):
+            twice = sorted({s for s in self.sumo if self.sumo.count(s) > 1})
+            if twice:
+                col.add(where, list(self.sumo), f"{', '.join(twice)} given more than once")
 
 
 @dataclass(frozen=True)
@@ -957,8 +973,9 @@ def _to_dict(obj: Any) -> Any:
         names = [f.name for f in dataclasses.fields(obj)]
         if isinstance(obj, ProfileConfig):
             names = ["kind", *PROFILE_FIELDS[obj.kind]]
+        omit = {f.name for f in dataclasses.fields(obj) if f.metadata.get("omit_empty")}
         out = {n: _to_dict(getattr(obj, n)) for n in names}
-        return {k: v for k, v in out.items() if v is not None}
+        return {k: v for k, v in out.items() if v is not None and not (k in omit and not v)}
     if isinstance(obj, tuple):
         return [_to_dict(v) for v in obj]
     return obj
@@ -981,6 +998,6 @@ __all__ = [
     "PROFILE_FIELDS", "BackgroundConfig", "ConfigError", "ConfigErrors", "Controller",
     "CutInConfig", "EgoConfig", "HeterogeneityConfig", "LeadConfig", "OutputConfig",
     "PidConfig", "ProfileConfig", "ProfileKind", "RoadConfig", "Scenario", "SimulationConfig",
-    "SmcConfig", "V2VConfig", "VehicleOverrides", "apply_overrides", "bundled_scenario_path",
-    "load_scenario", "read_toml", "scenario_from_dict", "vehicle_params",
+    "SmcConfig", "SumoOutput", "V2VConfig", "VehicleOverrides", "apply_overrides",
+    "bundled_scenario_path", "load_scenario", "read_toml", "scenario_from_dict", "vehicle_params",
 ]
