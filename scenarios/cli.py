@@ -187,7 +187,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("run", "run a scenario in SUMO and write its outputs",
                 "Run a scenario in SUMO (default: the bundled highway) and write its "
                 "outputs to --out: timeseries.parquet, metrics.json, scenario.toml (the "
-                "values used), recording.rrd, speed_gap.png.")
+                "values used), recording.rrd, speed_gap.png, and the run's SUMO files "
+                "(routes.rou.xml, network.net.xml, run.sumocfg; SUMO's own outputs with "
+                "--sumo-output).")
     p.add_argument("scenario", nargs="?", metavar="SCENARIO",
                    help="scenario file, or the name of a bundled one (hev-acc list) "
                         "(default: highway)")
@@ -195,8 +197,16 @@ def build_parser() -> argparse.ArgumentParser:
     _add_overwrite(p)
     _add_dry_run(p, "scenario")
     _add_scenario_overrides(p)
-    p.add_argument("--gui", action="store_true", help="run in sumo-gui over traci")
+    p.add_argument("--gui", action="store_true",
+                   help="run in sumo-gui over traci, its view tracking the first ego, zoomed "
+                        "on the string (needs a display: xvfb-run -a gives one)")
+    p.add_argument("--gui-delay", type=float, metavar="MS",
+                   help="sumo-gui's --delay, ms per simulated s (1000: real time); "
+                        "needs --gui")
     p.add_argument("--traci", action="store_true", help="use traci (socket) instead of libsumo")
+    p.add_argument("--sumo-output", metavar="LIST",
+                   help="SUMO's own outputs to write into --out, comma-separated: "
+                        + ", ".join(_sumo_output_names()) + " (fcd.xml, ...; output.sumo)")
     p.add_argument("--no-recording", action="store_true", help="skip the Rerun recording")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
@@ -374,12 +384,49 @@ def _toml(d: dict[str, Any], header: Sequence[str] = ()) -> str:
 
 
 # ----------------------------------------------------------------------------- commands
+def _sumo_output_names() -> tuple[str, ...]:
+    from typing import get_args
+
+    from scenarios.config.schema import SumoOutput
+
+    return get_args(SumoOutput)
+
+
+def sumo_outputs(text: str) -> list[str]:
+    """``--sumo-output``'s comma-separated list; `ConfigError` naming the flag for an
+    unknown or repeated name (with a "did you mean")."""
+    from scenarios.config.errors import did_you_mean
+
+    known = _sumo_output_names()
+    names = [n.strip() for n in text.split(",")]
+    unknown = list(dict.fromkeys(n for n in names if n not in known))
+    if unknown:
+        shown = []
+        for n in unknown:
+            close = did_you_mean(n, known) if n else None
+            shown.append(repr(n) + (f" (did you mean {close}?)" if close else ""))
+        raise ConfigError("--sumo-output", text, f"not a SUMO output: {', '.join(shown)}; "
+                          "choose from " + ", ".join(known))
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise ConfigError("--sumo-output", text, f"{', '.join(twice)} given more than once")
+    return names
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
+    from acc_ctrl.errors import check_nonnegative
     from scenarios.config import catalog, settings
     from scenarios.config.resolve import resolved
 
+    if args.gui_delay is not None:
+        if not args.gui:
+            raise ConfigError("--gui-delay", args.gui_delay, "needs --gui")
+        check_nonnegative("--gui-delay", args.gui_delay)
+    overrides = scenario_overrides(args)
+    if args.sumo_output is not None:
+        overrides["output.sumo"] = sumo_outputs(args.sumo_output)
     path = catalog.scenario_path(args.scenario)
-    sc = catalog.load(path, scenario_overrides(args))
+    sc = catalog.load(path, overrides)
     if args.dry_run:
         from scenarios.cosim.setup import check_fits_road
 
@@ -391,7 +438,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from scenarios.outputs.writer import run_scenario
 
     metrics = run_scenario(
-        sc, args.out, gui=args.gui, use_traci=args.traci,
+        sc, args.out, gui=args.gui, gui_delay_ms=args.gui_delay, use_traci=args.traci,
         progress=settings.show_progress() and not args.no_progress,
         recording=False if args.no_recording else None, overwrite=args.overwrite,
         protect=[path] if args.scenario is not None else [], command_line=args.command_line,

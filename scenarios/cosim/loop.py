@@ -41,7 +41,7 @@ from scenarios.cosim.recorder import Recorder, RunData
 from scenarios.cosim.roads import RoadSensor
 from scenarios.cosim.routes import EGO_MIN_GAP_M
 from scenarios.cosim.sensor import SumoSensor
-from scenarios.cosim.setup import RunSetup, prepare_run
+from scenarios.cosim.setup import RunSetup, gui_view, prepare_run
 from scenarios.cosim.state import StringState
 
 __all__ = ["RunData", "run_cosim"]
@@ -86,6 +86,7 @@ def run_cosim(
     work_dir: Path,
     *,
     gui: bool = False,
+    gui_delay_ms: float | None = None,
     use_traci: bool = False,
     progress: bool = True,
     step_hook: Any = None,
@@ -94,11 +95,15 @@ def run_cosim(
 
     A SUMO failure mid-run ends the loop: the data up to that step is returned with
     ``complete=False`` and the error text.  Bad input raises `ConfigError` before SUMO
-    starts.  ``step_hook(k, conn)``, if given, is called after every SUMO step (tests
-    use it to remove vehicles, insert cars or make SUMO raise mid-run).
+    starts.  ``work_dir`` receives the run's SUMO files (`prepare_run`) and SUMO's own
+    outputs (``output.sumo``).  ``gui`` runs sumo-gui over traci: once the string is
+    inserted its view tracks the first ego, zoomed on the string (`gui_view`), and
+    nothing else is asked of it per step; ``gui_delay_ms`` is sumo-gui's ``--delay``.
+    ``step_hook(k, conn)``, if given, is called after every SUMO step (tests use it to
+    remove vehicles, insert cars, make SUMO raise mid-run or take sumo-gui screenshots).
     """
     t_wall0 = time.perf_counter()
-    run = prepare_run(sc, work_dir, gui=gui)
+    run = prepare_run(sc, work_dir, gui=gui, gui_delay_ms=gui_delay_ms)
     errors = sumo_io.sumo_exceptions()
     error: str | None = None
     loop_s = 0.0
@@ -107,6 +112,8 @@ def run_cosim(
         p = _pipeline(run, conn, events, traci=use_traci or gui)
         try:
             _insert(p)
+            if gui:
+                sumo_io.follow_in_gui(conn, *gui_view(run.ids, p.state.pos_m, run.lengths_m))
             t_loop0 = time.perf_counter()
             _loop(p, held, None if step_hook is None else lambda k: step_hook(k, conn),
                   _progress_bar(run, progress))

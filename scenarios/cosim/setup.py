@@ -1,13 +1,24 @@
-"""Set-up of one run: the road and its network, the time grid, the string, the route
-file and the SUMO command.  Bad input raises `ConfigError` here, before SUMO starts."""
+"""Set-up of one run: the road and its network, the time grid, the string, the run
+directory's SUMO files and the SUMO command.  Bad input raises `ConfigError` here,
+before SUMO starts.
+
+The SUMO files a run writes into its directory make it a SUMO configuration of its
+own: ``routes.rou.xml``, ``network.net.xml`` (a copy of the cached network) and
+``run.sumocfg`` (both by relative path, with every simulation option of the run).
+SUMO is started from that file, so ``sumo -c run.sumocfg`` in the directory sets up
+the same traffic -- but SUMO alone then drives the lead and the egos with its own
+models (`CONFIG_COMMENT`).
+"""
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from acc_ctrl.errors import ConfigError, check_nonnegative
 from acc_ctrl.params import VehicleParams
 from scenarios.config.controllers import controller_kind
 from scenarios.config.profiles import SampledProfile, sample_profile
@@ -23,9 +34,25 @@ from scenarios.cosim.routes import (
     write_routes,
 )
 
-#: SUMO options of every run beyond `sumo_io.sumo_command`'s: Euler position updates
-#: (the sampled string-stability analysis assumes them).
-EXTRA_SUMO_OPTIONS = ("--step-method.ballistic", "false")
+#: SUMO options of every run beyond `sumo_io.simulation_options`': Euler position
+#: updates (the sampled string-stability analysis assumes them).
+EXTRA_SUMO_OPTIONS = (("step-method.ballistic", "false"),)
+#: At the top of ``run.sumocfg`` (no double hyphen: it is an XML comment).
+CONFIG_COMMENT = (
+    "Written by hev-acc run: this run's traffic for SUMO's own tools (sumo, sumo-gui, "
+    "netedit); paths are relative to this file. During the run, hev-acc set over TraCI "
+    "the lead's speed (its profile), the speeds of plant-driven egos (the HEV plant under "
+    "PID or SMC) and any cut-in. Replayed from this file alone, SUMO drives those cars "
+    "with its own car-following models: the same network, vehicles, seed and options, not "
+    "the run's numbers (timeseries.parquet holds those). SUMO's outputs are options of the "
+    "run's command, not of this file, so a replay never overwrites them; to record a "
+    "replay, give one on the command line (fcd-output replay.xml)."
+)
+#: sumo-gui's view (`gui_view`): the string vehicles it shows around the tracked first
+#: ego at the start (the lead and ego1, ego2), the margin on that, the least span.
+GUI_VIEW_VEHICLES = 4
+GUI_VIEW_MARGIN = 1.2
+GUI_VIEW_MIN_SPAN_M = 50.0
 
 
 @dataclass
@@ -67,9 +94,21 @@ def _check_fits(sc: Scenario, road_length_m: float, ego_params: VehicleParams,
     departure_positions_m(sc, ego_params, lead_speed0_mps)
 
 
-def prepare_run(sc: Scenario, work_dir: Path, *, gui: bool = False) -> RunSetup:
+def prepare_run(sc: Scenario, work_dir: Path, *, gui: bool = False,
+                gui_delay_ms: float | None = None) -> RunSetup:
     """Road, network (cached), time grid, profiles, the egos' parameters (seeded), the
-    route file in ``work_dir`` and the SUMO command line."""
+    SUMO files in ``work_dir`` (route file, network copy, ``run.sumocfg``) and the SUMO
+    command line (with SUMO's outputs of ``output.sumo`` into ``work_dir``).
+
+    ``gui`` needs a display (`sumo_io.check_display`); ``gui_delay_ms`` (sumo-gui's
+    ``--delay``, >= 0) needs ``gui``.
+    """
+    if gui_delay_ms is not None:
+        if not gui:
+            raise ConfigError("gui_delay_ms", gui_delay_ms, "needs gui (sumo-gui)")
+        check_nonnegative("gui_delay_ms", gui_delay_ms)
+    if gui:
+        sumo_io.check_display()
     sim = sc.simulation
     dt = sim.step_length_s
     n_steps = int(round(sim.duration_s / dt))
@@ -80,7 +119,7 @@ def prepare_run(sc: Scenario, work_dir: Path, *, gui: bool = False) -> RunSetup:
     v_lead0 = initial_lead_speed_mps(sc)
     ego_params = ego_vehicle_params(sc, rng)
     _check_fits(sc, float(net.length_m), ego_params, v_lead0)
-    route_file = work_dir / "routes.rou.xml"
+    route_file = work_dir / sumo_io.ROUTE_FILE
     ids, _ = write_routes(sc, route_file, net.edge_ids, ego_params, rng, float(net.length_m),
                           v_lead0)
     # The egos' own set speed (speed mode): constant, or the paper's profile.
@@ -90,11 +129,44 @@ def prepare_run(sc: Scenario, work_dir: Path, *, gui: bool = False) -> RunSetup:
         zeros = np.zeros(n_steps + 1)
         set_speed = (np.full(n_steps + 1, sc.ego.set_speed_mps), zeros, zeros)
     lengths = np.concatenate([[sc.lead.length_m], ego_lengths_m(sc, ego_params)])
-    cmd = sumo_io.sumo_command(net.path, route_file, dt, sim.seed, gui=gui,
-                               extra=list(EXTRA_SUMO_OPTIONS))
+    config = write_sumo_files(sc, net, work_dir, n_steps)
+    cmd = sumo_io.sumo_command(config, gui=gui, gui_delay_ms=gui_delay_ms,
+                               outputs=sc.output.sumo)
     return RunSetup(
         sc=sc, net=net, time_s=time_s, lead_profile=prof, set_speed=set_speed, ids=ids,
         ego_params=ego_params, lengths_m=lengths, grade_smoothing_m=grade_smoothing_m(sc),
         lead_speed0_mps=v_lead0, plant_driven=controller_kind(sc.ego.controller).plant_driven,
         command=cmd, rng=rng,
     )
+
+
+def write_sumo_files(sc: Scenario, net: ScenarioNetwork, work_dir: Path, n_steps: int) -> Path:
+    """The network copy and ``run.sumocfg`` in ``work_dir`` (next to the route file);
+    returns the configuration's path.
+
+    The network is copied, never linked: the cache may be rebuilt or cleaned, and a
+    run directory must not change with it.  ``end`` is the run's last SUMO step plus
+    one (SUMO steps while its time is below ``end``): the run's first SUMO step, at
+    0 s, inserts the string, and its row k is SUMO's step at k times the step.
+    """
+    dt = sc.simulation.step_length_s
+    shutil.copyfile(net.path, work_dir / sumo_io.NETWORK_FILE)
+    options = sumo_io.simulation_options(dt, sc.simulation.seed, (n_steps + 1) * dt,
+                                         extra=EXTRA_SUMO_OPTIONS)
+    return sumo_io.write_config(work_dir / sumo_io.CONFIG_FILE, options, comment=CONFIG_COMMENT)
+
+
+def gui_view(ids: list[str], pos_m: np.ndarray, lengths_m: np.ndarray) -> tuple[str, float]:
+    """What sumo-gui shows: the vehicle it tracks and the span of its view, m.
+
+    The view tracks the first ego (the lead if there is none) and its shorter side
+    spans the lead ahead and the next two egos behind at the start: twice the largest
+    distance from the tracked car's front to the front of one of them plus that car's
+    length, plus 20 %, at least 50 m.  ``pos_m`` are the string's lane positions (front
+    bumpers, lead first) and ``lengths_m`` its lengths.
+    """
+    tracked = 1 if len(ids) > 1 else 0
+    shown = [i for i in range(min(len(ids), GUI_VIEW_VEHICLES)) if i != tracked]
+    reach_m = max((abs(float(pos_m[i] - pos_m[tracked])) + float(lengths_m[i]) for i in shown),
+                  default=0.0)
+    return ids[tracked], max(GUI_VIEW_MIN_SPAN_M, 2.0 * reach_m * GUI_VIEW_MARGIN)

@@ -3,24 +3,30 @@
 Chooses libsumo (in-process, headless, the default) or traci (a socket to ``sumo`` or
 ``sumo-gui``) in one place, builds the SUMO command line in one function, and
 normalises the few calls whose results differ between the two (``getLeader``).
-Nothing is imported at module import time, so physics code and its tests never need
-SUMO.
+A run starts SUMO from a configuration file in its directory (`write_config`:
+``run.sumocfg`` naming ``network.net.xml`` and ``routes.rou.xml``), so the traffic
+can be reopened in SUMO's own tools; SUMO's outputs (`SUMO_OUTPUTS`) and sumo-gui's
+view (`follow_in_gui`) are set up here too.  Nothing is imported at module import
+time, so physics code and its tests never need SUMO.
 """
 
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import shutil
 import signal
 import sys
+import textwrap
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
-from acc_ctrl.errors import one_line
+from acc_ctrl.errors import ConfigError, one_line
 from scenarios.config import settings
+from scenarios.config.schema import SumoOutput
 
 _LABEL_COUNTER = [0]
 #: Signals that end a run like Ctrl-C; held while SUMO starts and while outputs move.
@@ -57,40 +63,138 @@ def sumo_binary(gui: bool = False) -> str:
     raise SumoError(f"{name} not found in {sumo_home() / 'bin'} or on PATH")
 
 
-def sumo_command(
-    net_file: Path,
-    route_file: Path,
-    step_length_s: float,
-    seed: int,
-    gui: bool = False,
-    extra: list[str] | None = None,
-) -> list[str]:
-    """The SUMO command line shared by libsumo and traci runs.
+#: SUMO's own outputs a run may ask for (``output.sumo``, ``--sumo-output``): the
+#: option and the file it writes in the run directory.
+SUMO_OUTPUTS: dict[str, tuple[str, str]] = {
+    "fcd": ("--fcd-output", "fcd.xml"),
+    "emission": ("--emission-output", "emission.xml"),
+    "tripinfo": ("--tripinfo-output", "tripinfo.xml"),
+    "summary": ("--summary-output", "summary.xml"),
+}
+assert tuple(SUMO_OUTPUTS) == get_args(SumoOutput), "output.sumo's Literal: SUMO_OUTPUTS"
+#: The files that make a run directory a SUMO configuration of its own.
+CONFIG_FILE = "run.sumocfg"
+NETWORK_FILE = "network.net.xml"
+ROUTE_FILE = "routes.rou.xml"
+#: The section of each option in a ``.sumocfg`` (as SUMO's ``--save-configuration``
+#: groups them; SUMO reads an option by its name whatever the section).
+_CONFIG_SECTIONS = {
+    "net-file": "input", "route-files": "input",
+    "begin": "time", "end": "time", "step-length": "time",
+    "seed": "random_number",
+}
+#: sumo-gui's view that a run drives.
+GUI_VIEW = "View #0"
+#: sumo-gui's window, pixels: its first-run default (600 x 400) leaves the view a strip
+#: of 590 x 156 pixels where the cars are a few pixels long; this fits 1280 x 800.
+GUI_WINDOW_SIZE = (1200, 720)
 
-    Collisions are only warned about (``--collision.action warn``) so that they are
+
+def simulation_options(step_length_s: float, seed: int, end_s: float,
+                       extra: Sequence[tuple[str, str]] = ()) -> list[tuple[str, str]]:
+    """The options that define a run's simulation: ``run.sumocfg`` holds them.
+
+    Collisions are only warned about (``collision.action warn``) so that they are
     reported by `getCollisions` and the vehicles stay, never teleported away;
-    teleporting of jammed vehicles is off for the same reason.  SUMO's own warnings
-    are shown from ``-v`` on, its step log from ``-vv`` (`scenarios.config.settings`).
+    teleporting of jammed vehicles is off for the same reason.  ``end_s`` only
+    matters to a replay of the configuration: a run steps SUMO itself.
+    """
+    return [
+        ("end", repr(round(float(end_s), 3))),
+        ("step-length", repr(float(step_length_s))),
+        ("seed", str(int(seed))),
+        ("collision.action", "warn"),
+        ("collision.check-junctions", "true"),
+        ("time-to-teleport", "-1"),
+        ("default.speeddev", "0"),
+        *extra,
+    ]
+
+
+def write_config(path: Path, options: Sequence[tuple[str, str]], *, comment: str = "",
+                 net_file: str = NETWORK_FILE, route_file: str = ROUTE_FILE) -> Path:
+    """Write a SUMO configuration file (``.sumocfg``): the network and route files
+    (paths relative to the file, which is how SUMO reads them) and ``options``."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.Element("configuration")
+    if comment:
+        lines = textwrap.wrap(comment, 84, break_on_hyphens=False)
+        root.append(ET.Comment("\n" + "".join(f"    {line}\n" for line in lines) + "  "))
+    sections: dict[str, ET.Element] = {}
+    for name, value in [("net-file", net_file), ("route-files", route_file), *options]:
+        section = _CONFIG_SECTIONS.get(name, "processing")
+        if section not in sections:
+            sections[section] = ET.SubElement(root, section)
+        ET.SubElement(sections[section], name, value=value)
+    ET.indent(root)
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
+    return path
+
+
+def sumo_command(
+    config_file: Path,
+    *,
+    gui: bool = False,
+    gui_delay_ms: float | None = None,
+    outputs: Sequence[str] = (),
+    output_dir: Path | None = None,
+) -> list[str]:
+    """The SUMO command line of a run (libsumo and traci): its configuration file, then
+    what is not part of the simulation.
+
+    SUMO's own warnings are shown from ``-v`` on, its step log from ``-vv``
+    (`scenarios.config.settings`).  ``gui`` starts sumo-gui running in a window of
+    `GUI_WINDOW_SIZE` and closes it at the end; ``gui_delay_ms`` is sumo-gui's
+    ``--delay`` (sumo-gui 1.28 waits that many ms per simulated second: 1000 is real
+    time).  ``outputs`` (keys of `SUMO_OUTPUTS`) are written into ``output_dir``
+    (default: the configuration's directory); they are options of the command, not of
+    the configuration file, so that a replay of that file never overwrites a run's
+    outputs.
     """
     cmd = [
         sumo_binary(gui),
-        "--net-file", str(net_file),
-        "--route-files", str(route_file),
-        "--step-length", repr(float(step_length_s)),
-        "--seed", str(int(seed)),
-        "--collision.action", "warn",
-        "--collision.check-junctions", "true",
-        "--time-to-teleport", "-1",
+        "--configuration-file", str(config_file),
         "--no-step-log", "false" if settings.verbosity() >= settings.DEBUG else "true",
         "--no-warnings", "false" if settings.sumo_warnings() else "true",
         "--duration-log.disable", "true",
-        "--default.speeddev", "0",
     ]
     if gui:
-        cmd += ["--start", "true", "--quit-on-end", "true"]
-    if extra:
-        cmd += extra
+        cmd += ["--start", "true", "--quit-on-end", "true",
+                "--window-size", ",".join(map(str, GUI_WINDOW_SIZE))]
+        if gui_delay_ms is not None:
+            cmd += ["--delay", repr(float(gui_delay_ms))]
+    where = Path(config_file).parent if output_dir is None else output_dir
+    for name in outputs:
+        option, file_name = SUMO_OUTPUTS[name]
+        cmd += [option, str(where / file_name)]
     return cmd
+
+
+def check_display(field: str = "--gui") -> None:
+    """`ConfigError` unless a display is there for sumo-gui (``DISPLAY`` or
+    ``WAYLAND_DISPLAY``): checked before anything starts."""
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return
+    raise ConfigError(field, os.environ.get("DISPLAY", ""),
+                      "no display for sumo-gui (DISPLAY and WAYLAND_DISPLAY are unset): run "
+                      "under a virtual X server, e.g. xvfb-run -a hev-acc run ... --gui")
+
+
+def follow_in_gui(conn: Any, vehicle_id: str, span_m: float) -> None:
+    """sumo-gui's view tracks ``vehicle_id``, zoomed so that its shorter side spans
+    ``span_m`` metres.  Called once per run, over traci: tracking needs no further
+    calls, so the steps do not get slower.
+
+    sumo-gui's zoom is relative (100: the whole network); the visible boundary scales
+    with its inverse, so the zoom that gives ``span_m`` is read off the current view.
+    """
+    gui = conn.gui
+    gui.trackVehicle(GUI_VIEW, vehicle_id)
+    (x0, y0), (x1, y1) = gui.getBoundary(GUI_VIEW)
+    shorter = min(x1 - x0, y1 - y0)
+    if shorter > 0 and span_m > 0:
+        gui.setZoom(GUI_VIEW, gui.getZoom(GUI_VIEW) * shorter / span_m)
 
 
 @contextlib.contextmanager
@@ -131,7 +235,10 @@ def connect(cmd: list[str], use_traci: bool = False) -> Any:
     _LABEL_COUNTER[0] += 1
     label = f"hev-acc-{os.getpid()}-{_LABEL_COUNTER[0]}"
     try:
-        traci.start(cmd, label=label, stdout=sys.stderr if "--verbose" in cmd else None)
+        # traci prints its connection retries (sumo-gui takes a second to open) on
+        # Python's stdout: keep them out of the command's own output.
+        with contextlib.redirect_stdout(io.StringIO()):
+            traci.start(cmd, label=label, stdout=sys.stderr if "--verbose" in cmd else None)
     except Exception as exc:
         raise SumoError(f"SUMO failed to start: {one_line(exc)}") from None
     return traci.getConnection(label)

@@ -13,6 +13,14 @@ Files of a run directory:
 ``recording.rrd``          the Rerun recording (unless disabled).
 ``speed_gap.png``          speeds and gaps of the lead and the egos (unless disabled).
 ``routes.rou.xml``         the SUMO route file the run used.
+``network.net.xml``        a copy of the SUMO network the run used.
+``run.sumocfg``            the SUMO configuration the run started from (the two files
+                           above by relative path, every simulation option):
+                           ``sumo -c run.sumocfg`` reopens the traffic in SUMO's tools,
+                           driven by SUMO's own models (`scenarios.cosim.setup`).
+``fcd.xml`` ...            SUMO's own outputs asked for by ``output.sumo`` (``fcd``,
+                           ``emission``, ``tripinfo``, ``summary``), written by SUMO
+                           during the run.
 ``.hev-acc-output.json``   the marker listing these files (`scenarios.outputs.files`).
 
 Everything is staged in a temporary sibling directory renamed to ``DIR`` at the end,
@@ -34,6 +42,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from acc_ctrl.errors import ConfigError
 from analysis.signals import (
     BACKGROUND_SIGNALS,
     INDEX_COLUMNS,
@@ -45,6 +54,7 @@ from analysis.signals import (
 from scenarios.config.resolve import resolved
 from scenarios.config.schema import Scenario
 from scenarios.cosim.loop import RunData, run_cosim
+from scenarios.cosim.sumo_io import CONFIG_FILE, NETWORK_FILE, ROUTE_FILE
 from scenarios.outputs.files import StagedOutput
 from scenarios.outputs.jsonable import jsonable
 
@@ -239,6 +249,10 @@ class Result:
         The road's centre line (m), for a recording written later.
     saved_to : Path or None
         The directory the run's files are in, if they were written.
+    sumocfg_xml, network_xml : str
+        The run's ``run.sumocfg`` and ``network.net.xml`` (`save` writes them).
+        SUMO's own outputs (``output.sumo``) are not kept in memory: only a run
+        with a directory has them.
 
     Examples
     --------
@@ -253,6 +267,8 @@ class Result:
     routes_xml: str
     road_xyz: np.ndarray | None = None
     saved_to: Path | None = field(default=None)
+    sumocfg_xml: str = ""
+    network_xml: str = ""
 
     @property
     def complete(self) -> bool:
@@ -264,12 +280,17 @@ class Result:
         """Write the run's files into ``out`` (the rules of `StagedOutput`).
 
         ``recording``/``plots`` default to the scenario's ``[output]`` settings.
+        SUMO's own outputs (``output.sumo``) are not written: they exist only in the
+        directory of a run made with one.
         """
         sc = self.scenario
         rec = sc.output.recording if recording is None else recording
         with StagedOutput(Path(out), "run", overwrite=overwrite, field="out") as stage:
             d = stage.path
-            (d / "routes.rou.xml").write_text(self.routes_xml, encoding="utf-8")
+            for name, text in ((ROUTE_FILE, self.routes_xml), (CONFIG_FILE, self.sumocfg_xml),
+                               (NETWORK_FILE, self.network_xml)):
+                if text:
+                    (d / name).write_text(text, encoding="utf-8")
             if rec:
                 from analysis.recording import write_recording
 
@@ -307,6 +328,7 @@ def run_scenario(
     overwrite: bool = False,
     protect: Sequence[Path] = (),
     gui: bool = False,
+    gui_delay_ms: float | None = None,
     use_traci: bool = False,
     progress: bool = True,
     recording: bool | None = None,
@@ -317,19 +339,28 @@ def run_scenario(
     With ``out`` the outputs are staged and moved into place at the end
     (`StagedOutput`): an existing ``out`` must be empty or a previous run (replaced
     only with ``overwrite``); ``protect`` names inputs (the scenario file) whose
-    directory is never a target.  Without ``out`` nothing is written (SUMO's route
-    file lives in a temporary directory).  Raises `ConfigError` (before anything is
-    written) for bad input, `OutputPathError` (a `ConfigError`) for a refused path.
+    directory is never a target.  SUMO writes its own outputs (``output.sumo``)
+    into the staged directory during the run.  Without ``out`` nothing is written
+    (SUMO's files live in a temporary directory), and ``output.sumo`` is refused.
+    Raises `ConfigError` (before anything is written) for bad input,
+    `OutputPathError` (a `ConfigError`) for a refused path.
     """
+    def cosim(work_dir: Path) -> RunData:
+        return run_cosim(sc, work_dir, gui=gui, gui_delay_ms=gui_delay_ms,
+                         use_traci=use_traci, progress=progress)
+
     if out is None:
+        if sc.output.sumo:
+            raise ConfigError("output.sumo", list(sc.output.sumo),
+                              "SUMO's own outputs are written into a run directory only "
+                              "(give out=..., or --out)")
         with tempfile.TemporaryDirectory(prefix="hev-acc-") as tmp:
-            run = run_cosim(sc, Path(tmp), gui=gui, use_traci=use_traci, progress=progress)
-            routes = (Path(tmp) / "routes.rou.xml").read_text(encoding="utf-8")
-        df, metrics = _results(run, command_line)
-        return Result(sc, df, metrics, routes, run.road_xyz)
+            run = cosim(Path(tmp))
+            df, metrics = _results(run, command_line)
+            return _result(sc, df, metrics, run, Path(tmp))
     with StagedOutput(Path(out), "run", overwrite=overwrite, protect=protect) as stage:
         d = stage.path
-        run = run_cosim(sc, d, gui=gui, use_traci=use_traci, progress=progress)
+        run = cosim(d)
         # From the run's own arrays, before the tidy table takes them over.
         rec_s = _write_recording(run, d / "recording.rrd") if (
             sc.output.recording if recording is None else recording) else None
@@ -337,9 +368,18 @@ def run_scenario(
         if rec_s is not None:
             metrics["recording_time_s"] = rec_s
         _write_files(d, sc, df, metrics, plots=sc.output.plots)
-        routes = (d / "routes.rou.xml").read_text(encoding="utf-8")
         saved = stage.commit()
-    return Result(sc, df, metrics, routes, run.road_xyz, saved_to=saved)
+    return _result(sc, df, metrics, run, saved, saved_to=saved)
+
+
+def _result(sc: Scenario, df: pd.DataFrame, metrics: dict[str, Any], run: RunData, d: Path,
+            saved_to: Path | None = None) -> Result:
+    """The `Result` of a run whose SUMO files (route file, ``run.sumocfg``, network copy)
+    are in ``d``."""
+    routes, config, network = ((d / name).read_text(encoding="utf-8")
+                               for name in (ROUTE_FILE, CONFIG_FILE, NETWORK_FILE))
+    return Result(sc, df, metrics, routes, run.road_xyz, saved_to=saved_to,
+                  sumocfg_xml=config, network_xml=network)
 
 
 def run_to_dir(

@@ -316,7 +316,7 @@ def test_verbosity_reaches_the_run_and_is_restored(
     def fake_run_scenario(sc: Any, out: Any, **kw: Any) -> Any:
         from scenarios.cosim.sumo_io import sumo_command
 
-        cmd = sumo_command(Path("n.net.xml"), Path("r.rou.xml"), 0.1, 0)
+        cmd = sumo_command(Path("run.sumocfg"))
         warnings_on = cmd[cmd.index("--no-warnings") + 1] == "false"
         assert warnings_on == settings.sumo_warnings()  # what SUMO is told
         seen.append((settings.verbosity(), warnings_on, kw["progress"],
