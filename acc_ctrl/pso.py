@@ -41,9 +41,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-import control
 import numpy as np
-import scipy.linalg
 
 from acc_ctrl.errors import ConfigError, check_finite, check_nonnegative, check_positive
 from acc_ctrl.params import PAPER_VEHICLE, VehicleParams
@@ -53,7 +51,9 @@ __all__ = [
     "PsoConfig",
     "PsoResult",
     "batch_cost",
+    "default_plant_coefficients",
     "default_plant_tf",
+    "exact_cost",
     "pid_tf",
     "random_search",
     "reference_cost",
@@ -64,10 +64,14 @@ __all__ = [
 GAIN_NAMES = ("kp", "ki", "kd")
 
 
-def default_plant_tf(vehicle: VehicleParams = PAPER_VEHICLE, v0_mps: float = 20.0) -> Any:
-    """Eq. 18: the linearised plant with a first-order Pade delay, as ``control.tf``.
+def default_plant_coefficients(
+    vehicle: VehicleParams = PAPER_VEHICLE, v0_mps: float = 20.0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 18 as polynomial coefficients ``(num, den)``, highest power first.
 
-    ``H(s) = C1 (1 - tau s/2) / ((T s + 1)(1 + tau s/2)(M_eq s + 2 c_d v0))``.
+    ``H(s) = C1 (1 - tau s/2) / ((T s + 1)(1 + tau s/2)(M_eq s + 2 c_d v0))``: the
+    linearised plant with a first-order Pade delay, from the control signal ``u`` to
+    the speed in m/s.  numpy only (python-control is imported by `default_plant_tf`).
 
     Parameters
     ----------
@@ -75,26 +79,30 @@ def default_plant_tf(vehicle: VehicleParams = PAPER_VEHICLE, v0_mps: float = 20.
         Scalar vehicle parameters (C1, T in s, tau in s, M_eq in kg, c_d in N/(m/s)^2).
     v0_mps : float
         Operating speed in m/s (the paper: 20 m/s).
-
-    Returns
-    -------
-    control.TransferFunction
-        From the control signal ``u`` to the speed in m/s.
     """
     c1 = float(vehicle.actuator_gain_n)
     lag_s = float(vehicle.actuator_lag_s)
     tau_s = float(vehicle.actuator_delay_s)
     m_kg = float(vehicle.equivalent_mass_kg)
     cd = float(vehicle.drag_coeff_ns2pm2)
+    if tau_s == 0.0:  # no delay: drop the vanishing leading coefficients
+        return np.array([c1]), np.polymul([lag_s, 1.0], [m_kg, 2.0 * cd * v0_mps])
     num = c1 * np.array([-tau_s / 2.0, 1.0])
     den = np.polymul(np.polymul([lag_s, 1.0], [tau_s / 2.0, 1.0]), [m_kg, 2.0 * cd * v0_mps])
-    if tau_s == 0.0:  # no delay: drop the vanishing leading coefficients
-        num, den = np.array([c1]), np.polymul([lag_s, 1.0], [m_kg, 2.0 * cd * v0_mps])
-    return control.tf(num, den)
+    return num, den
+
+
+def default_plant_tf(vehicle: VehicleParams = PAPER_VEHICLE, v0_mps: float = 20.0) -> Any:
+    """`default_plant_coefficients` as a ``control.TransferFunction``."""
+    import control
+
+    return control.tf(*default_plant_coefficients(vehicle, v0_mps))
 
 
 def pid_tf(kp: float, ki: float, kd: float, derivative_filter_s: float) -> Any:
     """The continuous PID ``Kp + Ki/s + Kd s/(Tf s + 1)`` as ``control.tf``."""
+    import control
+
     tf_s = derivative_filter_s
     return control.tf([kp * tf_s + kd, kp + ki * tf_s, ki], [tf_s, 1.0, 0.0])
 
@@ -105,9 +113,11 @@ class FitnessConfig:
 
     Parameters
     ----------
-    plant : control.TransferFunction or None
-        Strictly proper SISO plant ``H(s)`` from ``u`` to speed (m/s). ``None`` means
-        Eq. 18 from `PAPER_VEHICLE` at v0 = 20 m/s with a first-order Pade delay.
+    plant : control.TransferFunction, (num, den) or None
+        Strictly proper SISO plant ``H(s)`` from ``u`` to speed (m/s), as a
+        python-control transfer function or a pair of coefficient arrays (highest
+        power first). ``None`` means Eq. 18 from `PAPER_VEHICLE` at v0 = 20 m/s with a
+        first-order Pade delay (`default_plant_coefficients`).
     w1 : float
         Weight of the integral of absolute error, per (m/s * s).  *(ours: 1)*
     w2 : float
@@ -153,21 +163,51 @@ class FitnessConfig:
         check_positive("penalty_cost", self.penalty_cost)
         if self.derivative_on not in ("error", "measurement"):
             raise ConfigError("derivative_on", self.derivative_on, "must be error or measurement")
-        if self.plant is None:
-            object.__setattr__(self, "plant", default_plant_tf())
-        h = self.plant
-        if not isinstance(h, control.TransferFunction) or h.ninputs != 1 or h.noutputs != 1:
-            raise ConfigError("plant", h, "must be a SISO control.TransferFunction")
-        num = np.trim_zeros(np.atleast_1d(np.asarray(h.num[0][0], float)), "f")
-        den = np.trim_zeros(np.atleast_1d(np.asarray(h.den[0][0], float)), "f")
-        if num.size == 0 or num.size >= den.size:
-            raise ConfigError("plant", h, "must be strictly proper")
+        num, den = _plant_coefficients(self.plant)
+        object.__setattr__(self, "_num_den", (num, den))
+
+    def plant_coefficients(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(num, den)`` of the plant, leading zeros trimmed, highest power first."""
+        num, den = self._num_den  # type: ignore[attr-defined]
+        return num.copy(), den.copy()
+
+    def plant_tf(self) -> Any:
+        """The plant as a ``control.TransferFunction`` (imports python-control)."""
+        import control
+
+        return control.tf(*self.plant_coefficients())
 
     @property
     def time_grid_s(self) -> np.ndarray:
         """The evaluation grid ``0, dt, ..., horizon`` in s."""
         n = int(round(self.horizon_s / self.dt_s))
         return np.arange(n + 1) * self.dt_s
+
+
+def _plant_coefficients(plant: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(num, den)`` of a plant given as None, a (num, den) pair or a SISO transfer
+    function (anything with python-control's ``num``/``den``/``ninputs``/``noutputs``)."""
+    if plant is None:
+        num, den = default_plant_coefficients()
+    elif isinstance(plant, tuple) and len(plant) == 2:
+        num, den = plant
+    elif hasattr(plant, "num") and hasattr(plant, "den"):
+        if getattr(plant, "ninputs", 1) != 1 or getattr(plant, "noutputs", 1) != 1:
+            raise ConfigError("plant", plant, "must be a SISO transfer function")
+        num, den = plant.num[0][0], plant.den[0][0]
+    else:
+        raise ConfigError("plant", plant, "must be a transfer function or (num, den)")
+    try:
+        num = np.trim_zeros(np.atleast_1d(np.asarray(num, float)), "f")
+        den = np.trim_zeros(np.atleast_1d(np.asarray(den, float)), "f")
+    except (TypeError, ValueError):
+        raise ConfigError("plant", plant, "coefficients must be numbers") from None
+    if num.ndim != 1 or den.ndim != 1 or not (np.all(np.isfinite(num))
+                                              and np.all(np.isfinite(den))):
+        raise ConfigError("plant", plant, "coefficients must be finite 1-D arrays")
+    if num.size == 0 or num.size >= den.size:
+        raise ConfigError("plant", plant, "must be strictly proper")
+    return num, den
 
 
 # ---------------------------------------------------------------------------------
@@ -216,9 +256,7 @@ def _pad(a: np.ndarray, n: int) -> np.ndarray:
 
 
 def _closed_loop_polys(fit: FitnessConfig) -> _Poly:
-    h = fit.plant
-    num = np.trim_zeros(np.atleast_1d(np.asarray(h.num[0][0], float)), "f")
-    den = np.trim_zeros(np.atleast_1d(np.asarray(h.den[0][0], float)), "f")
+    num, den = fit.plant_coefficients()
     tf_s = fit.derivative_filter_s
     dc = np.array([tf_s, 1.0, 0.0])
     # Nc = kp (Tf s^2 + s) + ki (Tf s + 1) + kd s^2
@@ -277,23 +315,40 @@ def _modal_errors(
     return grid.real, ill, poles
 
 
-def _expm_errors(p: np.ndarray, q: np.ndarray, t_s: np.ndarray) -> np.ndarray:
-    """Exact sampled step errors of ``Q/P`` by matrix exponentials (fallback, per row)."""
-    out = np.empty((p.shape[0], t_s.size))
+def _expm_errors(p: np.ndarray, q: np.ndarray, t_s: np.ndarray, block: int = 64) -> np.ndarray:
+    """Exact sampled step errors of ``Q/P`` by matrix exponentials (per row).
+
+    In controllable canonical form ``x' = A x``, ``x(0) = e_1`` gives the impulse
+    response of ``Q/P``, which is the step error since ``E(s) = Q/P`` is the error
+    transform.  With ``Ad = expm(A dt)``, ``x(t_k) = Ad^k e_1``, computed as
+    ``Ad^(jB) (Ad^b e_1)`` for ``k = jB + b`` (B matrix-vector and ~k/B matrix-matrix
+    products instead of k).
+    """
+    import scipy.linalg
+
+    n_t = t_s.size
+    n_blk = -(-n_t // block)
+    out = np.empty((p.shape[0], n_t))
     for i in range(p.shape[0]):
         m = p.shape[1] - 1
         a = np.zeros((m, m))
         a[0, :] = -p[i, 1:] / p[i, 0]
         a[np.arange(1, m), np.arange(m - 1)] = 1.0
         c = q[i] / p[i, 0]
-        # controllable canonical form: x' = A x, x(0) = e_1 gives the impulse response
-        # of Q/P, which is the step error since E(s) = Q/P is the error transform.
         ad = scipy.linalg.expm(a * (t_s[1] - t_s[0]))
+        inner = np.empty((block, m))  # Ad^b e_1
         x = np.zeros(m)
         x[0] = 1.0
-        for k in range(t_s.size):
-            out[i, k] = c @ x
+        for b in range(block):
+            inner[b] = x
             x = ad @ x
+        ad_block = np.linalg.matrix_power(ad, block)
+        outer = np.empty((n_blk, m, m))  # Ad^(jB)
+        outer[0] = np.eye(m)
+        for j in range(1, n_blk):
+            outer[j] = ad_block @ outer[j - 1]
+        states = np.einsum("jmk,bk->jbm", outer, inner).reshape(n_blk * block, m)[:n_t]
+        out[i] = states @ c
     return out
 
 
@@ -364,9 +419,11 @@ def reference_cost(gains: np.ndarray, fitness: FitnessConfig | None = None) -> f
     step response computed by ``control.forced_response`` on ``fitness.time_grid_s``;
     the cost is then evaluated with the same grid definition as `batch_cost`.
     """
+    import control
+
     fit = FitnessConfig() if fitness is None else fitness
     kp, ki, kd = (float(x) for x in np.asarray(gains, float).reshape(3))
-    h = fit.plant
+    h = fit.plant_tf()
     c = pid_tf(kp, ki, kd, fit.derivative_filter_s)
     if fit.derivative_on == "error":
         loop = control.feedback(c * h, 1)
@@ -380,6 +437,32 @@ def reference_cost(gains: np.ndarray, fitness: FitnessConfig | None = None) -> f
     resp = control.forced_response(loop, T=t, U=np.ones_like(t))
     err = 1.0 - np.asarray(resp.outputs, float).reshape(1, -1)
     return float(_grid_cost(t, err, fit)[0])
+
+
+def exact_cost(gains: np.ndarray, fitness: FitnessConfig | None = None) -> float:
+    """Eq. 21 cost of one candidate by the state-space matrix exponential.
+
+    The closed loop's error transform ``Q/P`` in controllable canonical form is
+    propagated exactly from grid point to grid point with ``expm(A dt)`` (scipy);
+    no poles, no residues.  It checks `batch_cost`'s modal evaluation by another
+    method without importing python-control (`reference_cost` is the check that
+    builds the loop independently, with python-control's algebra).
+    """
+    fit = FitnessConfig() if fitness is None else fitness
+    g = np.asarray(gains, float).reshape(1, 3)
+    polys = _cached_polys(fit)
+    p = polys.p0[None, :] + g @ polys.p_gain
+    q = polys.q0[None, :] + g[:, 2:3] * polys.q_kd[None, :]
+    if not np.all(np.isfinite(p)) or abs(p[0, 0]) <= 1e-12 * np.max(np.abs(p)):
+        return float(fit.penalty_cost)
+    monic = p[0, 1:] / p[0, 0]
+    comp = np.zeros((monic.size, monic.size))
+    comp[0, :] = -monic
+    comp[np.arange(1, monic.size), np.arange(monic.size - 1)] = 1.0
+    if np.any(np.linalg.eigvals(comp).real >= 0.0):
+        return float(fit.penalty_cost)
+    t = fit.time_grid_s
+    return float(_grid_cost(t, _expm_errors(p, q, t), fit)[0])
 
 
 # ---------------------------------------------------------------------------------

@@ -475,7 +475,7 @@ def _cmd_paper(args: argparse.Namespace) -> int:
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from scenarios.experiments.paper import run_tune
+    from scenarios.experiments.tune import run_tune
 
     res = run_tune(args.out, seed=args.seed, particles=args.particles, iterations=args.iterations,
                    overwrite=args.overwrite)

@@ -1,6 +1,5 @@
 """The paper's experiments (Ganji et al. 2013, MODEL.md Sec. 8) without SUMO.
 
-`run_tune` tunes the PID by hybrid chaotic PSO on ``H(s)`` at 20 m/s (Fig. 6).
 `run_paper` reproduces Figs. 6-9 on the documented paper profile
 (`scenarios.config.profiles`, steps and ramps through a 2 s first-order filter) and the
 bundled hilly 10 km road, and writes ``paper.json``, the figures and the table
@@ -35,7 +34,6 @@ Choices (documented in the outputs as well)
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import os
@@ -53,7 +51,7 @@ from acc_ctrl.linear import EQ18_DEN, EQ18_NUM, linear_ss, linearise, tf_coeffic
 from acc_ctrl.params import PAPER_VEHICLE, VehicleParams
 from acc_ctrl.pid import PAPER_PID, PidController
 from acc_ctrl.plant import HevPlant
-from acc_ctrl.pso import FitnessConfig, PsoConfig, batch_cost, pid_tf, reference_cost, tune_pid
+from acc_ctrl.pso import pid_tf, reference_cost
 from acc_ctrl.smc import SmcController, SmcParams
 from analysis.metrics import step_metrics
 from scenarios.config.profiles import (
@@ -63,6 +61,13 @@ from scenarios.config.profiles import (
     sample_profile,
 )
 from scenarios.config.schema import ProfileConfig
+from scenarios.experiments.tune import (
+    PAPER_GAINS,
+    gains_dict,
+    run_tune,
+    tune_summary,
+    write_tune_outputs,
+)
 from scenarios.outputs.files import StagedOutput
 from sumo_nets.road import RoadProfile, bundled_road
 
@@ -80,8 +85,6 @@ __all__ = [
     "transfer_function_summary",
 ]
 
-#: The paper's PSO optimum (Sec. 4): Kp, Ki, Kd.
-PAPER_GAINS: tuple[float, float, float] = (2.14, 0.08, 1.81)
 #: Operating speed of the linearisation and the start speed, m/s.
 V0_MPS = 20.0
 #: Plant integration sub-step, s.
@@ -113,11 +116,6 @@ def _finite_or_none(x: float) -> float | None:
     return x if np.isfinite(x) else None
 
 
-def _gains_dict(gains: Sequence[float]) -> dict[str, float]:
-    kp, ki, kd = (float(g) for g in gains)
-    return {"kp": kp, "ki": ki, "kd": kd}
-
-
 def _write_json(path: Path, data: dict[str, Any]) -> None:
     path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
 
@@ -129,113 +127,6 @@ def _new_figure(width_in: float, height_in: float) -> Any:
     fig = Figure(figsize=(width_in, height_in), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
-
-
-# -------------------------------------------------------------------------------------
-# PSO tuning (Fig. 6)
-# -------------------------------------------------------------------------------------
-
-
-def _tune(seed: int, particles: int, iterations: int) -> dict[str, Any]:
-    """Run the hybrid chaotic PSO and collect what gains.json records."""
-    cfg = PsoConfig(n_particles=int(particles), n_iterations=int(iterations), seed=int(seed))
-    fit = FitnessConfig()
-    res = tune_pid(cfg, fit)
-    paper_cost = float(batch_cost(np.asarray([PAPER_GAINS]), fit)[0])
-    ref = reference_cost(res.gains, fit)
-    settings = {
-        "n_particles": cfg.n_particles,
-        "n_iterations": cfg.n_iterations,
-        "w_start": cfg.w_start,
-        "w_end": cfg.w_end,
-        "c1": cfg.c1,
-        "c2": cfg.c2,
-        "lower": list(cfg.lower),
-        "upper": list(cfg.upper),
-        "v_max_frac": cfg.v_max_frac,
-        "n_chaos": cfg.n_chaos,
-        "chaos_n": cfg.chaos_n,
-        "fitness": {
-            "plant": "H(s) of Eq. 18 at 20 m/s (first-order Pade)",
-            "w1_iae": fit.w1,
-            "w2_settling_s": fit.w2,
-            "horizon_s": fit.horizon_s,
-            "dt_s": fit.dt_s,
-            "settling_band": fit.settling_band,
-            "derivative_on": fit.derivative_on,
-            "derivative_filter_s": fit.derivative_filter_s,
-        },
-    }
-    return {
-        **_gains_dict([float(g) for g in res.gains]),
-        "cost": float(res.cost),
-        "paper_gains": _gains_dict(PAPER_GAINS),
-        "paper_gains_cost": paper_cost,
-        "reference_cost": float(ref),
-        "reference_cost_note": "cost of the tuned gains from control.forced_response "
-        "(python-control), the independent check of the batch cost",
-        "n_evaluations": int(res.n_evaluations),
-        "elapsed_s": float(res.elapsed_s),
-        "seed": int(seed),
-        "settings": settings,
-        "history": [float(c) for c in res.history],
-    }
-
-
-def _write_tune_outputs(stage: StagedOutput, tune: dict[str, Any]) -> None:
-    """gains.json, convergence.csv and convergence.png into the staging dir."""
-    history = tune["history"]
-    _write_json(stage.path / "gains.json", {k: v for k, v in tune.items() if k != "history"})
-    with open(stage.path / "convergence.csv", "w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(["iteration", "best_cost"])
-        for i, c in enumerate(history):
-            w.writerow([i, repr(c)])
-    fig = _new_figure(7.0, 4.0)
-    ax = fig.add_subplot(1, 1, 1)
-    ax.plot(np.arange(len(history)), history, "b.-", lw=1.2, ms=3,
-            label="best cost (hybrid chaotic PSO)")
-    ax.axhline(tune["paper_gains_cost"], color="r", ls="--", lw=1.0,
-               label=f"paper's gains: J = {tune['paper_gains_cost']:.3f}")
-    ax.set_yscale("log")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("best cost J = w1 IAE + w2 t_s")
-    ax.set_title(
-        f"PSO convergence ({tune['settings']['n_particles']} particles): "
-        f"Kp={tune['kp']:.3f} Ki={tune['ki']:.4f} Kd={tune['kd']:.3f}, J={tune['cost']:.3f}"
-    )
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend()
-    fig.savefig(stage.path / "convergence.png", format="png")
-
-
-def run_tune(
-    out_dir: str | os.PathLike[str], seed: int = 0, particles: int = 30, iterations: int = 100,
-    *, overwrite: bool = False,
-) -> dict[str, Any]:
-    """Tune ``[Kp, Ki, Kd]`` by hybrid chaotic PSO on ``H(s)`` at 20 m/s (Fig. 6).
-
-    Parameters
-    ----------
-    out_dir : path-like
-        Output directory; receives ``gains.json``, ``convergence.csv`` and
-        ``convergence.png`` (all written to a temp dir first, then moved in).
-    seed : int
-        Seed of the swarm (the tune is deterministic for a seed).
-    particles, iterations : int
-        Swarm size and number of iterations (the paper: 30 particles; 100 iterations).
-
-    Returns
-    -------
-    dict
-        The content of ``gains.json`` (kp, ki, kd, cost, paper_gains_cost,
-        reference_cost, elapsed_s in s of tune time, seed, settings).
-    """
-    with StagedOutput(Path(out_dir), "tune", overwrite=overwrite) as stage:
-        tune = _tune(seed, particles, iterations)
-        _write_tune_outputs(stage, tune)
-        stage.commit()
-    return {k: v for k, v in tune.items() if k != "history"}
 
 
 # -------------------------------------------------------------------------------------
@@ -863,7 +754,7 @@ def run_paper(
 
 def _run_paper_into(stage: StagedOutput, seed: int, quick: bool) -> tuple[dict[str, Any], str]:
     iterations = QUICK_ITERATIONS if quick else 100
-    tune = _tune(seed, 30, iterations)
+    tune = tune_summary(seed, 30, iterations, check=reference_cost)
     pso_gains = (tune["kp"], tune["ki"], tune["kd"])
     duration = PAPER_DURATION_S
 
@@ -878,7 +769,7 @@ def _run_paper_into(stage: StagedOutput, seed: int, quick: bool) -> tuple[dict[s
 
     def lin_summary(y: np.ndarray, gains: Sequence[float], model: str, d_on: str) -> dict[str, Any]:
         s = _tracking_summary(t_lin, y, prof_lin, win, duration)
-        return {"model": model, "gains": _gains_dict(gains), "derivative_on": d_on,
+        return {"model": model, "gains": gains_dict(gains), "derivative_on": d_on,
                 "overshoot_pct": s["overshoot_pct_per_step"], **s}
 
     pade = "H(s), first-order Pade (Eq. 18), deviations around 20 m/s"
@@ -893,7 +784,7 @@ def _run_paper_into(stage: StagedOutput, seed: int, quick: bool) -> tuple[dict[s
         s = _tracking_summary(t_nl, run.speed_mps[:, i], prof_nl, win_nl, duration)
         out: dict[str, Any] = {"controller": controller}
         if gains is not None:
-            out["gains"] = _gains_dict(gains)
+            out["gains"] = gains_dict(gains)
             out["derivative_on"] = "error"
         out.update({
             "overshoot_pct": float(max(s["overshoot_pct_per_step"])),
@@ -931,7 +822,7 @@ def _run_paper_into(stage: StagedOutput, seed: int, quick: bool) -> tuple[dict[s
                                     "reference_cost", "elapsed_s", "seed")},
             "n_particles": 30,
             "n_iterations": iterations,
-            "paper_gains": _gains_dict(PAPER_GAINS),
+            "paper_gains": gains_dict(PAPER_GAINS),
         },
         "linear_pid": lin_summary(y_lin, PAPER_GAINS, pade, "error"),
         "linear_pid_pso_gains": lin_summary(y_lin_pso, pso_gains, pade, "error"),
@@ -955,7 +846,7 @@ def _run_paper_into(stage: StagedOutput, seed: int, quick: bool) -> tuple[dict[s
         "fig9": "fig9_nonlinear_smc.png",
     }
 
-    _write_tune_outputs(stage, tune)
+    write_tune_outputs(stage, tune)
     shutil.copyfile(stage.path / "convergence.png", stage.path / "fig6_convergence.png")
     _plot_tracking(
         stage.path / "fig7_linear_pid.png", t_lin, prof_lin.speed_mps,

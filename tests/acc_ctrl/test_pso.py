@@ -17,7 +17,9 @@ from acc_ctrl.pso import (
     FitnessConfig,
     PsoConfig,
     batch_cost,
+    default_plant_coefficients,
     default_plant_tf,
+    exact_cost,
     random_search,
     reference_cost,
     tune_pid,
@@ -44,7 +46,7 @@ def test_paper_gains_batch_equals_reference_and_step_info():
     # the settling term agrees with python-control's step_info (MODEL.md: ~5.6 s)
     kp, ki, kd = PAPER_GAINS
     c = control.tf([kp * 0.01 + kd, kp + ki * 0.01, ki], [0.01, 1.0, 0.0])
-    info = control.step_info(control.feedback(c * fit.plant, 1), T=fit.time_grid_s)
+    info = control.step_info(control.feedback(c * fit.plant_tf(), 1), T=fit.time_grid_s)
     fit_ts = FitnessConfig(w1=0.0, w2=1.0)
     assert batch_cost(PAPER_GAINS[None, :], fit_ts)[0] == pytest.approx(
         info["SettlingTime"], abs=fit.dt_s
@@ -130,3 +132,29 @@ def test_bad_fitness():
     with pytest.raises(ConfigError) as info:
         FitnessConfig(derivative_filter_s=-1.0)
     assert info.value.field == "derivative_filter_s"
+
+
+@pytest.mark.parametrize("derivative_on", ["error", "measurement"])
+def test_exact_cost_equals_batch_cost_and_flags_unstable(derivative_on):
+    """The state-space check (`exact_cost`) against the modal batch cost."""
+    fit = FitnessConfig(derivative_on=derivative_on)
+    rng = np.random.default_rng(11)
+    gains = rng.random((12, 3)) * [10.0, 2.0, 10.0]
+    batch = batch_cost(gains, fit)
+    exact = np.array([exact_cost(g, fit) for g in gains])
+    np.testing.assert_allclose(exact, batch, rtol=1e-9)
+    assert exact_cost([-5.0, 0.1, 0.0], fit) == fit.penalty_cost  # negative Kp: unstable
+
+
+def test_plant_given_as_coefficients_or_transfer_function():
+    num, den = default_plant_coefficients()
+    a = FitnessConfig(plant=(num, den))
+    b = FitnessConfig(plant=default_plant_tf())
+    c = FitnessConfig()
+    for f in (a, b):
+        np.testing.assert_allclose(f.plant_coefficients()[1], c.plant_coefficients()[1])
+        assert batch_cost(PAPER_GAINS[None, :], f)[0] == batch_cost(PAPER_GAINS[None, :], c)[0]
+    with pytest.raises(ConfigError, match="strictly proper"):
+        FitnessConfig(plant=([1.0, 2.0], [1.0, 3.0]))
+    with pytest.raises(ConfigError, match="plant"):
+        FitnessConfig(plant="H")

@@ -9,6 +9,8 @@ above the measured agreement, which is given next to each.
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +19,7 @@ import numpy as np
 import pytest
 
 from acc_ctrl.linear import EQ18_DEN, EQ18_NUM
+from acc_ctrl.pso import reference_cost
 from scenarios.cli import main
 from scenarios.config.profiles import PAPER_DURATION_S, sample_profile
 from scenarios.experiments.paper import PAPER_PROFILE, step_windows
@@ -203,6 +206,21 @@ def test_tune_full_defaults_beats_paper_gains(tmp_path: Path) -> None:
     assert g["n_evaluations"] == 30 + 100 * 40
     assert g["elapsed_s"] > 0.0
     assert g["cost"] < g["paper_gains_cost"]
-    # batch cost vs python-control's forced_response: measured 2e-13 relative
+    # batch cost vs exact state-space propagation (the command's own check) and vs
+    # python-control's forced_response (the independent one): both about 1e-13 relative
+    assert "state-space" in g["reference_cost_note"]
     assert g["reference_cost"] == pytest.approx(g["cost"], rel=1e-9)
+    gains = np.array([g["kp"], g["ki"], g["kd"]])
+    assert reference_cost(gains) == pytest.approx(g["cost"], rel=1e-9)
     assert (tmp_path / "full" / "convergence.png").stat().st_size > 0
+
+
+def test_tune_command_does_not_import_python_control(tmp_path: Path) -> None:
+    """`hev-acc tune` stays fast: python-control (about 1 s of imports) is not loaded."""
+    code = ("import sys; from scenarios.cli import main; "
+            f"rc = main(['tune', '--out', {str(tmp_path / 't')!r}, '--iterations', '2', '-q']); "
+            "print(rc, sorted(m for m in ('control', 'scipy.signal', 'pandas', 'libsumo') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["0", "[]"]

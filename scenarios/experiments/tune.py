@@ -1,0 +1,157 @@
+"""`hev-acc tune`: the PID tuned by hybrid chaotic PSO on ``H(s)`` at 20 m/s (Fig. 6).
+
+Kept apart from `scenarios.experiments.paper` so that the command imports numpy,
+matplotlib's Agg canvas and the tuner only: python-control (about a second to import,
+mostly scipy.signal) is not needed to tune.  The tuned gains' cost is checked here by
+a second method, the exact state-space propagation (`acc_ctrl.pso.exact_cost`); the
+paper experiment checks it against python-control (`acc_ctrl.pso.reference_cost`),
+and so do the tests.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from acc_ctrl.pso import FitnessConfig, PsoConfig, batch_cost, exact_cost, tune_pid
+from scenarios.outputs.files import StagedOutput
+
+__all__ = ["PAPER_GAINS", "run_tune", "tune_summary", "write_tune_outputs"]
+
+#: The paper's PSO optimum (Sec. 4): Kp, Ki, Kd.
+PAPER_GAINS: tuple[float, float, float] = (2.14, 0.08, 1.81)
+
+#: How each check of the tuned cost is described in ``gains.json``.
+CHECK_NOTES = {
+    "exact_cost": "cost of the tuned gains by exact state-space propagation "
+    "(expm of the closed loop's canonical form), a second method beside the modal batch cost",
+    "reference_cost": "cost of the tuned gains from control.forced_response "
+    "(python-control), the independent check of the batch cost",
+}
+
+
+def gains_dict(gains: Sequence[float]) -> dict[str, float]:
+    """``{"kp", "ki", "kd"}`` as floats."""
+    kp, ki, kd = (float(g) for g in gains)
+    return {"kp": kp, "ki": ki, "kd": kd}
+
+
+def tune_summary(
+    seed: int, particles: int, iterations: int,
+    check: Callable[[np.ndarray, FitnessConfig], float] = exact_cost,
+) -> dict[str, Any]:
+    """Run the hybrid chaotic PSO; what ``gains.json`` records, plus ``history``.
+
+    ``check`` recomputes the tuned gains' cost by another method; its value is
+    ``reference_cost`` with a ``reference_cost_note`` naming the method.
+    """
+    cfg = PsoConfig(n_particles=int(particles), n_iterations=int(iterations), seed=int(seed))
+    fit = FitnessConfig()
+    res = tune_pid(cfg, fit)
+    paper_cost = float(batch_cost(np.asarray([PAPER_GAINS]), fit)[0])
+    ref = float(check(res.gains, fit))
+    settings = {
+        "n_particles": cfg.n_particles,
+        "n_iterations": cfg.n_iterations,
+        "w_start": cfg.w_start,
+        "w_end": cfg.w_end,
+        "c1": cfg.c1,
+        "c2": cfg.c2,
+        "lower": list(cfg.lower),
+        "upper": list(cfg.upper),
+        "v_max_frac": cfg.v_max_frac,
+        "n_chaos": cfg.n_chaos,
+        "chaos_n": cfg.chaos_n,
+        "fitness": {
+            "plant": "H(s) of Eq. 18 at 20 m/s (first-order Pade)",
+            "w1_iae": fit.w1,
+            "w2_settling_s": fit.w2,
+            "horizon_s": fit.horizon_s,
+            "dt_s": fit.dt_s,
+            "settling_band": fit.settling_band,
+            "derivative_on": fit.derivative_on,
+            "derivative_filter_s": fit.derivative_filter_s,
+        },
+    }
+    return {
+        **gains_dict([float(g) for g in res.gains]),
+        "cost": float(res.cost),
+        "paper_gains": gains_dict(PAPER_GAINS),
+        "paper_gains_cost": paper_cost,
+        "reference_cost": ref,
+        "reference_cost_note": CHECK_NOTES.get(getattr(check, "__name__", ""),
+                                               "cost of the tuned gains by another method"),
+        "n_evaluations": int(res.n_evaluations),
+        "elapsed_s": float(res.elapsed_s),
+        "seed": int(seed),
+        "settings": settings,
+        "history": [float(c) for c in res.history],
+    }
+
+
+def write_tune_outputs(stage: StagedOutput, tune: dict[str, Any]) -> None:
+    """gains.json, convergence.csv and convergence.png into the staging dir."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    history = tune["history"]
+    (stage.path / "gains.json").write_text(
+        json.dumps({k: v for k, v in tune.items() if k != "history"}, indent=2,
+                   allow_nan=False) + "\n", encoding="utf-8")
+    with open(stage.path / "convergence.csv", "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["iteration", "best_cost"])
+        for i, c in enumerate(history):
+            w.writerow([i, repr(c)])
+    fig = Figure(figsize=(7.0, 4.0), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    ax.plot(np.arange(len(history)), history, "b.-", lw=1.2, ms=3,
+            label="best cost (hybrid chaotic PSO)")
+    ax.axhline(tune["paper_gains_cost"], color="r", ls="--", lw=1.0,
+               label=f"paper's gains: J = {tune['paper_gains_cost']:.3f}")
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("best cost J = w1 IAE + w2 t_s")
+    ax.set_title(
+        f"PSO convergence ({tune['settings']['n_particles']} particles): "
+        f"Kp={tune['kp']:.3f} Ki={tune['ki']:.4f} Kd={tune['kd']:.3f}, J={tune['cost']:.3f}"
+    )
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(loc="upper right")
+    fig.savefig(stage.path / "convergence.png", format="png")
+
+
+def run_tune(
+    out_dir: str | os.PathLike[str], seed: int = 0, particles: int = 30, iterations: int = 100,
+    *, overwrite: bool = False,
+) -> dict[str, Any]:
+    """Tune ``[Kp, Ki, Kd]`` by hybrid chaotic PSO on ``H(s)`` at 20 m/s (Fig. 6).
+
+    Parameters
+    ----------
+    out_dir : path-like
+        Output directory; receives ``gains.json``, ``convergence.csv`` and
+        ``convergence.png`` (all written to a staging directory first, then moved in).
+    seed : int
+        Seed of the swarm (the tune is deterministic for a seed).
+    particles, iterations : int
+        Swarm size and number of iterations (the paper: 30 particles; 100 iterations).
+
+    Returns
+    -------
+    dict
+        The content of ``gains.json`` (kp, ki, kd, cost, paper_gains_cost,
+        reference_cost and its note, elapsed_s in s of tune time, seed, settings).
+    """
+    with StagedOutput(Path(out_dir), "tune", overwrite=overwrite) as stage:
+        tune = tune_summary(seed, particles, iterations)
+        write_tune_outputs(stage, tune)
+        stage.commit()
+    return {k: v for k, v in tune.items() if k != "history"}
