@@ -1,4 +1,4 @@
-"""Rerun recordings of a run: columnar writing, reading back, opening the viewer.
+"""Rerun recordings of a run: columnar writing and reading back (the viewer: `analysis.viewer`).
 
 Layout written by :func:`write_recording` (timeline ``sim_time``, a duration in s):
 
@@ -43,7 +43,6 @@ __all__ = [
     "read_scalar_series",
     "rerun_cli",
     "verify_recording",
-    "view_main",
     "StringSignals",
     "write_recording",
     "write_recording_arrays",
@@ -339,20 +338,6 @@ def verify_recording(path: str | os.PathLike[str]) -> None:
                           capture_output=True, text=True, timeout=120, check=False)
     if proc.returncode != 0:
         raise RuntimeError(f"rerun rrd verify {path}: {proc.stderr.strip() or proc.stdout}")
-
-
-def view_main(run_dir: str | os.PathLike[str]) -> subprocess.Popen[bytes]:
-    """Open ``run_dir/recording.rrd`` in the Rerun viewer (non-blocking).
-
-    Returns
-    -------
-    subprocess.Popen
-        The viewer process.
-    """
-    rrd = Path(run_dir) / "recording.rrd"
-    if not rrd.is_file():
-        raise ConfigError("dir", str(run_dir), "has no recording.rrd (run without --no-recording)")
-    return subprocess.Popen([rerun_cli(), str(rrd)])
 
 
 def read_recording_summary(path: str | os.PathLike[str]) -> dict[str, Any]:

@@ -230,8 +230,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_net)
 
     p = command("view", "open a run's recording in the Rerun viewer",
-                "Open DIR/recording.rrd in the Rerun viewer and wait for it to close.")
+                "Open DIR/recording.rrd in the Rerun viewer and wait for it to close; "
+                "with --web, serve Rerun's web viewer of it and print its URL, until "
+                "Ctrl-C or SIGTERM. Its servers listen on 127.0.0.1 only, unless --bind "
+                "says otherwise. Without a display (Linux: no DISPLAY or WAYLAND_DISPLAY), "
+                "use --web.")
     p.add_argument("dir", type=Path, metavar="DIR", help="output directory of hev-acc run")
+    p.add_argument("--web", action="store_true",
+                   help="serve the recording in Rerun's web viewer and print the URL to open "
+                        "in a browser (the page on port P, the recording on P+1; from "
+                        "another machine: ssh -L both ports, or --bind)")
+    p.add_argument("--port", type=int, metavar="P",
+                   help="with --web: the page's port, the recording's gRPC server on P+1, 0 "
+                        "picks free ports (default: 9090); without: the native viewer's "
+                        "server port (default: 9876)")
+    p.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
+                   help="IP address the servers listen on; 0.0.0.0 or :: shows the "
+                        "recording to every machine that reaches this one")
     p.set_defaults(func=_cmd_view)
 
     p = command("string-stability", "string stability: analysis and SUMO runs",
@@ -459,11 +474,24 @@ def _cmd_net(args: argparse.Namespace) -> int:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from analysis.recording import view_main
+    """The viewer until it closes or a signal stops it (then exit 128 + N, rerun stopped)."""
+    from analysis.viewer import ViewerError, view_main
+    from scenarios.config import settings
 
-    viewer = view_main(args.dir)
-    _say(f"Rerun viewer started (pid {viewer.pid}) on {args.dir / 'recording.rrd'}")
-    return int(viewer.wait())
+    def ready(line: str) -> None:  # the URL is what --web is for: printed even with -q
+        if args.web or not settings.quiet():
+            print(line, flush=True)
+
+    def log(line: str) -> None:  # -v: rerun's own log
+        print(line, file=sys.stderr, flush=True)
+
+    try:
+        return view_main(args.dir, web=args.web, port=args.port, bind=args.bind,
+                         log=log if settings.verbosity() >= settings.VERBOSE else None,
+                         on_ready=ready)
+    except ViewerError as exc:
+        _warn(f"failed: {exc}")
+        return EXIT_FAILED
 
 
 def _cmd_paper(args: argparse.Namespace) -> int:

@@ -10,7 +10,6 @@ import pandas as pd
 import pytest
 
 from acc_ctrl.errors import ConfigError
-from analysis import recording
 from analysis.recording import (
     read_recording_summary,
     read_scalar_series,
@@ -123,21 +122,3 @@ def test_rejects_bad_tidy(tmp_path) -> None:
     with pytest.raises(ConfigError, match="road_xyz"):
         write_recording(tmp_path / "x.rrd", tidy, np.zeros((4, 2)))
     assert not list(tmp_path.iterdir())  # no partial or temp file left behind
-
-
-def test_view_main_spawns_viewer(tmp_path, monkeypatch, rrd) -> None:
-    path, _ = rrd
-    calls = []
-    monkeypatch.setattr(recording.subprocess, "Popen", lambda args: calls.append(args))
-    with pytest.raises(ConfigError, match="no recording.rrd"):
-        recording.view_main(tmp_path)
-    recording.view_main(path.parent)  # the viewer needs a display: its start is checked only
-    assert calls == [[rerun_cli(), str(path)]]
-
-
-def test_view_cli_without_recording_is_a_one_line_error(tmp_path, capsys) -> None:
-    from scenarios.cli import main
-
-    assert main(["view", str(tmp_path)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("hev-acc: error: dir: ")
