@@ -12,11 +12,11 @@ Servers listen on ``127.0.0.1`` unless ``bind`` says otherwise (Rerun's own defa
 
 The web viewer (``rerun --serve-web``) serves the viewer's page on port P and the
 recording on a gRPC server on port P + 1; the page's URL names the second (``?url=
-rerun+http://HOST:P+1/proxy``).  Rerun 0.41's gRPC server spins a CPU core at 100 %
-once the input it serves has ended (its loop over finished inputs yields instead of
-waiting: rerun-io/rerun pull request 10944), which a file named on its command line
-does at once.  So the recording goes to ``rerun`` on its standard input, which stays
-open until the viewer is stopped: the server then idles at ~0 %.
+rerun+http://HOST:P+1/proxy``).  Measured with Rerun 0.41: its gRPC server spins a
+CPU core at 100 % from the moment the input it serves has ended (rerun-io/rerun pull
+request 10944 describes a loop that yields instead of waiting), which a file named on
+its command line does at once.  So the recording goes to ``rerun`` on its standard
+input, which stays open until the viewer is stopped: the server then idles at ~0 %.
 """
 
 from __future__ import annotations
@@ -59,8 +59,8 @@ DEFAULT_BIND = "127.0.0.1"
 #: Rerun's defaults: the web viewer's page, and the native viewer's own server.
 DEFAULT_WEB_PORT = 9090
 DEFAULT_NATIVE_PORT = 9876
-#: How long the child may take to accept connections, s (the web viewer reads the
-#: whole recording from its standard input first).
+#: How long the child may take to accept connections, s (the web viewer starts its
+#: servers once the recording's first message has come in on its standard input).
 READY_TIMEOUT_S = 60.0
 #: How long the child may take to exit after SIGTERM before it gets SIGKILL, s.
 STOP_TIMEOUT_S = 5.0
@@ -74,6 +74,7 @@ _MIN_SERVER_MEMORY_BYTES = 1 << 30
 _DISPLAY_VARIABLES = ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")
 _STOP_SIGNALS = tuple(s for s in (getattr(signal, n, None) for n in ("SIGINT", "SIGTERM",
                                                                       "SIGHUP")) if s)
+_KILL = getattr(signal, "SIGKILL", signal.SIGTERM)
 _ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 #: ``2026-01-01T00:00:00.000000Z  WARN target::path: message`` (Rerun's log lines)
 _LOG_LINE = re.compile(r"^\S+Z\s+(TRACE|DEBUG|INFO|WARN|ERROR)\s+\S+?: (.*)$")
@@ -235,7 +236,9 @@ def _die_with_parent() -> Callable[[], None] | None:
 
     Linux only (``prctl(PR_SET_PDEATHSIG)``); None elsewhere.  Without it a parent
     killed with SIGKILL would leave the server running (and, its input closed,
-    spinning a core).
+    spinning a core).  Python runs it in the child between fork and exec, which is
+    unsafe while other threads hold locks: `ViewerProcess` starts its own threads only
+    after the child.
     """
     if not sys.platform.startswith("linux"):
         return None
@@ -358,9 +361,8 @@ class ViewerProcess:
         deadline = time.monotonic() + timeout_s
         waiting = list(ports)
         while waiting:
-            status = self.proc.poll()
-            if status is not None:
-                raise ViewerError(self.failure(status))
+            if self._exited(0.0):
+                raise ViewerError(self.failure(self.wait()))
             try:
                 with socket.create_connection((host, waiting[0]), timeout=0.5):
                     waiting.pop(0)
@@ -372,8 +374,41 @@ class ViewerProcess:
                                   f"{waiting[0]} within {timeout_s:g} s")
             time.sleep(0.05)
 
+    def _exited(self, timeout_s: float | None) -> bool:
+        """Whether the child has exited, waiting up to ``timeout_s`` (None: until it has).
+
+        The child is left unreaped (``waitid`` with ``WNOWAIT``): until `wait` reaps
+        it, its pid and its group's id cannot pass to another process, so signalling
+        the group reaches nobody else.
+        """
+        if self.proc.returncode is not None:
+            return True
+        if not hasattr(os, "waitid"):  # no waitid (Windows): Popen's own wait, which reaps
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                return False
+            return True
+        flags = os.WEXITED | os.WNOWAIT
+        try:
+            if timeout_s is None:
+                os.waitid(os.P_PID, self.pid, flags)
+                return True
+            deadline = time.monotonic() + timeout_s
+            while os.waitid(os.P_PID, self.pid, flags | os.WNOHANG) is None:
+                if time.monotonic() >= deadline:
+                    return False
+                time.sleep(0.02)
+        except ChildProcessError:  # reaped already
+            pass
+        return True
+
     def wait(self) -> int:
-        """Wait for the child to exit; its exit status (negative: killed by that signal)."""
+        """Wait for the child to exit, then stop what it left in its group; its exit
+        status (negative: ended by that signal)."""
+        self._exited(None)
+        if self.proc.returncode is None:
+            self._signal_group(_KILL)
         return int(self.proc.wait())
 
     def failure(self, status: int) -> str:
@@ -398,16 +433,11 @@ class ViewerProcess:
         call twice.
         """
         with _signals_held():
-            if self.proc.returncode is None:
+            if not self._exited(0.0):
                 self._signal_group(signal.SIGTERM)
-                try:
-                    self.proc.wait(timeout=STOP_TIMEOUT_S)
-                except subprocess.TimeoutExpired:
-                    self._signal_group(signal.SIGKILL)
-                    self.proc.wait()
-            # whatever else is left in the group (the group id stays taken while it has
-            # members, so this cannot reach a stranger)
-            self._signal_group(signal.SIGKILL)
+                if not self._exited(STOP_TIMEOUT_S):
+                    self._signal_group(_KILL)
+            self.wait()  # reaps it, after stopping what it left in its group
             if self.proc.stdin is not None:
                 with contextlib.suppress(OSError, ValueError):
                     self.proc.stdin.close()
@@ -418,6 +448,10 @@ class ViewerProcess:
                 self.proc.stdout.close()
 
     def _signal_group(self, sig: int) -> None:
+        if not hasattr(os, "killpg"):  # no process groups (Windows): the child alone
+            if self.proc.poll() is None:
+                self.proc.kill()
+            return
         with contextlib.suppress(ProcessLookupError, PermissionError):
             os.killpg(self.pid, sig)
 

@@ -234,7 +234,7 @@ def build_parser() -> argparse.ArgumentParser:
                 "with --web, serve Rerun's web viewer of it and print its URL, until "
                 "Ctrl-C or SIGTERM. Its servers listen on 127.0.0.1 only, unless --bind "
                 "says otherwise. Without a display (Linux: no DISPLAY or WAYLAND_DISPLAY), "
-                "use --web.")
+                "use --web. -v shows rerun's own log.")
     p.add_argument("dir", type=Path, metavar="DIR", help="output directory of hev-acc run")
     p.add_argument("--web", action="store_true",
                    help="serve the recording in Rerun's web viewer and print the URL to open "

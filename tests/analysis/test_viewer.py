@@ -26,7 +26,7 @@ import subprocess
 import sys
 import time
 import urllib.request
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from urllib.parse import parse_qs, unquote, urlsplit
 
@@ -202,15 +202,42 @@ def _stop(proc: subprocess.Popen[str], sig: signal.Signals, rerun: int, ports: l
         assert not _listening(port), f"port {port} still open"
 
 
-def _cleanup(proc: subprocess.Popen[str]) -> None:
-    """After a failed test: nothing of ours keeps running."""
-    kids = _children(proc.pid) if proc.poll() is None else []
-    if proc.poll() is None:
-        proc.kill()
-        proc.communicate()
-    for kid in kids:
-        if _group_alive(kid):
-            os.killpg(kid, signal.SIGKILL)
+class _Started:
+    """The ``hev-acc`` processes a test starts and their ``rerun`` children."""
+
+    def __init__(self) -> None:
+        self.procs: list[subprocess.Popen[str]] = []
+        self.reruns: list[int] = []
+
+    def __call__(self, *argv: str, env: dict[str, str] | None = None) -> subprocess.Popen[str]:
+        proc = _start(*argv, env=env)
+        self.procs.append(proc)
+        return proc
+
+    def rerun(self, proc: subprocess.Popen[str]) -> int:
+        """The one ``rerun`` child of ``proc``."""
+        pid = _rerun_child(proc.pid)
+        self.reruns.append(pid)
+        return pid
+
+    def close(self) -> None:
+        """However the test ended, nothing of it keeps running."""
+        for proc in self.procs:
+            if proc.poll() is None:
+                self.reruns += _children(proc.pid)
+                proc.kill()
+                proc.communicate()
+        for pid in self.reruns:
+            if _group_alive(pid):
+                os.killpg(pid, signal.SIGKILL)
+
+
+@pytest.fixture
+def hev_acc() -> Iterator[_Started]:
+    """Starts ``hev-acc ARGV`` (``hev_acc("view", dir)``); stops all of it afterwards."""
+    started = _Started()
+    yield started
+    started.close()
 
 
 # ----------------------------------------------------------------------------- the browser
@@ -261,7 +288,8 @@ def _offline(host: str) -> Callable[[object], None]:
 
 
 def test_web_viewer_shows_the_recording_in_a_real_browser(
-        run_dir: Path, tmp_path: Path, require_or_skip: Callable[[str, str], str]) -> None:
+        run_dir: Path, tmp_path: Path, hev_acc: _Started,
+        require_or_skip: Callable[[str, str], str]) -> None:
     """``view --web``: the page loads the recording with its blueprint; SIGTERM ends all.
 
     Checked: the streams panel lists ``vehicles/`` (``ego/``, ``lead/``) and ``world/``;
@@ -269,109 +297,107 @@ def test_web_viewer_shows_the_recording_in_a_real_browser(
     on the screenshot); the viewer holds every row of the file; no console error;
     SIGTERM stops hev-acc and its rerun.
     """
+    from playwright.sync_api import Error as PlaywrightError
     from playwright.sync_api import sync_playwright
 
     chromium = require_or_skip("chromium", "the browser test of hev-acc view --web")
     rrd = run_dir / "recording.rrd"
     views = _blueprint_views(rrd)
     assert views, "the recording has no blueprint views"
-    proc = _start("view", str(run_dir), "--web", "--port", "0")
-    try:
-        url = _first_line(proc)
-        host, web_port, grpc_port = _ports(url)
-        assert host == "127.0.0.1"
-        rerun = _rerun_child(proc.pid)
-        errors: list[str] = []
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
-            try:
-                page = browser.new_page(viewport={"width": 1280, "height": 800})
-                page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
-                page.on("pageerror", lambda e: errors.append(f"page error: {e}"))
-                page.route("**/*", _offline(host))
-                page.add_init_script(KEEP_HANDLE)
-                page.goto(url)
-                page.wait_for_selector("#the_canvas_id.visible", state="attached",
-                                       timeout=60_000)
-                want = {"vehicles/", "ego/", "lead/", "world/"}
-                deadline = time.monotonic() + 60
-                while True:
+    proc = hev_acc("view", str(run_dir), "--web", "--port", "0")
+    url = _first_line(proc)
+    host, web_port, grpc_port = _ports(url)
+    assert host == "127.0.0.1"
+    rerun = hev_acc.rerun(proc)
+    errors: list[str] = []
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(f"page error: {e}"))
+            page.route("**/*", _offline(host))
+            page.add_init_script(KEEP_HANDLE)
+            page.goto(url)
+            page.wait_for_selector("#the_canvas_id.visible", state="attached",
+                                   timeout=60_000)
+            want = {"vehicles/", "ego/", "lead/", "world/"}
+            deadline = time.monotonic() + 60
+            while True:
+                try:
                     ppp, nodes = _ui_tree(page)
-                    labels = {p.get("label") for _, p in nodes}
-                    panes = {p.get("label"): p["bounds"] for role, p in nodes
-                             if role == "pane" and "bounds" in p}
-                    if (want <= labels and views <= set(panes)) or time.monotonic() > deadline:
-                        break
-                    time.sleep(0.5)
-                ARTIFACTS.mkdir(exist_ok=True)
-                shot_path = ARTIFACTS / "view_web.png"
-                page.screenshot(path=str(shot_path))
-                saved = bytes(page.evaluate("Array.from(window.__rerunHandle.save_recording())"))
-            finally:
-                browser.close()
-        assert want <= labels, f"streams panel: {sorted(map(str, labels))}"
-        assert views <= set(panes), f"views {sorted(views)}, panes {sorted(map(str, panes))}"
-        assert not errors, errors
+                except PlaywrightError:  # between frames the viewer may not answer yet
+                    ppp, nodes = 1.0, []
+                labels = {p.get("label") for _, p in nodes}
+                panes = {p.get("label"): p["bounds"] for role, p in nodes
+                         if role == "pane" and "bounds" in p}
+                if (want <= labels and views <= set(panes)) or time.monotonic() > deadline:
+                    break
+                time.sleep(0.5)
+            ARTIFACTS.mkdir(exist_ok=True)
+            shot_path = ARTIFACTS / "view_web.png"
+            page.screenshot(path=str(shot_path))
+            assert not errors, errors
+            assert want <= labels, f"streams panel: {sorted(map(str, labels))}"
+            assert views <= set(panes), f"views {sorted(views)}, panes {sorted(panes)}"
+            saved = bytes(page.evaluate("Array.from(window.__rerunHandle.save_recording())"))
+        finally:
+            browser.close()
 
-        import matplotlib.image
+    import matplotlib.image
 
-        shot = matplotlib.image.imread(shot_path)[..., :3]  # floats in [0, 1]
-        for name in sorted(views):  # each view draws its data: series lines, vehicles
-            x0, y0, x1, y1 = (int(round(v * ppp)) for v in panes[name])
-            pane = shot[y0:y1, x0:x1].reshape(-1, 3)
-            # the viewer's own chrome is grey; what a view draws of the data is coloured
-            coloured = int(((pane.max(axis=1) - pane.min(axis=1)) > 0.25).sum())
-            assert coloured > 50, (f"view {name!r} at {panes[name]} shows no data: "
-                                   f"{coloured} coloured pixels (screenshot {shot_path})")
+    shot = matplotlib.image.imread(shot_path)[..., :3]  # floats in [0, 1]
+    for name in sorted(views):  # each view draws its data: series lines, vehicles
+        x0, y0, x1, y1 = (int(round(v * ppp)) for v in panes[name])
+        pane = shot[y0:y1, x0:x1].reshape(-1, 3)
+        # the viewer's own chrome is grey; what a view draws of the data is coloured
+        coloured = int(((pane.max(axis=1) - pane.min(axis=1)) > 0.25).sum())
+        assert coloured > 50, (f"view {name!r} at {panes[name]} shows no data: "
+                               f"{coloured} coloured pixels (screenshot {shot_path})")
 
-        (tmp_path / "seen.rrd").write_bytes(saved)  # what the viewer holds, as a file
-        seen = read_recording_summary(tmp_path / "seen.rrd")["entities"]
-        held = read_recording_summary(rrd)["entities"]
-        assert {e: seen.get(e, {}).get("rows") for e in held} == \
-            {e: held[e]["rows"] for e in held}
+    (tmp_path / "seen.rrd").write_bytes(saved)  # what the viewer holds, as a file
+    seen = read_recording_summary(tmp_path / "seen.rrd")["entities"]
+    held = read_recording_summary(rrd)["entities"]
+    assert {e: seen.get(e, {}).get("rows") for e in held} == \
+        {e: held[e]["rows"] for e in held}
 
-        _stop(proc, signal.SIGTERM, rerun, [web_port, grpc_port])
-    finally:
-        _cleanup(proc)
+    _stop(proc, signal.SIGTERM, rerun, [web_port, grpc_port])
 
 
 # ----------------------------------------------------------------------------- processes
 @pytest.mark.parametrize(("bind", "sig"), [(None, signal.SIGINT), ("0.0.0.0", signal.SIGHUP)],
                          ids=["default-SIGINT", "0.0.0.0-SIGHUP"])
 def test_web_listens_on_loopback_unless_bind_says_otherwise(
-        run_dir: Path, bind: str | None, sig: signal.Signals) -> None:
+        run_dir: Path, bind: str | None, sig: signal.Signals, hev_acc: _Started) -> None:
     """127.0.0.1 only by default; ``--bind 0.0.0.0`` every interface, with a URL and a
     CORS answer that work from another machine.  Ctrl-C and SIGHUP stop everything."""
-    proc = _start("view", str(run_dir), "--web", "--port", "0",
-                  *(["--bind", bind] if bind else []))
-    try:
-        url = _first_line(proc)
-        host, web_port, grpc_port = _ports(url)
-        rerun = _rerun_child(proc.pid)
-        outside = _primary_address()
-        for port in (web_port, grpc_port):
-            assert _listening(port) == {bind or "127.0.0.1"}, port
-        if bind is None:
-            assert host == "127.0.0.1"
-            if outside:  # the machine's own network address does not answer
-                with pytest.raises(OSError), socket.create_connection((outside, web_port), 2):
-                    pass
-        elif outside:
-            assert host == outside  # a URL another machine can open
-            with urllib.request.urlopen(f"http://{outside}:{web_port}/", timeout=10) as page:
-                assert b"Rerun" in page.read()
-            # the page's origin may fetch the recording from the gRPC server (CORS)
-            preflight = urllib.request.Request(
-                f"http://{outside}:{grpc_port}/rerun.sdk_comms.v1alpha1.MessageProxyService"
-                "/ReadMessages", method="OPTIONS",
-                headers={"Origin": f"http://{host}:{web_port}",
-                         "Access-Control-Request-Method": "POST"})
-            with urllib.request.urlopen(preflight, timeout=10) as answer:
-                allowed = answer.headers.get("Access-Control-Allow-Origin")
-            assert allowed == f"http://{host}:{web_port}"
-        _stop(proc, sig, rerun, [web_port, grpc_port])
-    finally:
-        _cleanup(proc)
+    proc = hev_acc("view", str(run_dir), "--web", "--port", "0",
+                   *(["--bind", bind] if bind else []))
+    url = _first_line(proc)
+    host, web_port, grpc_port = _ports(url)
+    rerun = hev_acc.rerun(proc)
+    outside = _primary_address()
+    for port in (web_port, grpc_port):
+        assert _listening(port) == {bind or "127.0.0.1"}, port
+    if bind is None:
+        assert host == "127.0.0.1"
+        if outside:  # the machine's own network address does not answer
+            with pytest.raises(OSError), socket.create_connection((outside, web_port), 2):
+                pass
+    elif outside:
+        assert host == outside  # a URL another machine can open
+        with urllib.request.urlopen(f"http://{outside}:{web_port}/", timeout=10) as page:
+            assert b"Rerun" in page.read()
+        # the page's origin may fetch the recording from the gRPC server (CORS)
+        preflight = urllib.request.Request(
+            f"http://{outside}:{grpc_port}/rerun.sdk_comms.v1alpha1.MessageProxyService"
+            "/ReadMessages", method="OPTIONS",
+            headers={"Origin": f"http://{host}:{web_port}",
+                     "Access-Control-Request-Method": "POST"})
+        with urllib.request.urlopen(preflight, timeout=10) as answer:
+            allowed = answer.headers.get("Access-Control-Allow-Origin")
+        assert allowed == f"http://{host}:{web_port}"
+    _stop(proc, sig, rerun, [web_port, grpc_port])
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -380,33 +406,30 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def test_an_idle_server_and_a_killed_hev_acc(run_dir: Path) -> None:
+def test_an_idle_server_and_a_killed_hev_acc(run_dir: Path, hev_acc: _Started) -> None:
     """The idle server uses no CPU; SIGKILL leaves no time to clean up, and the kernel's
     parent-death signal stops rerun all the same."""
-    proc = _start("view", str(run_dir), "--web", "--port", "0")
-    try:
-        _, web_port, grpc_port = _ports(_first_line(proc))
-        rerun = _rerun_child(proc.pid)
-        # idle, the server sleeps (given the file as an argument it would spin a core)
-        time.sleep(0.5)
-        busy = _cpu_seconds(rerun)
-        time.sleep(2.0)
-        assert _cpu_seconds(rerun) - busy < 0.5, "the idle rerun server keeps a core busy"
-        proc.kill()
-        proc.communicate()
-        deadline = time.monotonic() + 10
-        while _group_alive(rerun) and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert not _group_alive(rerun), "rerun outlived a SIGKILLed hev-acc"
-        assert not _listening(web_port) and not _listening(grpc_port)
-    finally:
-        _cleanup(proc)
+    proc = hev_acc("view", str(run_dir), "--web", "--port", "0")
+    _, web_port, grpc_port = _ports(_first_line(proc))
+    rerun = hev_acc.rerun(proc)
+    # idle, the server sleeps (given the file as an argument it would spin a core)
+    time.sleep(0.5)
+    busy = _cpu_seconds(rerun)
+    time.sleep(2.0)
+    assert _cpu_seconds(rerun) - busy < 0.5, "the idle rerun server keeps a core busy"
+    proc.kill()
+    proc.communicate()
+    deadline = time.monotonic() + 10
+    while _group_alive(rerun) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _group_alive(rerun), "rerun outlived a SIGKILLed hev-acc"
+    assert not _listening(web_port) and not _listening(grpc_port)
 
 
-def test_a_failing_rerun_is_one_line_and_exit_1(tmp_path: Path) -> None:
+def test_a_failing_rerun_is_one_line_and_exit_1(tmp_path: Path, hev_acc: _Started) -> None:
     """rerun refuses a file that is no recording: its reason in one line, exit 1."""
     (tmp_path / "recording.rrd").write_bytes(b"RRF2" + bytes(60))
-    proc = _start("view", str(tmp_path), "--web", "--port", "0")
+    proc = hev_acc("view", str(tmp_path), "--web", "--port", "0")
     out, err = proc.communicate(timeout=60)
     assert (proc.returncode, out) == (1, "")
     assert len(err.splitlines()) == 1, err
@@ -414,11 +437,12 @@ def test_a_failing_rerun_is_one_line_and_exit_1(tmp_path: Path) -> None:
                           f"{tmp_path / 'recording.rrd'}: "), err
 
 
-def test_without_a_display_the_native_viewer_is_refused(run_dir: Path) -> None:
+def test_without_a_display_the_native_viewer_is_refused(
+        run_dir: Path, hev_acc: _Started) -> None:
     """No DISPLAY, WAYLAND_DISPLAY nor WAYLAND_SOCKET: one line suggesting --web, exit 2,
     and no rerun started (it would fail with a winit error after saying it started)."""
-    proc = _start("view", str(run_dir),
-                  env=_env(drop=("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")))
+    proc = hev_acc("view", str(run_dir),
+                   env=_env(drop=("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET")))
     out, err = proc.communicate(timeout=60)
     assert (proc.returncode, out) == (2, "")
     assert len(err.splitlines()) == 1 and err.startswith("hev-acc: error: DISPLAY: ")
@@ -436,7 +460,7 @@ def _read(path: Path) -> bytes:
 
 
 def test_the_native_viewer_listens_on_loopback(
-        run_dir: Path, require_or_skip: Callable[[str, str], str]) -> None:
+        run_dir: Path, hev_acc: _Started, require_or_skip: Callable[[str, str], str]) -> None:
     """Under an X server, ``-v`` shows rerun's own log: its server on 127.0.0.1.
 
     Whether the window then opens depends on the graphics (Xvfb's software GL lacks a
@@ -449,7 +473,6 @@ def test_the_native_viewer_listens_on_loopback(
                               pass_fds=[write_fd], stdout=subprocess.DEVNULL,
                               stderr=subprocess.DEVNULL)
     os.close(write_fd)
-    proc = None
     try:
         with os.fdopen(read_fd) as display:
             number = display.readline().strip()
@@ -459,7 +482,7 @@ def test_the_native_viewer_listens_on_loopback(
             port = s.getsockname()[1]
         env = _env(drop=("WAYLAND_DISPLAY", "WAYLAND_SOCKET"))
         env["DISPLAY"] = f":{number}"
-        proc = _start("-v", "view", str(run_dir), "--port", str(port), env=env)
+        proc = hev_acc("-v", "view", str(run_dir), "--port", str(port), env=env)
         assert proc.stderr is not None
         lines: list[str] = []
         with selectors.DefaultSelector() as sel:  # rerun's log, up to its server's address
@@ -488,8 +511,6 @@ def test_the_native_viewer_listens_on_loopback(
             assert proc.returncode == 128 + signal.SIGTERM, rest
         assert not _listening(port)
     finally:
-        if proc is not None:
-            _cleanup(proc)
         server.terminate()
         server.wait(timeout=10)
 
