@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from scenarios.cosim.routes import ROUTE_ID
+from scenarios.cosim.sumo_io import call
 
 #: SUMO's speed mode 0: no safety checks, SUMO realises the speed it is given.
 SPEED_MODE_PLANT = 0
@@ -18,7 +19,7 @@ class SumoActuator:
     def __init__(self, conn: Any, ids: list[str]) -> None:
         vehicle = conn.vehicle
         self._vehicle = vehicle
-        self._set_speed = vehicle.setSpeed
+        self._set_speed = call(conn, "vehicle", "setSpeed")
         self.ego_ids = ids[1:]
 
     def take_control(self, plant_driven: bool) -> None:

@@ -14,6 +14,7 @@ import numpy as np
 
 from scenarios.cosim.leaders import match_leaders, normalise, radar_gaps
 from scenarios.cosim.state import StringState
+from scenarios.cosim.sumo_io import call
 
 #: SUMO's default minGap (the lead's vType keeps it); getLeader leaves it out of the gap.
 SUMO_DEFAULT_MIN_GAP_M = 2.5
@@ -39,15 +40,14 @@ class SumoSensor:
 
     def __init__(self, conn: Any, ids: list[str], *, plant_driven: bool, ego_min_gap_m: float,
                  radar_range_m: float, normalise_leaders: bool) -> None:
-        vehicle = conn.vehicle
         self._simulation = conn.simulation
-        self._get_leader = vehicle.getLeader
-        self._get_lane_position = vehicle.getLanePosition
-        self._get_speed = vehicle.getSpeed
-        self._get_acceleration = vehicle.getAcceleration
-        self._get_id_list = vehicle.getIDList
-        self._get_position_3d = vehicle.getPosition3D
-        self._get_lane_index = vehicle.getLaneIndex
+        self._get_leader = call(conn, "vehicle", "getLeader")
+        self._get_lane_position = call(conn, "vehicle", "getLanePosition")
+        self._get_speed = call(conn, "vehicle", "getSpeed")
+        self._get_acceleration = call(conn, "vehicle", "getAcceleration")
+        self._get_id_list = call(conn, "vehicle", "getIDList")
+        self._get_position_3d = call(conn, "vehicle", "getPosition3D")
+        self._get_lane_index = call(conn, "vehicle", "getLaneIndex")
         self.ids = ids
         self.ego_ids = ids[1:]
         self._plant_driven = plant_driven

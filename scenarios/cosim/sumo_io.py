@@ -215,6 +215,20 @@ def session(cmd: list[str], use_traci: bool = False) -> Iterator[tuple[Any, list
             close(conn)
 
 
+def call(conn: Any, domain: str, name: str) -> Any:
+    """``conn.<domain>.<name>``, bound to libsumo's C function where there is one.
+
+    libsumo's Python methods (``libsumo.vehicle.getSpeed``) are pass-through shims
+    around ``libsumo._libsumo.vehicle_getSpeed``; calling the C function directly saves
+    the shim, about 0.3 us of a 1 us getter (thousands of calls a step in a long
+    string).  Only for the per-step calls whose shim adds nothing (``getLeader``'s shim
+    maps "no leader" to None only in traci's legacy mode, which libsumo runs never
+    use).  Over traci the connection's own method.
+    """
+    raw = getattr(getattr(conn, "_libsumo", None), f"{domain}_{name}", None)
+    return raw if raw is not None else getattr(getattr(conn, domain), name)
+
+
 def connect(cmd: list[str], use_traci: bool = False) -> Any:
     """Start SUMO and return a connection object with ``.vehicle``, ``.simulation``...
 
