@@ -588,7 +588,8 @@ class OutputConfig:
     background_every_s : float
         Sampling period of the background cars in ``timeseries.parquet``, s.
     plots : bool
-        Write the plots (``speed_gap.png``).
+        Write the run figures (``speed_gap.png``, ``time_space.png``,
+        ``string_amplification.png``; `analysis.plots.write_run_figures`).
     """
 
     recording: bool = True

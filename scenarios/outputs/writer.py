@@ -11,7 +11,11 @@ Files of a run directory:
                            and where the numbers come from (versions, platform,
                            command line, scenario hash, seed).
 ``recording.rrd``          the Rerun recording (unless disabled).
-``speed_gap.png``          speeds and gaps of the lead and the egos (unless disabled).
+``speed_gap.png``          speeds of the lead and the egos, each ego's gap against its
+                           desired gap (unless plots are disabled, as the next two).
+``time_space.png``         time-space diagram of the string, coloured by speed.
+``string_amplification.png`` speed-error amplification along the string (two or more
+                           egos).
 ``routes.rou.xml``         the SUMO route file the run used.
 ``.hev-acc-output.json``   the marker listing these files (`scenarios.outputs.files`).
 
@@ -295,9 +299,9 @@ def _write_files(d: Path, sc: Scenario, df: pd.DataFrame, metrics: dict[str, Any
     write_timeseries(df, d / "timeseries.parquet")
     (d / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
     if plots:
-        from analysis.plots import plot_speed_gap
+        from analysis.plots import write_run_figures
 
-        plot_speed_gap(df, d / "speed_gap.png")
+        write_run_figures(df, d, metrics.get("string_stability"))
 
 
 def run_scenario(

@@ -83,6 +83,15 @@ def test_metrics_record_where_they_come_from(saved: tuple[Result, Path]) -> None
     assert scenario_hash(resolved(load("cut_in", SHORT)).to_dict()) == prov["scenario_hash"]
 
 
+def test_run_directory_has_the_run_figures(saved: tuple[Result, Path]) -> None:
+    res, out = saved
+    files = json.loads((out / MARKER).read_text())["files"]
+    for name in ("speed_gap.png", "time_space.png", "string_amplification.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
+        assert (out / name).stat().st_size > 10_000 and name in files
+    assert res.metrics["string_stability"]["pairs"]  # what the amplification shows
+
+
 def test_time_to_collision_only_while_closing_in() -> None:
     gap = np.array([40.0, 40.0, 40.0, 10.0])
     ego = np.array([25.0025, 25.5, 24.0, 30.0])
