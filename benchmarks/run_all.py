@@ -40,10 +40,12 @@ def main(argv: list[str] | None = None) -> int:
         "pso": _run([str(HERE / "bench_pso.py"), "--repeats", "3" if a.quick else "5"]),
         "sweep": _run([str(HERE / "bench_sweep.py"), "--repeats", "1" if a.quick else "2"]),
         "recording": _run([str(HERE / "bench_recording.py")]),
+        "figures": _run([str(HERE / "bench_figures.py"), "--repeats", "3" if a.quick else "5",
+                         "--baseline-repeats", "1" if a.quick else "2"]),
     }
     _run([str(HERE / "plot_cost.py")])
     summary = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "wall_s": wall}
-    for name in ("cosim", "memory", "pso", "sweep"):
+    for name in ("cosim", "memory", "pso", "sweep", "figures"):
         f = RESULTS / f"{name}.json"
         if f.exists():
             summary[name] = json.loads(f.read_text())
