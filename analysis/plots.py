@@ -19,7 +19,8 @@ Figures of a run (`write_run_figures`: ``speed_gap.png``, ``time_space.png``,
   `ENVELOPE_BUCKETS` time runs (`envelope`), so every peak and dip that shows at the
   figure's resolution (about one run per 1.7 pixels) is drawn; the
   time-space diagram keeps at most `TIME_SPACE_SAMPLES` positions per vehicle (smooth
-  at that scale) and colours each segment by the mean speed over the samples it spans.
+  at that scale, 2 pixels apart) and colours each segment by the mean speed of the
+  samples it spans.
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ CROWD_LINES = 100
 #: Time runs of the min/max thinning of line plots (2 vertices each).
 ENVELOPE_BUCKETS = 500
 #: Positions per vehicle drawn in the time-space diagram.
-TIME_SPACE_SAMPLES = 600
+TIME_SPACE_SAMPLES = 400
 
 _LEAD_COLOR = "black"
 #: Egos by string index: viridis without its palest yellow (visible on white).
@@ -284,12 +285,22 @@ def _segments(t: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 # --- speeds and gaps --------------------------------------------------------------------
 
+def _finite_range(a: np.ndarray) -> tuple[float, float]:
+    """Min and max of the finite values of ``a`` (inf, -inf when there is none)."""
+    if not a.size:
+        return np.inf, -np.inf
+    flat = a.reshape(-1)
+    lo, hi = float(np.fmin.reduce(flat)), float(np.fmax.reduce(flat))  # NaN skipped
+    if not (np.isfinite(lo) and np.isfinite(hi)):  # rare: infinities, or all NaN
+        ok = flat[np.isfinite(flat)]
+        return (float(ok.min()), float(ok.max())) if ok.size else (np.inf, -np.inf)
+    return lo, hi
+
+
 def _limits(*arrays: np.ndarray, margin: float = 0.05) -> tuple[float, float] | None:
-    """Finite range of the arrays with a relative margin (None: no finite value)."""
-    lo, hi = np.inf, -np.inf
-    for a in arrays:
-        if a.size:
-            lo, hi = min(lo, float(np.nanmin(a))), max(hi, float(np.nanmax(a)))
+    """Range of the finite values of the arrays with a relative margin (None: none)."""
+    ranges = [_finite_range(a) for a in arrays]
+    lo, hi = min(r[0] for r in ranges), max(r[1] for r in ranges)
     if not (np.isfinite(lo) and np.isfinite(hi)):
         return None
     pad = margin * (hi - lo) if hi > lo else max(1.0, 0.05 * abs(hi))
@@ -297,7 +308,7 @@ def _limits(*arrays: np.ndarray, margin: float = 0.05) -> tuple[float, float] | 
 
 
 def _set_ylim(ax: Any, *arrays: np.ndarray) -> None:
-    lim = _limits(*(a[np.isfinite(a)] for a in arrays))
+    lim = _limits(*arrays)
     if lim is not None:
         ax.set_ylim(*lim)
 
@@ -459,10 +470,12 @@ def plot_time_space(data: pd.DataFrame | StringSeries,
 
     The lead and every ego are drawn (background vehicles are not: their lane is not
     in the table). Positions are SUMO lane positions (``pos_m``). At most
-    `TIME_SPACE_SAMPLES` positions per vehicle are drawn, each segment coloured by the
-    mean speed over the samples it spans, in the discrete levels of the colour bar.
-    The figure is written for every run: a lead and one ego already show how the
-    ego follows.
+    `TIME_SPACE_SAMPLES` positions per vehicle are drawn (the last sample always), each
+    segment coloured by the mean speed of the samples from its start to its end (end
+    excluded), in the discrete levels of the colour bar. Beyond 100 vehicles the lines
+    are not antialiased (denser than the pixels, they make a field of colour). The
+    figure is written for every run: a lead and one ego already show how the ego
+    follows.
 
     Parameters
     ----------
@@ -481,12 +494,14 @@ def plot_time_space(data: pd.DataFrame | StringSeries,
     if n_t and idx[-1] != n_t - 1:
         idx = np.append(idx, n_t - 1)
     t, pos, v = s.time_s[idx], s.pos_m[idx], s.speed_mps
-    if stride > 1 and idx.size > 1:  # mean over each segment's samples (NaN spreads)
-        seg_speed = np.add.reduceat(v, idx[:-1], axis=0) / np.diff(idx)[:, None]
+    # Each segment: the mean speed of the samples from its start to its end, the end
+    # excluded (it starts the next segment); a NaN sample leaves the segment undrawn.
+    if idx.size > 1:
+        seg_speed = np.add.reduceat(v[:idx[-1]], idx[:-1], axis=0) / np.diff(idx)[:, None]
     else:
-        seg_speed = 0.5 * (v[1:] + v[:-1])
-    finite_v = v[np.isfinite(v)]
-    bounds = _speed_bounds(float(finite_v.max()) if finite_v.size else 1.0)
+        seg_speed = np.empty((0, n))
+    v_max = _finite_range(v)[1]
+    bounds = _speed_bounds(v_max if np.isfinite(v_max) else 1.0)
     n_levels = bounds.size - 1
     level = np.clip(np.searchsorted(bounds, seg_speed, side="right") - 1, 0, n_levels - 1)
     ok = np.isfinite(seg_speed) & np.isfinite(pos[1:]) & np.isfinite(pos[:-1])
@@ -495,12 +510,15 @@ def plot_time_space(data: pd.DataFrame | StringSeries,
     norm = BoundaryNorm(bounds, _SPEED_CMAP.N)
     centres = 0.5 * (bounds[levels] + bounds[levels + 1])
     fig, (ax,), cax = _fixed_figure(10.0, 6.0, 1, colorbar=True)
+    # Over ~100 vehicles the lines are denser than the pixels and make a field of
+    # colour: antialiasing would only cost time there.
     lines = PathCollection(paths, facecolors="none", edgecolors=_SPEED_CMAP(norm(centres)),
-                           linewidths=float(np.clip(40.0 / max(n, 1), 0.4, 1.5)))
+                           linewidths=float(np.clip(40.0 / max(n, 1), 0.4, 1.5)),
+                           antialiaseds=n <= 100)
     ax.add_collection(lines, autolim=False)
     if t.size > 1:
         ax.set_xlim(t[0], t[-1])
-    lim = _limits(s.pos_m[np.isfinite(s.pos_m)], margin=0.02)
+    lim = _limits(s.pos_m, margin=0.02)
     if lim is not None:
         ax.set_ylim(*lim)
     fig.colorbar(ScalarMappable(norm=norm, cmap=_SPEED_CMAP), cax=cax, label="speed (m/s)")

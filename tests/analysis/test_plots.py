@@ -218,9 +218,10 @@ def test_many_egos_highlight_first_and_last_over_a_band_of_all(tmp_path) -> None
     assert cax.get_ylim() == (0.0, n - 1)
 
 
-def test_time_space_colours_each_stretch_by_its_speed(tmp_path) -> None:
+def test_time_space_colours_each_stretch_by_its_speed(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(plots, "TIME_SPACE_SAMPLES", 201)  # 401 samples: every 2nd drawn
     t = np.round(np.arange(0.0, 40.05, 0.1), 6)
-    v = np.where(t < 20.0, 2.0, 21.0)  # slow, then fast
+    v = np.select([t < 20.05, t < 29.95], [2.0, 21.0], 6.0)  # slow, fast from 20.1 s, 6 m/s
     pos = 100.0 + np.concatenate([[0.0], np.cumsum(v[:-1]) * 0.1])
     df = pd.DataFrame({"time_s": np.repeat(t, 2), "vehicle": np.tile(["lead", "ego0"], t.size),
                        "role": np.tile(["lead", "ego"], t.size),
@@ -231,19 +232,21 @@ def test_time_space_colours_each_stretch_by_its_speed(tmp_path) -> None:
     (lines,) = [c for c in ax.collections if isinstance(c, PathCollection)]
     bounds = plots._speed_bounds(21.0)
     assert cax.get_ylim() == (0.0, bounds[-1]) and bounds[-1] >= 21.0
-    # a segment's colour is its mean speed: 2 m/s, 21 m/s, and 11.5 m/s from 19.9 to 20 s
-    colours = plots._SPEED_CMAP(plots.BoundaryNorm(bounds, plots._SPEED_CMAP.N)(
-        [2.0, 11.5, 21.0]))
-    by_colour = {}
+    # a segment's colour is the mean speed of the samples it spans: the one from 20.0
+    # to 20.2 s has 2 and 21 m/s (11.5)
+    speeds = [2.0, 11.5, 21.0, 6.0]
+    colours = plots._SPEED_CMAP(plots.BoundaryNorm(bounds, plots._SPEED_CMAP.N)(speeds))
+    times = {}
     for path, colour in zip(lines.get_paths(), lines.get_edgecolor(), strict=True):
-        (k,) = [i for i in range(3) if np.allclose(colour, colours[i])]
-        by_colour[k] = path.vertices
-    slow, mid, fast = by_colour[0], by_colour[1], by_colour[2]
-    assert slow[:, 0].min() == 0.0 and slow[:, 0].max() == pytest.approx(19.9)
-    assert slow[:, 1].max() == pytest.approx(pos[199] + 30.0)  # the lead, at 19.9 s
-    np.testing.assert_allclose(np.unique(mid[:, 0]), [19.9, 20.0])
-    assert fast[:, 0].min() == pytest.approx(20.0) and fast[:, 0].max() == 40.0
-    assert fast[:, 1].min() == pytest.approx(pos[200])  # the ego, at 20 s
+        (k,) = [i for i in range(len(speeds)) if np.allclose(colour, colours[i])]
+        times[speeds[k]] = path.vertices[:, 0]
+        if k == 0:  # slow: the lead's highest position
+            assert path.vertices[:, 1].max() == pytest.approx(pos[200] + 30.0)
+    assert sorted(times) == sorted(speeds)
+    for speed, (t0, t1) in {2.0: (0.0, 20.0), 11.5: (20.0, 20.2), 21.0: (20.2, 30.0),
+                            6.0: (30.0, 40.0)}.items():
+        assert times[speed].min() == pytest.approx(t0) and times[speed].max() == pytest.approx(t1)
+    assert np.all(np.round(times[2.0] / 0.2, 6) % 1 == 0)  # every 2nd sample
     assert ax.get_ylim()[0] < 100.0 and ax.get_ylim()[1] > pos[-1] + 30.0
     assert ax.get_xlim() == (0.0, 40.0)
 
