@@ -522,7 +522,8 @@ def plot_time_space(data: pd.DataFrame | StringSeries,
     if lim is not None:
         ax.set_ylim(*lim)
     fig.colorbar(ScalarMappable(norm=norm, cmap=_SPEED_CMAP), cax=cax, label="speed (m/s)")
-    who = f"lead and {len(s.egos)} egos" if s.n_lead else f"{len(s.egos)} egos"
+    egos = f"{len(s.egos)} ego{'' if len(s.egos) == 1 else 's'}"
+    who = f"lead and {egos}" if s.n_lead else egos
     ax.set_title(f"time–space diagram: {who}, coloured by speed", fontsize="medium")
     ax.set_xlabel("time (s)")
     ax.set_ylabel("position along the road (m)")

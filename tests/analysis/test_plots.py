@@ -171,7 +171,7 @@ def test_run_figures_for_any_number_of_egos(tmp_path: Path, n_egos: int) -> None
         assert ax_g.get_ylabel() == "gap − desired gap (m)"
     assert ts.axes[0].get_ylabel() == "position along the road (m)"
     assert ts.axes[1].get_ylabel() == "speed (m/s)"  # the colour bar
-    assert f"lead and {n_egos} egos" in ts.axes[0].get_title()
+    assert f"lead and {n_egos} ego{'s' if n_egos > 1 else ''}," in ts.axes[0].get_title()
     assert amp.axes[0].get_ylabel() == "speed-error amplification (1)"
 
 
