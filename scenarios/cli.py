@@ -187,7 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = command("run", "run a scenario in SUMO and write its outputs",
                 "Run a scenario in SUMO (default: the bundled highway) and write its "
                 "outputs to --out: timeseries.parquet, metrics.json, scenario.toml (the "
-                "values used), recording.rrd, speed_gap.png, and the run's SUMO files "
+                "values used), recording.rrd, the figures (speed_gap.png, time_space.png, "
+                "string_amplification.png for strings), and the run's SUMO files "
                 "(routes.rou.xml, network.net.xml, run.sumocfg; SUMO's own outputs with "
                 "--sumo-output).")
     p.add_argument("scenario", nargs="?", metavar="SCENARIO",
