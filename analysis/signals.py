@@ -47,7 +47,7 @@ STRING_SIGNALS: tuple[Signal, ...] = (
     Signal("grade_pct", "%", "road grade under the vehicle (averaged over its length)",
            "grade"),
     Signal("control_u", "1", "speed controller output u (traction force = C1 u)", "control"),
-    Signal("traction_force_n", "N", "traction force F_d at the sample"),
+    Signal("traction_force_n", "N", "traction force F_d at the sample", "force"),
     Signal("s1_mps", "m/s", "SMC sliding surface s1 (NaN for PID)", "smc/s1"),
     Signal("s2_n", "N", "SMC sliding surface s2 (NaN for PID)", "smc/s2"),
     Signal("soc", "1", "battery state of charge", "soc"),
