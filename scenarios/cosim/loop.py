@@ -122,7 +122,7 @@ def run_cosim(
         complete=error is None and n_done == run.n_steps + 1, error=error,
         wall_time_s=time.perf_counter() - t_wall0, sumo_time_s=p.sumo.wall_s, events=events,
         speed_mismatch_mps=rec.speed_mismatch_mps, loop_time_s=loop_s,
-        ego_parameters=p.control.ego_parameters(),
+        ego_parameters=p.control.ego_parameters(), lengths_m=run.lengths_m,
     )
 
 

@@ -49,6 +49,7 @@ class RunData:
     energy: dict[str, np.ndarray] = field(default_factory=dict)
     events: list[dict[str, Any]] = field(default_factory=list)
     road_xyz: np.ndarray | None = None
+    lengths_m: np.ndarray | None = None  # of the string (lead first), m
     speed_mismatch_mps: float = 0.0  # max |SUMO speed - plant speed|, sampled each second
     loop_time_s: float = 0.0  # wall time of the stepping loop alone (no set-up, no outputs)
     # Per plant-driven ego: the drawn mass_kg, actuator_lag_s, actuator_delay_s.

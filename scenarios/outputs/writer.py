@@ -202,21 +202,37 @@ def _string_stability(run: RunData) -> dict[str, Any] | None:
         return {"error": str(exc)}
 
 
-def _write_recording(run: RunData, path: Path) -> float:
-    """The Rerun recording straight from the run's arrays; returns its wall time in s."""
+def _road_layout(sc: Scenario) -> Any:  # -> analysis.recording.RoadLayout
+    """The road's lanes and the string's lane, as the recording's 3-D view draws them."""
+    from analysis.recording import RoadLayout
+
+    return RoadLayout(sc.road.lanes, sc.road.lane_width_m, sc.lead.lane)
+
+
+def _write_recording(run: RunData, path: Path,
+                     string_stability: dict[str, Any] | None = None) -> float:
+    """The Rerun recording straight from the run's arrays; returns its wall time in s.
+
+    ``string_stability``: the run's result (`_string_stability`), for the string-gain
+    charts (computed once, before the recording).
+    """
     from analysis.recording import RECORDED_COLUMNS, StringSignals, write_recording_arrays
 
     t0 = time.perf_counter()
     ids = run.vehicle_ids
+    lengths = run.lengths_m
     blocks = [StringSignals("lead", run.time_s, ids[:1],
-                            {c: run.signals[c][:, :1] for c in RECORDED_COLUMNS})]
+                            {c: run.signals[c][:, :1] for c in RECORDED_COLUMNS},
+                            None if lengths is None else lengths[:1])]
     if len(ids) > 1:
         blocks.append(StringSignals("ego", run.time_s, ids[1:],
-                                    {c: run.signals[c][:, 1:] for c in RECORDED_COLUMNS}))
+                                    {c: run.signals[c][:, 1:] for c in RECORDED_COLUMNS},
+                                    None if lengths is None else lengths[1:]))
     b = run.background
-    bg = pd.DataFrame({k: b[k] for k in ("time_s", "vehicle", "speed_mps", "x_m", "y_m", "z_m")}) \
+    bg = pd.DataFrame({k: b[k] for k in ("time_s", "vehicle", "x_m", "y_m", "z_m", "pos_m")}) \
         if b and len(b.get("time_s", [])) else None
-    write_recording_arrays(path, blocks, bg, run.road_xyz, recording_name=run.scenario.name)
+    write_recording_arrays(path, blocks, bg, run.road_xyz, recording_name=run.scenario.name,
+                           layout=_road_layout(run.scenario), string_stability=string_stability)
     return time.perf_counter() - t0
 
 
@@ -237,6 +253,8 @@ class Result:
         The SUMO route file of the run.
     road_xyz : ndarray (k, 3) or None
         The road's centre line (m), for a recording written later.
+    lengths_m : dict or None
+        Length of the lead and of each ego (m), for a recording written later.
     saved_to : Path or None
         The directory the run's files are in, if they were written.
 
@@ -252,6 +270,7 @@ class Result:
     metrics: dict[str, Any]
     routes_xml: str
     road_xyz: np.ndarray | None = None
+    lengths_m: dict[str, float] | None = None
     saved_to: Path | None = field(default=None)
 
     @property
@@ -274,16 +293,25 @@ class Result:
                 from analysis.recording import write_recording
 
                 write_recording(d / "recording.rrd", self.timeseries, self.road_xyz,
-                                recording_name=sc.name)
+                                recording_name=sc.name, layout=_road_layout(sc),
+                                vehicle_lengths_m=self.lengths_m,
+                                string_stability=self.metrics.get("string_stability"))
             _write_files(d, sc, self.timeseries, self.metrics,
                          plots=sc.output.plots if plots is None else plots)
             self.saved_to = stage.commit()
         return self.saved_to
 
 
-def _results(run: RunData, command_line: str | None) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """The tidy table and the metrics of a run (the table takes over its arrays)."""
-    ss = _string_stability(run)  # from the arrays, before the table takes them
+def _lengths_by_id(run: RunData) -> dict[str, float] | None:
+    if run.lengths_m is None:
+        return None
+    return {v: float(x) for v, x in zip(run.vehicle_ids, run.lengths_m, strict=True)}
+
+
+def _results(run: RunData, command_line: str | None,
+             ss: dict[str, Any] | None) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """The tidy table and the metrics of a run (the table takes over its arrays);
+    ``ss``: its string stability (`_string_stability`, from the arrays before)."""
     df = tidy_frame(run, consume=True)
     return df, run_metrics_of(run, df, string_stability=ss, command_line=command_line)
 
@@ -325,21 +353,22 @@ def run_scenario(
         with tempfile.TemporaryDirectory(prefix="hev-acc-") as tmp:
             run = run_cosim(sc, Path(tmp), gui=gui, use_traci=use_traci, progress=progress)
             routes = (Path(tmp) / "routes.rou.xml").read_text(encoding="utf-8")
-        df, metrics = _results(run, command_line)
-        return Result(sc, df, metrics, routes, run.road_xyz)
+        df, metrics = _results(run, command_line, _string_stability(run))
+        return Result(sc, df, metrics, routes, run.road_xyz, _lengths_by_id(run))
     with StagedOutput(Path(out), "run", overwrite=overwrite, protect=protect) as stage:
         d = stage.path
         run = run_cosim(sc, d, gui=gui, use_traci=use_traci, progress=progress)
         # From the run's own arrays, before the tidy table takes them over.
-        rec_s = _write_recording(run, d / "recording.rrd") if (
+        ss = _string_stability(run)
+        rec_s = _write_recording(run, d / "recording.rrd", ss) if (
             sc.output.recording if recording is None else recording) else None
-        df, metrics = _results(run, command_line)
+        df, metrics = _results(run, command_line, ss)
         if rec_s is not None:
             metrics["recording_time_s"] = rec_s
         _write_files(d, sc, df, metrics, plots=sc.output.plots)
         routes = (d / "routes.rou.xml").read_text(encoding="utf-8")
         saved = stage.commit()
-    return Result(sc, df, metrics, routes, run.road_xyz, saved_to=saved)
+    return Result(sc, df, metrics, routes, run.road_xyz, _lengths_by_id(run), saved_to=saved)
 
 
 def run_to_dir(
