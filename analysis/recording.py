@@ -24,9 +24,11 @@ egos; see `analysis.string_stability`):
   lead down to position ``k``.
   A link whose predecessor is not excited has no gain: it is drawn as 0.
 
-3-D scene under ``world`` (Z up, m), at most `SCENE_RATE_HZ` samples per second
-(every `scene_stride`-th sample: every sample at the default 0.1 s step, every 10th
-at 0.01 s; the time series keep every sample).  Its coordinates are the network's
+3-D scene under ``world`` (Z up, m), at most `SCENE_RATE_HZ` samples per second and
+at most `SCENE_MAX_POSES` vehicle poses of the string in all (every `scene_stride`-th
+sample: every sample at the default 0.1 s step, every 10th at 0.01 s; a 500-ego
+string of 600 s at every 2nd, 5 Hz, which keeps the peak memory of such a run under
+1 GiB; the time series keep every sample).  Its coordinates are the network's
 less a local origin, the road's first point (``x, y``; elevation kept), stored on
 ``world`` as static ``origin_x_m, origin_y_m`` (`rerun.AnyValues`): networks in
 projected coordinates (the bundled road's are ~10^7 m) would otherwise lose the
@@ -40,18 +42,21 @@ metres to Rerun's 32-bit floats.
   centre and rotation) and its static `rerun.Boxes3D` at that transform's origin
   (labelled with its id), so that the 3-D view can follow the lead.
 - ``world/vehicles/ego`` and ``world/vehicles/background``: `rerun.Boxes3D`, one
-  instance per vehicle present at each time; the egos' labelled with their ids.
+  instance per vehicle present at each time (the background at its own sample times,
+  ``output.background_every_s``); the egos' labelled with their ids (the viewer
+  shows the labels of an entity with few instances by itself; for a long string,
+  switch them on in the view).
 
-A box is length x width x height (the lead's and the egos' own lengths; background
-cars and any length not given `SUMO_CAR_SIZE_M`, SUMO's passenger car: 5 m; every
-car 1.8 m wide and 1.5 m high, SUMO's defaults, which no vehicle type of a run
-changes).  It sits on the road with its front at the vehicle's position (SUMO's
-position is the front bumper), rotated to the road's direction (heading and grade) at
-the segment of the centre line under the front bumper, found from ``pos_m`` (SUMO's
-lane position, a 3-D arc length); without ``pos_m`` or a road a box faces east.
-Colours by role: lead red, egos blue, background grey.  The lead and the egos are
-drawn in their lane (`RoadLayout.string_lane`; their recorded ``x_m, y_m`` lie on the
-centre line); background positions are SUMO's own, in their lanes.
+A box is length x 1.8 m x 1.5 m: the lead's and each ego's length as the run sized
+them, 5 m for background cars (`SUMO_CAR_SIZE_M`, SUMO's passenger car; no vehicle
+type of a run sets a width or a height).  It sits on the road with its front at the
+vehicle's position (SUMO's position is the front bumper), rotated to the road's
+direction (heading and grade) on the segment of the centre line under the front
+bumper, found from ``pos_m`` (SUMO's lane position, a 3-D arc length); without
+``pos_m`` or a road a box faces east.  Colours by role: lead red, egos blue,
+background grey.  The lead and the egos are drawn in their lane
+(`RoadLayout.string_lane`: their recorded ``x_m, y_m`` lie on the centre line);
+background positions are SUMO's own, in their lanes.
 
 Blueprint (the layout the viewer opens on):
 
@@ -95,6 +100,7 @@ __all__ = [
     "RECORDED_COLUMNS",
     "SIGNALS",
     "SCENE_RATE_HZ",
+    "SCENE_MAX_POSES",
     "SUMO_CAR_SIZE_M",
     "RoadLayout",
     "read_blueprint",
@@ -119,6 +125,9 @@ SIGNALS: dict[str, str] = {s.name: s.entity for s in STRING_SIGNALS if s.entity 
 RECORDED_COLUMNS: tuple[str, ...] = ("x_m", "y_m", "z_m", "pos_m", *SIGNALS)
 #: The 3-D scene is sampled at most this often (the time series keep every sample), Hz.
 SCENE_RATE_HZ = 10.0
+#: ... and holds at most this many vehicle poses of the string (28 bytes each, about
+#: twice that while Rerun writes them).
+SCENE_MAX_POSES = 1_600_000
 #: SUMO's passenger car (length, width, height), m: the size of every vehicle type a
 #: run does not size itself (none sets width or height; the background sets nothing).
 SUMO_CAR_SIZE_M = (5.0, 1.8, 1.5)
@@ -181,13 +190,17 @@ class RoadLayout:
         return ((self.lanes - 1) / 2 - self.string_lane) * self.lane_width_m
 
 
-def scene_stride(time_s: np.ndarray) -> int:
-    """Every how many samples the 3-D scene is written (at most `SCENE_RATE_HZ`)."""
+def scene_stride(time_s: np.ndarray, n_vehicles: int = 1) -> int:
+    """Every how many samples the 3-D scene of ``n_vehicles`` is written: at most
+    `SCENE_RATE_HZ`, at most `SCENE_MAX_POSES` poses."""
     t = np.asarray(time_s, dtype=float)
     if t.size < 2:
         return 1
     step_s = float(np.median(np.diff(t)))
-    return max(1, math.ceil(1.0 / (SCENE_RATE_HZ * step_s) - 1e-9)) if step_s > 0 else 1
+    by_rate = math.ceil(1.0 / (SCENE_RATE_HZ * step_s) - 1e-9) if step_s > 0 else 1
+    rows_max = SCENE_MAX_POSES // max(n_vehicles, 1)  # ceil(size / stride) <= rows_max
+    by_size = math.ceil(t.size / rows_max) if rows_max >= 1 else t.size
+    return max(1, by_rate, by_size)
 
 
 def _check_tidy(tidy: pd.DataFrame) -> None:
@@ -331,8 +344,8 @@ def _road_frame(road: np.ndarray | None) -> _RoadFrame:
 def _segment(frame: _RoadFrame, pos_m: np.ndarray | None, shape: tuple[int, ...]) -> np.ndarray:
     """Index of the segment under each lane position (m); 0 without positions."""
     if pos_m is None or frame.tangent.shape[0] == 1:
-        return np.zeros(shape, dtype=np.intp)
-    idx = np.searchsorted(frame.start_m, pos_m, side="right")  # NaN: past the end
+        return np.zeros(shape, dtype=np.int32)
+    idx = np.searchsorted(frame.start_m, pos_m, side="right").astype(np.int32)  # NaN: the end
     idx -= 1
     return np.clip(idx, 0, frame.tangent.shape[0] - 1, out=idx)
 
@@ -343,12 +356,17 @@ def _box_poses(frame: _RoadFrame, front_xyz: np.ndarray, seg: np.ndarray,
     """Centres ``(..., 3)`` and rotations ``(..., 4)`` (xyzw), float32, of boxes whose
     front is at ``front_xyz`` (float32, m; overwritten by the centres) moved
     ``offset_m`` to the right, on segments ``seg``."""
+    # In place, through one scratch array: at 500 egos x 6000 samples each (..., 3)
+    # float32 array is 36 MB, and the run's buffers are all in memory.
     shift = (offset_m * frame.right + 0.5 * height_m * frame.up).astype(np.float32)
     centre = front_xyz
-    centre += shift[seg]
-    half = (0.5 * np.asarray(length_m, dtype=np.float32))[..., None]
-    centre -= half * frame.tangent.astype(np.float32)[seg]
-    return centre, frame.quat_xyzw.astype(np.float32)[seg]
+    scratch = np.take(shift, seg, axis=0)
+    centre += scratch
+    np.take(frame.tangent.astype(np.float32), seg, axis=0, out=scratch)
+    scratch *= (0.5 * np.asarray(length_m, dtype=np.float32))[..., None]
+    centre -= scratch
+    del scratch
+    return centre, np.take(frame.quat_xyzw.astype(np.float32), seg, axis=0)
 
 
 def _solid(**fields: Any) -> rr.Boxes3D:
@@ -400,12 +418,13 @@ class _Eye:
 
 
 def _send_string_scene(rec: rr.RecordingStream, blk: StringSignals, frame: _RoadFrame,
-                       layout: RoadLayout, origin: np.ndarray) -> tuple[str | None, _Eye | None]:
+                       layout: RoadLayout, origin: np.ndarray,
+                       stride: int) -> tuple[str | None, _Eye | None]:
     """The vehicles of a block as boxes in their lane (the lead: a transform and a box),
-    in the scene's coordinates (less ``origin``, m)."""
+    in the scene's coordinates (less ``origin``, m), every ``stride``-th sample."""
     if not {"x_m", "y_m"} <= set(blk.signals):
         return None, None
-    rows = slice(None, None, scene_stride(blk.time_s))
+    rows = slice(None, None, stride)
     t = np.asarray(blk.time_s, dtype=float)[rows]
     x = np.asarray(blk.signals["x_m"], dtype=float)[rows]
     front = np.zeros((*x.shape, 3), dtype=np.float32)  # in float32 from the start: memory
@@ -421,6 +440,7 @@ def _send_string_scene(rec: rr.RecordingStream, blk: StringSignals, frame: _Road
                               layout.string_offset_m)
     color = _ROLE_COLORS[blk.role]
     if blk.role != "lead":
+        del seg, front  # (front is now the centres)
         path = f"world/vehicles/{blk.role}"
         _send_boxes(rec, path, t, centre, quat, half, blk.vehicles, color)
         return path, None
@@ -775,9 +795,12 @@ def _write(
             _send_road(rec, local_road, layout)
         paths: list[str] = []
         lead, eye = None, None
+        # one scene rate for the whole string (the lead and the egos move together)
+        stride = scene_stride(blocks[0].time_s, sum(len(b.vehicles) for b in blocks)) \
+            if blocks else 1
         for blk in blocks:
             paths += _send_series(rec, blk)
-            scene_path, blk_eye = _send_string_scene(rec, blk, frame, layout, origin)
+            scene_path, blk_eye = _send_string_scene(rec, blk, frame, layout, origin, stride)
             rec.flush()
             if blk.role == "lead":
                 lead, eye = scene_path, blk_eye

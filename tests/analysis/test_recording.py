@@ -504,6 +504,17 @@ def test_scene_rate_is_capped_series_keep_every_sample(tmp_path) -> None:
     assert ents["world/vehicles/lead"]["rows"] == 31
     assert recording.scene_stride(np.arange(5) * 0.1) == 1
     assert recording.scene_stride(np.arange(5) * 0.04) == 3  # 0.12 s: <= 10 Hz
+    # a 500-ego string over 600 s: 5 Hz (3001 x 501 poses), 250 egos: 10 Hz
+    assert recording.scene_stride(np.arange(6001) * 0.1, 501) == 2
+    assert recording.scene_stride(np.arange(6001) * 0.1, 250) == 1
+
+
+def test_a_large_string_is_drawn_less_often(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(recording, "SCENE_MAX_POSES", 500)  # 4 cars: <= 125 samples
+    run = _scene_run(tmp_path)  # 401 samples of 0.05 s: 10 Hz would be every 2nd
+    ents = read_recording_summary(run["path"])["entities"]
+    assert ents["vehicles/ego/speed"]["rows"] == 401
+    assert ents["world/vehicles/ego"]["rows"] == ents["world/vehicles/lead"]["rows"] == 101
 
 
 def test_vehicles_entering_and_leaving(tmp_path) -> None:
