@@ -148,6 +148,8 @@ _LANE_LINE_LIFT_M = 0.05  # above the surface, so the lines are not hidden in it
 _EYE_AHEAD_M, _EYE_LEFT_M, _EYE_UP_M = 30.0, 15.0, 12.0
 #: Beyond this many egos the "All egos" views hide their legend (one entry per ego).
 _LEGEND_MAX_EGOS = 10
+#: A series of at least this many values is flushed to the file as soon as it is sent.
+_FLUSH_VALUES = 1_000_000
 _GAIN_COLOR = (40, 120, 240)
 _AMPLIFICATION_COLOR = (230, 120, 40)
 
@@ -304,7 +306,8 @@ def _send_series(rec: rr.RecordingStream, blk: StringSignals) -> list[str]:
             path, indexes=[time_col],
             columns=rr.Scalars.columns(scalars=block.reshape(-1)).partition([n] * t.size),
         )
-        rec.flush()  # hand each signal to the file now: memory stays at one signal's worth
+        if block.size >= _FLUSH_VALUES:  # hand it to the file now: memory stays at one
+            rec.flush()  # signal's worth (a flush costs ~4 ms: not for small ones)
         paths.append(path)
     return paths
 
@@ -801,7 +804,8 @@ def _write(
         for blk in blocks:
             paths += _send_series(rec, blk)
             scene_path, blk_eye = _send_string_scene(rec, blk, frame, layout, origin, stride)
-            rec.flush()
+            if len(blk.vehicles) * blk.time_s.size >= _FLUSH_VALUES:
+                rec.flush()
             if blk.role == "lead":
                 lead, eye = scene_path, blk_eye
         _send_background(rec, bg, frame, origin)
