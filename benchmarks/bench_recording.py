@@ -10,7 +10,8 @@ Two measurements:
   _write_recording``) from a synthetic run of that many SMC egos (the ``platoon_sine``
   scenario's settings, positions on the bundled road, every signal finite, 50
   background cars sampled every 1 s); each configuration in a fresh process: wall time,
-  file size and the peak resident memory the writing adds.  Writes
+  CPU time of the process (all threads: Rerun writes the file in its own), file size
+  and the peak resident memory the writing adds.  Writes
   ``benchmarks/results/bench_recording_run.json``.
 
 Results are git-ignored.
@@ -126,12 +127,13 @@ def one_run_recording(n_egos: int, n_samples: int) -> dict:
         path = Path(tmp) / "recording.rrd"
         base = _rss_kib("VmRSS")
         Path("/proc/self/clear_refs").write_text("5")  # reset the peak (VmHWM) to now
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         writer._write_recording(run, path, **kwargs)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         peak = _rss_kib("VmHWM")
         size = path.stat().st_size
-    return {"egos": n_egos, "samples": n_samples, "wall_s": wall, "size_mib": size / 2**20,
+    return {"egos": n_egos, "samples": n_samples, "wall_s": wall, "cpu_s": cpu,
+            "size_mib": size / 2**20,
             "added_peak_rss_mib": max(peak - base, 0) / 1024}
 
 
@@ -150,12 +152,14 @@ def run_recordings(egos: list[int], n_samples: int, repeats: int, out: Path) -> 
         summary.append({
             "egos": n, "samples": n_samples, "repeats": repeats,
             "wall_s_median": statistics.median(wall), "wall_s_min": wall[0],
-            "wall_s_max": wall[-1], "size_mib": rs[0]["size_mib"],
+            "wall_s_max": wall[-1], "cpu_s_median": statistics.median(r["cpu_s"] for r in rs),
+            "size_mib": rs[0]["size_mib"],
             "added_peak_rss_mib_median": statistics.median(r["added_peak_rss_mib"] for r in rs),
         })
         s = summary[-1]
         print(f"{n:>4} egos x {n_samples} samples: {s['wall_s_median']:.3f} s "
-              f"({s['wall_s_min']:.3f}-{s['wall_s_max']:.3f}), {s['size_mib']:.1f} MiB, "
+              f"({s['wall_s_min']:.3f}-{s['wall_s_max']:.3f}), CPU {s['cpu_s_median']:.3f} s, "
+              f"{s['size_mib']:.1f} MiB, "
               f"+{s['added_peak_rss_mib_median']:.0f} MiB peak RSS")
     result = {"runs": summary, "rerun_sdk": rr.__version__}
     out.parent.mkdir(parents=True, exist_ok=True)
