@@ -33,6 +33,7 @@ from urllib.parse import parse_qs, unquote, urlsplit
 import numpy as np
 import pandas as pd
 import pytest
+from rerun.blueprint.components import ContainerKind
 
 from analysis.recording import read_recording_summary, write_recording
 from scenarios import cli
@@ -256,18 +257,37 @@ def _ui_tree(page: object) -> tuple[float, list[tuple[str, dict]]]:
                         if isinstance(node, list) and isinstance(node[-1], dict)]
 
 
-def _blueprint_views(rrd: Path) -> set[str]:
-    """The names of the views in the recording's blueprint."""
-    from rerun.chunk import RrdReader
+#: Rerun's container kind of a tab container (``rerun.blueprint.components.ContainerKind``).
+TABS = int(ContainerKind.Tabs.value)
 
-    reader = RrdReader(rrd)
+
+def _blueprint_views(rrd: Path) -> set[str]:
+    """The names of the views the recording's blueprint puts on screen.
+
+    From the viewport's root container down; of a tab container only its active tab
+    (the first where none is set), as the viewer shows it.
+    """
+    import uuid
+
+    from analysis.recording import read_blueprint
+
+    bp = read_blueprint(rrd)
+    root = bp.get("viewport", {}).get("ViewportBlueprint:root_container")
+    if not root:
+        return set()
     names: set[str] = set()
-    for store in reader.blueprints():
-        for chunk in reader.stream(store=store).to_chunks():
-            batch = chunk.to_record_batch()
-            if "ViewBlueprint:display_name" in batch.schema.names:
-                for row in batch.column("ViewBlueprint:display_name").to_pylist():
-                    names.update(row or [])
+    if isinstance(root[0], list):  # one instance of 16 bytes
+        root = root[0]
+    todo = [f"container/{uuid.UUID(bytes=bytes(root))}"]
+    while todo:
+        node = bp.get(todo.pop(), {})
+        if "ViewBlueprint:display_name" in node:
+            names.update(node["ViewBlueprint:display_name"] or [])
+            continue
+        contents = list(node.get("ContainerBlueprint:contents") or [])
+        if node.get("ContainerBlueprint:container_kind") == [TABS] and contents:
+            contents = list(node.get("ContainerBlueprint:active_tab") or contents[:1])
+        todo += contents
     return names
 
 
