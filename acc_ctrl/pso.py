@@ -54,6 +54,7 @@ __all__ = [
     "default_plant_coefficients",
     "default_plant_tf",
     "exact_cost",
+    "expm_taylor",
     "pid_tf",
     "random_search",
     "reference_cost",
@@ -315,6 +316,28 @@ def _modal_errors(
     return grid.real, ill, poles
 
 
+def expm_taylor(a: np.ndarray, terms: int = 18) -> np.ndarray:
+    """Matrix exponential by scaling and squaring of its Taylor series (numpy only).
+
+    ``A`` is scaled by ``2^-s`` to a 1-norm of at most 1/4, where ``terms`` = 18 terms
+    leave a truncation error below ``0.25^19 / 19! ~ 3e-29`` relative, then squared
+    ``s`` times.  For the small (order <= 6) closed-loop matrices of the tuner; checked
+    against ``scipy.linalg.expm`` in the tests.
+    """
+    a = np.asarray(a, dtype=float)
+    norm = float(np.abs(a).sum(axis=0).max()) if a.size else 0.0
+    s = max(0, int(np.ceil(np.log2(norm / 0.25)))) if norm > 0.25 else 0
+    b = a / 2.0**s
+    out = np.eye(a.shape[0])
+    term = np.eye(a.shape[0])
+    for k in range(1, terms + 1):
+        term = term @ b / k
+        out = out + term
+    for _ in range(s):
+        out = out @ out
+    return out
+
+
 def _expm_errors(p: np.ndarray, q: np.ndarray, t_s: np.ndarray, block: int = 64) -> np.ndarray:
     """Exact sampled step errors of ``Q/P`` by matrix exponentials (per row).
 
@@ -324,8 +347,6 @@ def _expm_errors(p: np.ndarray, q: np.ndarray, t_s: np.ndarray, block: int = 64)
     ``Ad^(jB) (Ad^b e_1)`` for ``k = jB + b`` (B matrix-vector and ~k/B matrix-matrix
     products instead of k).
     """
-    import scipy.linalg
-
     n_t = t_s.size
     n_blk = -(-n_t // block)
     out = np.empty((p.shape[0], n_t))
@@ -335,7 +356,7 @@ def _expm_errors(p: np.ndarray, q: np.ndarray, t_s: np.ndarray, block: int = 64)
         a[0, :] = -p[i, 1:] / p[i, 0]
         a[np.arange(1, m), np.arange(m - 1)] = 1.0
         c = q[i] / p[i, 0]
-        ad = scipy.linalg.expm(a * (t_s[1] - t_s[0]))
+        ad = expm_taylor(a * (t_s[1] - t_s[0]))
         inner = np.empty((block, m))  # Ad^b e_1
         x = np.zeros(m)
         x[0] = 1.0
@@ -443,7 +464,7 @@ def exact_cost(gains: np.ndarray, fitness: FitnessConfig | None = None) -> float
     """Eq. 21 cost of one candidate by the state-space matrix exponential.
 
     The closed loop's error transform ``Q/P`` in controllable canonical form is
-    propagated exactly from grid point to grid point with ``expm(A dt)`` (scipy);
+    propagated exactly from grid point to grid point with ``expm(A dt)`` (`expm_taylor`);
     no poles, no residues.  It checks `batch_cost`'s modal evaluation by another
     method without importing python-control (`reference_cost` is the check that
     builds the loop independently, with python-control's algebra).

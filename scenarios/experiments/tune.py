@@ -109,7 +109,10 @@ def write_tune_outputs(stage: StagedOutput, tune: dict[str, Any]) -> None:
         w.writerow(["iteration", "best_cost"])
         for i, c in enumerate(history):
             w.writerow([i, repr(c)])
-    fig = Figure(figsize=(7.0, 4.0), dpi=100, layout="constrained")
+    # Fixed margins (a constrained layout draws the figure twice) and fast PNG
+    # compression: the command's whole budget is about a second.
+    fig = Figure(figsize=(7.0, 4.0), dpi=100)
+    fig.subplots_adjust(left=0.11, right=0.98, bottom=0.12, top=0.91)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     ax.plot(np.arange(len(history)), history, "b.-", lw=1.2, ms=3,
@@ -125,7 +128,8 @@ def write_tune_outputs(stage: StagedOutput, tune: dict[str, Any]) -> None:
     )
     ax.grid(True, which="both", alpha=0.3)
     ax.legend(loc="upper right")
-    fig.savefig(stage.path / "convergence.png", format="png")
+    fig.savefig(stage.path / "convergence.png", format="png",
+                pil_kwargs={"compress_level": 1})
 
 
 def run_tune(

@@ -20,6 +20,7 @@ from acc_ctrl.pso import (
     default_plant_coefficients,
     default_plant_tf,
     exact_cost,
+    expm_taylor,
     random_search,
     reference_cost,
     tune_pid,
@@ -158,3 +159,20 @@ def test_plant_given_as_coefficients_or_transfer_function():
         FitnessConfig(plant=([1.0, 2.0], [1.0, 3.0]))
     with pytest.raises(ConfigError, match="plant"):
         FitnessConfig(plant="H")
+
+
+def test_expm_taylor_equals_scipy():
+    import scipy.linalg
+
+    rng = np.random.default_rng(3)
+    # norms from 1e-3 to ~40: the tuner's A dt (poles to -100 rad/s, dt 0.02 s) is ~2-10
+    for scale in (1e-3, 0.3, 5.0, 10.0):
+        a = rng.normal(size=(4, 4)) * scale
+        a -= np.eye(4) * 2.0 * scale  # mostly stable, as the loops it serves
+        want = scipy.linalg.expm(a)
+        np.testing.assert_allclose(expm_taylor(a), want, rtol=1e-10,
+                                   atol=1e-12 * np.abs(want).max())
+    # the tuner's own matrix: the closed loop of the paper's gains, one grid step
+    fit = FitnessConfig()
+    assert exact_cost(PAPER_GAINS, fit) == pytest.approx(reference_cost(PAPER_GAINS, fit),
+                                                         rel=1e-9)
