@@ -41,7 +41,8 @@ RECORD = HERE / "behaviour_hashes.json"
 
 #: metrics.json entries that are not results: wall-clock times, and the provenance
 #: (versions, platform, the command line that made the file).
-TIMINGS = ("wall_time_s", "sumo_time_s", "loop_time_s", "recording_time_s", "provenance")
+TIMINGS = ("wall_time_s", "sumo_time_s", "loop_time_s", "recording_time_s", "timings_s",
+           "provenance")
 
 #: Significant digits kept of every number before hashing.
 SIGNIFICANT = 12

@@ -35,6 +35,7 @@ from typing import Any
 from scenarios.config.schema import Scenario
 from scenarios.cosim import sumo_io
 from scenarios.cosim.actuator import SumoActuator
+from scenarios.cosim.clock import StageClock
 from scenarios.cosim.control import ControlFault, StringControl
 from scenarios.cosim.events import CollisionLog, CutIn
 from scenarios.cosim.recorder import Recorder, RunData
@@ -103,17 +104,23 @@ def run_cosim(
     remove vehicles, insert cars, make SUMO raise mid-run or take sumo-gui screenshots).
     """
     t_wall0 = time.perf_counter()
-    run = prepare_run(sc, work_dir, gui=gui, gui_delay_ms=gui_delay_ms)
+    clock = StageClock()
+    with clock.stage("setup_s"):
+        run = prepare_run(sc, work_dir, gui=gui, gui_delay_ms=gui_delay_ms)
     errors = sumo_io.sumo_exceptions()
     error: str | None = None
     loop_s = 0.0
     events: list[dict[str, Any]] = []
+    t_start = time.perf_counter()
     with sumo_io.session(run.command, use_traci=use_traci or gui) as (conn, held):
         p = _pipeline(run, conn, events, traci=use_traci or gui)
+        clock.add("sumo_start_s", time.perf_counter() - t_start)
         try:
-            _insert(p)
-            if gui:
-                sumo_io.follow_in_gui(conn, *gui_view(run.ids, p.state.pos_m, run.lengths_m))
+            with clock.stage("insertion_s"):
+                _insert(p)
+                if gui:
+                    sumo_io.follow_in_gui(conn, *gui_view(run.ids, p.state.pos_m,
+                                                          run.lengths_m))
             t_loop0 = time.perf_counter()
             _loop(p, held, None if step_hook is None else lambda k: step_hook(k, conn),
                   _progress_bar(run, progress))
@@ -122,15 +129,23 @@ def run_cosim(
             error = f"SUMO error at t={p.sumo.time_s:.2f} s: {sumo_io.one_line(exc)}"
         except (sumo_io.SumoError, ControlFault) as exc:
             error = str(exc)
+        t_close = time.perf_counter()
+    clock.add("sumo_close_s", time.perf_counter() - t_close)
+    clock.add("loop_s", loop_s)
+    clock.add("sumo_step_s", p.sumo.wall_s)
     rec = p.recorder
     n_done = rec.rows_done + rec.first_step
-    return rec.finish(
+    t_finish = time.perf_counter()
+    data = rec.finish(
         sc, run.ids, run.net, collisions=p.collisions.events, n_steps_done=n_done,
         complete=error is None and n_done == run.n_steps + 1, error=error,
         wall_time_s=time.perf_counter() - t_wall0, sumo_time_s=p.sumo.wall_s, events=events,
         speed_mismatch_mps=rec.speed_mismatch_mps, loop_time_s=loop_s,
         ego_parameters=p.control.ego_parameters(), lengths_m=run.lengths_m,
+        timings_s=clock.seconds,
     )
+    clock.add("finish_s", time.perf_counter() - t_finish)  # data.timings_s is clock.seconds
+    return data
 
 
 def _loop(p: _Pipeline, held: list[int], hook: Any, bar: Any) -> None:

@@ -52,6 +52,10 @@ class RunData:
     lengths_m: np.ndarray | None = None  # of the string (lead first), m
     speed_mismatch_mps: float = 0.0  # max |SUMO speed - plant speed|, sampled each second
     loop_time_s: float = 0.0  # wall time of the stepping loop alone (no set-up, no outputs)
+    # Wall time of the run's stages, s (`scenarios.cosim.clock.StageClock`): set-up, SUMO
+    # start, insertion, loop (of which SUMO's steps), SUMO close, finish; the writer adds
+    # the output stages.
+    timings_s: dict[str, float] = field(default_factory=dict)
     # Per plant-driven ego: the drawn mass_kg, actuator_lag_s, actuator_delay_s.
     ego_parameters: dict[str, dict[str, float]] = field(default_factory=dict)
 

@@ -57,6 +57,7 @@ from analysis.signals import (
 )
 from scenarios.config.resolve import resolved
 from scenarios.config.schema import Scenario
+from scenarios.cosim.clock import StageClock
 from scenarios.cosim.loop import RunData, run_cosim
 from scenarios.cosim.sumo_io import CONFIG_FILE, NETWORK_FILE, ROUTE_FILE
 from scenarios.outputs.files import StagedOutput
@@ -336,21 +337,38 @@ def _lengths_by_id(run: RunData) -> dict[str, float] | None:
 def _results(run: RunData, command_line: str | None,
              ss: dict[str, Any] | None) -> tuple[pd.DataFrame, dict[str, Any]]:
     """The tidy table and the metrics of a run (the table takes over its arrays);
-    ``ss``: its string stability (`_string_stability`, from the arrays before)."""
-    df = tidy_frame(run, consume=True)
-    return df, run_metrics_of(run, df, string_stability=ss, command_line=command_line)
+    ``ss``: its string stability (`_string_stability`, from the arrays before).  Their
+    wall times go into ``run.timings_s``, which the metrics carry as ``timings_s``."""
+    clock = StageClock(run.timings_s)
+    with clock.stage("tidy_s"):
+        df = tidy_frame(run, consume=True)
+    with clock.stage("metrics_s"):
+        metrics = run_metrics_of(run, df, string_stability=ss, command_line=command_line)
+    metrics["timings_s"] = run.timings_s
+    return df, metrics
 
 
 def _write_files(d: Path, sc: Scenario, df: pd.DataFrame, metrics: dict[str, Any], *,
-                 plots: bool) -> None:
-    """The files every run directory has (besides the route file and the recording)."""
-    (d / "scenario.toml").write_text(scenario_toml(sc), encoding="utf-8")
-    write_timeseries(df, d / "timeseries.parquet")
-    (d / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
-    if plots:
-        from analysis.plots import write_run_figures
+                 plots: bool, clock: StageClock | None = None,
+                 started_s: float | None = None) -> None:
+    """The files every run directory has (besides the route file and the recording).
 
-        write_run_figures(df, d, metrics.get("string_stability"))
+    With ``clock`` (a run being written, not a `Result` saved later) the parquet and
+    figure stages are timed into it before ``metrics.json`` is written last; with
+    ``started_s`` (a `time.perf_counter` reading) also ``run_s``, the whole run so far.
+    """
+    clock = StageClock() if clock is None else clock
+    (d / "scenario.toml").write_text(scenario_toml(sc), encoding="utf-8")
+    with clock.stage("parquet_s"):
+        write_timeseries(df, d / "timeseries.parquet")
+    if plots:
+        with clock.stage("figures_s"):  # matplotlib's import included
+            from analysis.plots import write_run_figures
+
+            write_run_figures(df, d, metrics.get("string_stability"))
+    if started_s is not None:
+        clock.add("run_s", time.perf_counter() - started_s)
+    (d / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
 
 
 def run_scenario(
@@ -388,19 +406,26 @@ def run_scenario(
                               "(give out=..., or --out)")
         with tempfile.TemporaryDirectory(prefix="hev-acc-") as tmp:
             run = cosim(Path(tmp))
-            df, metrics = _results(run, command_line, _string_stability(run))
+            with StageClock(run.timings_s).stage("string_stability_s"):
+                ss = _string_stability(run)
+            df, metrics = _results(run, command_line, ss)
             return _result(sc, df, metrics, run, Path(tmp))
     with StagedOutput(Path(out), "run", overwrite=overwrite, protect=protect) as stage:
         d = stage.path
+        t0 = time.perf_counter()
         run = cosim(d)
+        clock = StageClock(run.timings_s)
         # From the run's own arrays, before the tidy table takes them over.
-        ss = _string_stability(run)
-        rec_s = _write_recording(run, d / "recording.rrd", ss) if (
-            sc.output.recording if recording is None else recording) else None
+        with clock.stage("string_stability_s"):
+            ss = _string_stability(run)
+        rec_s = None
+        if sc.output.recording if recording is None else recording:
+            with clock.stage("recording_s"):  # Rerun's import included
+                rec_s = _write_recording(run, d / "recording.rrd", ss)
         df, metrics = _results(run, command_line, ss)
         if rec_s is not None:
             metrics["recording_time_s"] = rec_s
-        _write_files(d, sc, df, metrics, plots=sc.output.plots)
+        _write_files(d, sc, df, metrics, plots=sc.output.plots, clock=clock, started_s=t0)
         saved = stage.commit()
     return _result(sc, df, metrics, run, saved, saved_to=saved)
 
