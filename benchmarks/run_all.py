@@ -33,6 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     r = "1" if a.quick else "3"
     wall = {
+        "limit": _run([str(HERE / "bench_limit.py"), "--repeats", "1" if a.quick else "3"]),
         "cosim": _run([str(HERE / "bench_cosim.py"), "--repeats", r]),
         "memory": _run(
             [str(HERE / "bench_cosim.py"), "--memory", "--repeats", "1" if a.quick else "2"]
@@ -45,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     }
     _run([str(HERE / "plot_cost.py")])
     summary = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "wall_s": wall}
-    for name in ("cosim", "memory", "pso", "sweep", "figures"):
+    for name in ("limit", "cosim", "memory", "pso", "sweep", "figures"):
         f = RESULTS / f"{name}.json"
         if f.exists():
             summary[name] = json.loads(f.read_text())

@@ -13,10 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
+from scenarios.config.controllers import controller_kind
 from scenarios.config.schema import Scenario, vehicle_params
 
 #: Space left ahead of the whole string when the lead's start is chosen, m.
 LEAD_START_MARGIN_M = 100.0
+#: SUMO refuses to insert a car-following model at exactly its equilibrium gap
+#: (rounding makes the insertion speed look unsafe): SUMO-driven egos get this slack, m.
+SUMO_INSERTION_SLACK_M = 0.5
 #: The lead never starts closer to the road's start than this, m.
 LEAD_START_MIN_M = 300.0
 
@@ -60,7 +64,10 @@ def lead_start_pos_m(sc: Scenario, speed_mps: float | None = None,
     if sc.lead.start_pos_m is not None:
         return float(sc.lead.start_pos_m)
     length = ego_length_m(sc) if ego_length is None else ego_length
-    string_m = sc.ego.count * (initial_gap_m(sc, speed_mps) + length)
+    gap = initial_gap_m(sc, speed_mps)
+    if not controller_kind(sc.ego.controller).plant_driven:
+        gap += SUMO_INSERTION_SLACK_M  # the egos' departure gap (`departure_positions_m`)
+    string_m = sc.ego.count * (gap + length)
     return max(LEAD_START_MIN_M, string_m + LEAD_START_MARGIN_M)
 
 

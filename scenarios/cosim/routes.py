@@ -17,7 +17,12 @@ import numpy as np
 from acc_ctrl.errors import ConfigError
 from acc_ctrl.params import VehicleParams
 from scenarios.config.controllers import CONTROLLERS, controller_kind
-from scenarios.config.resolve import delay_bounds_s, initial_gap_m, lead_start_pos_m
+from scenarios.config.resolve import (
+    SUMO_INSERTION_SLACK_M,
+    delay_bounds_s,
+    initial_gap_m,
+    lead_start_pos_m,
+)
 from scenarios.config.schema import Scenario, vehicle_params
 
 #: The one route of a run (the network is a single edge).
@@ -32,9 +37,6 @@ EGO_MIN_GAP_M = 0.5
 PLANT_EGO_ACCEL_LIMIT_MPS2 = 20.0
 #: vType ``maxSpeed`` of the string, m/s: never the binding limit (the road's is).
 STRING_MAX_SPEED_MPS = 70.0
-#: SUMO refuses to insert a car-following model at exactly its equilibrium gap
-#: (rounding makes the insertion speed look unsafe): SUMO-driven egos get this slack, m.
-SUMO_INSERTION_SLACK_M = 0.5
 #: The last ego must start at least this far from the road's start, m.
 ROAD_START_CLEARANCE_M = 1.0
 #: Background vehicles: clip of their speed-factor distribution (SUMO's ``normc``).

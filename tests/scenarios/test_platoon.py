@@ -305,3 +305,19 @@ def test_cut_in_behind_a_constant_lead_is_judged_on_the_excited_pairs(tmp_path: 
     quiet = {**m, "string_stability": {**ss, "l2_gain_max": None, "linf_gain_max": None,
                                        "string_stable": None}}
     assert "l2 gain max -, linf gain max -, stable=None" in summary_table(quiet)
+
+
+@pytest.mark.parametrize("controller", ["pid", "sumo-acc", "idm"])
+def test_automatic_lead_start_leaves_room_for_a_long_string(controller: str) -> None:
+    """The automatic lead position holds the whole string, SUMO's insertion slack of
+    SUMO-driven egos included (400 sumo-acc egos used to need 200 m more than it gave)."""
+    from scenarios.config.resolve import lead_start_pos_m
+    from scenarios.cosim.routes import ROAD_START_CLEARANCE_M, departure_positions_m
+
+    sc = _scenario("highway", **{"ego.count": 400, "ego.controller": controller})
+    params = ego_vehicle_params(sc, np.random.default_rng(0))
+    v0 = 25.0
+    _, pos = departure_positions_m(sc, params, v0)  # raises if the string left the road
+    last_rear_m = pos[-1] - float(np.asarray(params.length_m).reshape(-1)[-1])
+    assert ROAD_START_CLEARANCE_M <= last_rear_m <= 200.0
+    assert pos[0] == lead_start_pos_m(sc, v0, float(np.mean(params.length_m)))

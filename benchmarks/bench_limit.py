@@ -1,0 +1,222 @@
+"""The whole ``hev-acc run`` beside bare SUMO running the same traffic, side by side.
+
+The limit a user can compare against is SUMO alone: for each number of egos N this
+benchmark first writes a ``--controller sumo-acc`` run (SUMO's own ACC drives the egos)
+and then, interleaved and repeated in one invocation, times three processes:
+
+* **bare SUMO**: ``sumo -c run.sumocfg`` of that run directory (the same network,
+  routes, step length, seed and options; SUMO's ACC drives the egos, no Python);
+* ``hev-acc run --controller sumo-acc`` (the same traffic driven from our loop);
+* ``hev-acc run --controller pid`` (our HEV plant and PID drive the egos).
+
+Both ``hev-acc`` runs write their default outputs (table, metrics, recording, figures).
+Per process: the wall time, the peak RSS of the child (``os.wait4``), and for the
+``hev-acc`` runs the stages of ``metrics.json``'s ``timings_s``; "start-up and imports"
+is the process's wall time minus the run's own ``run_s`` (the interpreter, the imports of
+the command line, the exit).  Ratios are taken repeat by repeat, then their median;
+the loop ratio is the ``pid`` loop's wall time over bare SUMO's whole process.
+
+Scenario: the bundled ``highway`` (the paper's speed profile for the lead, 30
+background cars) with N PID egos, 400 s at 0.1 s, on the bundled road's elevation laid
+straight and mirrored end to end: 30 km, and 60 km from N = 500 on (SUMO's ACC needs a
+little more room per ego at insertion than the plant; 1000 egos span 40 km).
+
+    python benchmarks/bench_limit.py [--egos 1 10 100 500 1000] [--repeats 3]
+
+Writes ``benchmarks/results/limit.json`` and ``limit.png`` (stages per N against bare
+SUMO).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+
+from bench_cosim import write_long_road  # noqa: E402
+
+DURATION_S = 400.0
+#: Stages of ``timings_s`` as reported, in process order (name in the table: keys).
+STAGES = {
+    "network and routes": ("setup_s",),
+    "SUMO start and insertion": ("sumo_start_s", "insertion_s"),
+    "loop": ("loop_s",),
+    "string stability": ("string_stability_s",),
+    "recording": ("recording_s",),
+    "table and metrics": ("tidy_s", "metrics_s"),
+    "parquet": ("parquet_s",),
+    "figures": ("figures_s",),
+}
+
+
+def hev_acc() -> str:
+    return str(Path(sys.executable).with_name("hev-acc"))
+
+
+def sumo_binary() -> str:
+    import sumo
+
+    return str(Path(sumo.SUMO_HOME) / "bin" / "sumo")
+
+
+def timed(cmd: list[str], cwd: Path | None = None) -> tuple[float, float]:
+    """Wall time (s) and peak RSS (MiB) of one child process; raise if it fails."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    err = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+    proc.returncode = os.waitstatus_to_exitcode(status)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)}: exit {proc.returncode}: {err[-1500:]}")
+    return wall, usage.ru_maxrss / 1024.0
+
+
+def run_args(n: int, road: Path, controller: str, out: Path) -> list[str]:
+    return [hev_acc(), "run", "highway", "--vehicles", str(n), "--duration", str(DURATION_S),
+            "--road", str(road), "--controller", controller, "--out", str(out),
+            "--no-progress", "-q"]
+
+
+def one_n(n: int, repeats: int, work: Path) -> dict:
+    road = work / f"road_{n}.csv"
+    write_long_road(road, 60_000.0 if n >= 500 else 30_000.0)
+    prep = work / f"prep_{n}"
+    timed(run_args(n, road, "sumo-acc", prep) + ["--no-recording"])
+    bare_cmd = [sumo_binary(), "-c", "run.sumocfg", "--no-step-log", "true",
+                "--no-warnings", "true"]
+    rows: list[dict] = []
+    for r in range(repeats):
+        kinds = ["bare", "sumo-acc", "pid"]
+        kinds = kinds[r % 3:] + kinds[:r % 3]  # rotate the order from repeat to repeat
+        rec: dict = {"repeat": r}
+        for kind in kinds:
+            if kind == "bare":
+                wall, rss = timed(bare_cmd, cwd=prep)
+                rec["bare"] = {"wall_s": wall, "peak_rss_mib": rss}
+                continue
+            out = work / f"run_{n}_{kind}_{r}"
+            wall, rss = timed(run_args(n, road, kind, out))
+            m = json.loads((out / "metrics.json").read_text())
+            if not m["complete"] or m["overall"]["collisions"]:
+                raise RuntimeError(f"{kind} N={n}: complete={m['complete']}, "
+                                   f"collisions={m['overall']['collisions']}: {m['error']}")
+            t = m["timings_s"]
+            rec[kind] = {"wall_s": wall, "peak_rss_mib": rss, "timings_s": t,
+                         "startup_and_imports_s": wall - t["run_s"]}
+        rows.append(rec)
+    return {"egos": n, "road_m": 60_000.0 if n >= 500 else 30_000.0, "repeats": rows}
+
+
+def median(xs: list[float]) -> float:
+    return float(statistics.median(xs))
+
+
+def summarise(res: dict) -> dict:
+    reps = res["repeats"]
+    s = {"egos": res["egos"]}
+    s["bare_s"] = median([r["bare"]["wall_s"] for r in reps])
+    for kind in ("sumo-acc", "pid"):
+        s[f"{kind}_s"] = median([r[kind]["wall_s"] for r in reps])
+        s[f"{kind}_loop_s"] = median([r[kind]["timings_s"]["loop_s"] for r in reps])
+        s[f"{kind}_rss_mib"] = median([r[kind]["peak_rss_mib"] for r in reps])
+    s["bare_rss_mib"] = median([r["bare"]["peak_rss_mib"] for r in reps])
+    s["pid_over_bare"] = median([r["pid"]["wall_s"] / r["bare"]["wall_s"] for r in reps])
+    s["pid_loop_over_bare"] = median([r["pid"]["timings_s"]["loop_s"] / r["bare"]["wall_s"]
+                                      for r in reps])
+    s["pid_over_sumo_acc"] = median([r["pid"]["wall_s"] / r["sumo-acc"]["wall_s"]
+                                     for r in reps])
+    s["sumo_acc_over_bare"] = median([r["sumo-acc"]["wall_s"] / r["bare"]["wall_s"]
+                                      for r in reps])
+    s["pid_stages_s"] = {
+        "start-up and imports": median([r["pid"]["startup_and_imports_s"] for r in reps]),
+        **{name: median([sum(r["pid"]["timings_s"].get(k, 0.0) for k in keys) for r in reps])
+           for name, keys in STAGES.items()},
+    }
+    s["pid_sumo_step_s"] = median([r["pid"]["timings_s"]["sumo_step_s"] for r in reps])
+    outputs = ("string stability", "recording", "table and metrics", "parquet", "figures")
+    s["pid_output_stage_s"] = sum(s["pid_stages_s"][k] for k in outputs)
+    return s
+
+
+def table(summaries: list[dict]) -> str:
+    lines = [
+        "| N egos | bare SUMO | hev-acc sumo-acc | hev-acc pid | pid / bare | pid loop / bare "
+        "| pid / sumo-acc | outputs per 100 egos | peak RSS pid |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for s in summaries:
+        per100 = s["pid_output_stage_s"] * 100.0 / max(s["egos"], 1)
+        lines.append(
+            f"| {s['egos']} | {s['bare_s']:.2f} s | {s['sumo-acc_s']:.2f} s | {s['pid_s']:.2f} s "
+            f"| {s['pid_over_bare']:.2f} | {s['pid_loop_over_bare']:.2f} "
+            f"| {s['pid_over_sumo_acc']:.2f} | {per100:.2f} s | {s['pid_rss_mib']:.0f} MiB |")
+    lines += ["", "| N egos | " + " | ".join(summaries[0]["pid_stages_s"]) + " | of the loop: "
+              "SUMO's steps |", "|---:|" + "---:|" * (len(summaries[0]["pid_stages_s"]) + 1)]
+    for s in summaries:
+        lines.append(f"| {s['egos']} | " + " | ".join(
+            f"{v:.2f}" for v in s["pid_stages_s"].values()) + f" | {s['pid_sumo_step_s']:.2f} |")
+    return "\n".join(lines)
+
+
+def plot(summaries: list[dict], path: Path) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9.0, 4.8), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    x = list(range(len(summaries)))
+    names = list(summaries[0]["pid_stages_s"])
+    bottom = [0.0] * len(summaries)
+    for name in names:
+        vals = [s["pid_stages_s"][name] for s in summaries]
+        ax.bar([i + 0.2 for i in x], vals, width=0.4, bottom=bottom, label=name)
+        bottom = [b + v for b, v in zip(bottom, vals, strict=True)]
+    ax.bar([i - 0.2 for i in x], [s["bare_s"] for s in summaries], width=0.4, color="k",
+           label="bare SUMO (whole process)")
+    for i, s in enumerate(summaries):
+        ax.annotate(f"{s['pid_over_bare']:.1f}x", (i + 0.2, bottom[i]), ha="center",
+                    va="bottom", fontsize="small")
+    ax.set_xticks(x, [str(s["egos"]) for s in summaries])
+    ax.set_xlabel("PID egos (400 s at 0.1 s, 30 background cars)")
+    ax.set_ylabel("wall time (s)")
+    ax.set_yscale("log")
+    ax.set_title("hev-acc run --controller pid (stages) beside bare SUMO of the same traffic")
+    ax.legend(fontsize="small", ncols=2)
+    fig.savefig(path)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--egos", type=int, nargs="+", default=[1, 10, 100, 500, 1000])
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    results, summaries = [], []
+    with tempfile.TemporaryDirectory(prefix="hev-acc-bench-") as tmp:
+        for n in args.egos:
+            res = one_n(n, args.repeats, Path(tmp))
+            results.append(res)
+            summaries.append(summarise(res))
+            print(f"N={n}: done", file=sys.stderr)
+    out = HERE / "results"
+    out.mkdir(exist_ok=True)
+    (out / "limit.json").write_text(json.dumps(
+        {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "duration_s": DURATION_S,
+         "summaries": summaries, "runs": results}, indent=2))
+    plot(summaries, out / "limit.png")
+    print(table(summaries))
+    print(f"\nwrote {out / 'limit.json'} and {out / 'limit.png'}")
+
+
+if __name__ == "__main__":
+    main()
