@@ -196,7 +196,7 @@ def main() -> None:
         for c in ("sumo-acc", "pid", "smc"):
             configs.append({"egos": n, "controller": c, "recording": False})
         configs.append({"egos": n, "controller": "smc", "recording": True})
-    for n in args.traci_egos:
+    for n in [m for m in args.traci_egos if m in args.egos]:  # compared with libsumo runs
         for c in ("sumo-acc", "smc"):
             configs.append({"egos": n, "controller": c, "recording": False, "traci": True})
     results: dict[str, list[dict]] = {}
@@ -250,7 +250,7 @@ def main() -> None:
                      "recording_overhead_min": med(rc)[1], "recording_overhead_max": med(rc)[2]})
         print(f"{n:>5} {'smc':>10} recording adds {100 * med(rc)[0]:.2f} % "
               f"({100 * med(rc)[1]:.2f}-{100 * med(rc)[2]:.2f} %) of the run")
-    for n in args.traci_egos:
+    for n in [m for m in args.traci_egos if m in args.egos]:  # compared with libsumo runs
         for c in ("sumo-acc", "smc"):
             t = runs(egos=n, controller=c, recording=False, traci=True)
             lib = runs(egos=n, controller=c, recording=False)
