@@ -13,7 +13,8 @@ Both ``hev-acc`` runs write their default outputs (table, metrics, recording, fi
 Per process: the wall time, the peak RSS of the child (``os.wait4``), and for the
 ``hev-acc`` runs the stages of ``metrics.json``'s ``timings_s``; "start-up and imports"
 is the process's wall time minus the run's own ``run_s`` (the interpreter, the imports of
-the command line, the exit).  Ratios are taken repeat by repeat, then their median;
+the command line, the exit), and "other" the part of ``run_s`` outside the named stages,
+so that the stages add up to the process.  Ratios are taken repeat by repeat, then their median;
 the loop ratio is the ``pid`` loop's wall time over bare SUMO's whole process.
 
 Scenario: the bundled ``highway`` (the paper's speed profile for the lead, 30
@@ -137,10 +138,15 @@ def summarise(res: dict) -> dict:
                                      for r in reps])
     s["sumo_acc_over_bare"] = median([r["sumo-acc"]["wall_s"] / r["bare"]["wall_s"]
                                       for r in reps])
+    timed_keys = [k for keys in STAGES.values() for k in keys]
     s["pid_stages_s"] = {
         "start-up and imports": median([r["pid"]["startup_and_imports_s"] for r in reps]),
         **{name: median([sum(r["pid"]["timings_s"].get(k, 0.0) for k in keys) for r in reps])
            for name, keys in STAGES.items()},
+        # the rest of the run: SUMO's close, files, lazy imports outside a stage
+        "other": median([r["pid"]["timings_s"]["run_s"]
+                         - sum(r["pid"]["timings_s"].get(k, 0.0) for k in timed_keys)
+                         for r in reps]),
     }
     s["pid_sumo_step_s"] = median([r["pid"]["timings_s"]["sumo_step_s"] for r in reps])
     outputs = ("string stability", "recording", "table and metrics", "parquet", "figures")
@@ -169,6 +175,7 @@ def table(summaries: list[dict]) -> str:
 
 
 def plot(summaries: list[dict], path: Path) -> None:
+    """Each N's stages in units of bare SUMO's whole process (linear: segments compare)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -176,31 +183,42 @@ def plot(summaries: list[dict], path: Path) -> None:
     FigureCanvasAgg(fig)
     ax = fig.subplots()
     x = list(range(len(summaries)))
-    names = list(summaries[0]["pid_stages_s"])
     bottom = [0.0] * len(summaries)
-    for name in names:
-        vals = [s["pid_stages_s"][name] for s in summaries]
-        ax.bar([i + 0.2 for i in x], vals, width=0.4, bottom=bottom, label=name)
+    for name in summaries[0]["pid_stages_s"]:
+        vals = [s["pid_stages_s"][name] / s["bare_s"] for s in summaries]
+        ax.bar(x, vals, width=0.6, bottom=bottom, label=name)
         bottom = [b + v for b, v in zip(bottom, vals, strict=True)]
-    ax.bar([i - 0.2 for i in x], [s["bare_s"] for s in summaries], width=0.4, color="k",
-           label="bare SUMO (whole process)")
     for i, s in enumerate(summaries):
-        ax.annotate(f"{s['pid_over_bare']:.1f}x", (i + 0.2, bottom[i]), ha="center",
-                    va="bottom", fontsize="small")
+        ax.annotate(f"{s['pid_over_bare']:.2f}x ({s['bare_s']:.1f} s bare)", (i, bottom[i]),
+                    ha="center", va="bottom", fontsize="small")
+    ax.axhline(1.0, color="k", lw=1.2, label="bare SUMO, whole process")
+    ax.axhline(2.0, color="k", lw=1.0, ls="--", label="target, whole run (2x)")
     ax.set_xticks(x, [str(s["egos"]) for s in summaries])
     ax.set_xlabel("PID egos (400 s at 0.1 s, 30 background cars)")
-    ax.set_ylabel("wall time (s)")
-    ax.set_yscale("log")
-    ax.set_title("hev-acc run --controller pid (stages) beside bare SUMO of the same traffic")
-    ax.legend(fontsize="small", ncols=2)
+    ax.set_ylabel("wall time / bare SUMO's (1)")
+    ax.set_title("hev-acc run --controller pid, stage by stage, against bare SUMO of the "
+                 "same traffic")
+    ax.legend(fontsize="small", ncols=2, loc="upper right")
     fig.savefig(path)
+
+
+def replot(path: Path) -> None:
+    """Table and plot again from a written ``limit.json``."""
+    rec = json.loads(path.read_text())
+    plot(rec["summaries"], path.with_suffix(".png"))
+    print(table(rec["summaries"]))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--egos", type=int, nargs="+", default=[1, 10, 100, 500, 1000])
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--replot", action="store_true",
+                    help="table and plot from benchmarks/results/limit.json, no runs")
     args = ap.parse_args()
+    if args.replot:
+        replot(HERE / "results" / "limit.json")
+        return
     results, summaries = [], []
     with tempfile.TemporaryDirectory(prefix="hev-acc-bench-") as tmp:
         for n in args.egos:
