@@ -283,6 +283,18 @@ def _polyval_batch(coef: np.ndarray, x: np.ndarray) -> np.ndarray:
     return out
 
 
+def _companions(p: np.ndarray) -> np.ndarray:
+    """Companion matrices ``(n, m, m)`` of the rows of ``p`` (n, m+1), highest power
+    first: the closed loops' ``x' = A x`` in controllable canonical form."""
+    n, m1 = p.shape
+    m = m1 - 1
+    comp = np.zeros((n, m, m))
+    comp[:, 0, :] = -(p[:, 1:] / p[:, :1])
+    if m > 1:
+        comp[:, np.arange(1, m), np.arange(m - 1)] = 1.0
+    return comp
+
+
 def _modal_errors(
     p: np.ndarray, q: np.ndarray, t_s: np.ndarray, block: int = 64
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -292,12 +304,7 @@ def _modal_errors(
     """
     n, m1 = p.shape
     m = m1 - 1
-    monic = p[:, 1:] / p[:, :1]
-    comp = np.zeros((n, m, m))
-    comp[:, 0, :] = -monic
-    if m > 1:
-        comp[:, np.arange(1, m), np.arange(m - 1)] = 1.0
-    poles = np.linalg.eigvals(comp)  # (n, m)
+    poles = np.linalg.eigvals(_companions(p))  # (n, m)
     dp = p[:, :-1] * np.arange(m, 0, -1)  # P'
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         res = _polyval_batch(q, poles) / _polyval_batch(dp, poles)
@@ -349,12 +356,9 @@ def _expm_errors(p: np.ndarray, q: np.ndarray, t_s: np.ndarray, block: int = 64)
     """
     n_t = t_s.size
     n_blk = -(-n_t // block)
+    m = p.shape[1] - 1
     out = np.empty((p.shape[0], n_t))
-    for i in range(p.shape[0]):
-        m = p.shape[1] - 1
-        a = np.zeros((m, m))
-        a[0, :] = -p[i, 1:] / p[i, 0]
-        a[np.arange(1, m), np.arange(m - 1)] = 1.0
+    for i, a in enumerate(_companions(p)):
         c = q[i] / p[i, 0]
         ad = expm_taylor(a * (t_s[1] - t_s[0]))
         inner = np.empty((block, m))  # Ad^b e_1
@@ -410,7 +414,10 @@ def _cached_polys(fit: FitnessConfig) -> _Poly:
     return polys
 
 
-def _batch_cost_polys(g: np.ndarray, fit: FitnessConfig, polys: _Poly) -> np.ndarray:
+def _batch_cost_polys(g: np.ndarray, fit: FitnessConfig, polys: _Poly, *,
+                      exact: bool = False) -> np.ndarray:
+    """Costs of the candidates ``g``; ``exact``: every stable one by `_expm_errors`
+    (no modal evaluation), as `exact_cost` checks it."""
     n = g.shape[0]
     cost = np.full(n, fit.penalty_cost)
     finite = np.all(np.isfinite(g), axis=1)
@@ -421,11 +428,16 @@ def _batch_cost_polys(g: np.ndarray, fit: FitnessConfig, polys: _Poly) -> np.nda
     if not np.any(ok):
         return cost
     t = fit.time_grid_s
-    err, ill, poles = _modal_errors(p[ok], q[ok], t)
+    if exact:
+        err, poles = None, np.linalg.eigvals(_companions(p[ok]))
+        ill = np.ones(poles.shape[0], dtype=bool)
+    else:
+        err, ill, poles = _modal_errors(p[ok], q[ok], t)
     stable = np.all(poles.real < 0.0, axis=1)
     idx = np.flatnonzero(ok)
     use = stable & ~ill
     if np.any(use):
+        assert err is not None
         cost[idx[use]] = _grid_cost(t, err[use], fit)
     redo = stable & ill
     if np.any(redo):
@@ -471,19 +483,7 @@ def exact_cost(gains: np.ndarray, fitness: FitnessConfig | None = None) -> float
     """
     fit = FitnessConfig() if fitness is None else fitness
     g = np.asarray(gains, float).reshape(1, 3)
-    polys = _cached_polys(fit)
-    p = polys.p0[None, :] + g @ polys.p_gain
-    q = polys.q0[None, :] + g[:, 2:3] * polys.q_kd[None, :]
-    if not np.all(np.isfinite(p)) or abs(p[0, 0]) <= 1e-12 * np.max(np.abs(p)):
-        return float(fit.penalty_cost)
-    monic = p[0, 1:] / p[0, 0]
-    comp = np.zeros((monic.size, monic.size))
-    comp[0, :] = -monic
-    comp[np.arange(1, monic.size), np.arange(monic.size - 1)] = 1.0
-    if np.any(np.linalg.eigvals(comp).real >= 0.0):
-        return float(fit.penalty_cost)
-    t = fit.time_grid_s
-    return float(_grid_cost(t, _expm_errors(p, q, t), fit)[0])
+    return float(_batch_cost_polys(g, fit, _cached_polys(fit), exact=True)[0])
 
 
 # ---------------------------------------------------------------------------------
