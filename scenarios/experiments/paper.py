@@ -35,7 +35,6 @@ Choices (documented in the outputs as well)
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import shutil
 from collections.abc import Callable, Sequence
@@ -69,6 +68,7 @@ from scenarios.experiments.tune import (
     write_tune_outputs,
 )
 from scenarios.outputs.files import StagedOutput
+from scenarios.outputs.jsonable import write_json
 from sumo_nets.road import RoadProfile, bundled_road
 
 __all__ = [
@@ -114,10 +114,6 @@ def _finite_or_none(x: float) -> float | None:
     """JSON has no NaN: map non-finite numbers to ``None``."""
     x = float(x)
     return x if np.isfinite(x) else None
-
-
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
 
 
 def _new_figure(width_in: float, height_in: float) -> Any:
@@ -871,6 +867,6 @@ def _run_paper_into(stage: StagedOutput, seed: int, quick: bool) -> tuple[dict[s
         f"{res['nonlinear_smc']['overshoot_pct']:.2f} % (paper: 0 %)",
         grade_pct[:, 2], elev[:, 2],
     )
-    _write_json(stage.path / "paper.json", res)
+    write_json(stage.path / "paper.json", res)
     (stage.path / "paper_vs_hevacc.md").write_text(table, encoding="utf-8")
     return res, table

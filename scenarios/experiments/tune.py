@@ -11,7 +11,6 @@ and so do the tests.
 from __future__ import annotations
 
 import csv
-import json
 import os
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -21,6 +20,7 @@ import numpy as np
 
 from acc_ctrl.pso import FitnessConfig, PsoConfig, batch_cost, exact_cost, tune_pid
 from scenarios.outputs.files import StagedOutput
+from scenarios.outputs.jsonable import write_json
 
 __all__ = ["PAPER_GAINS", "run_tune", "tune_summary", "write_tune_outputs"]
 
@@ -101,9 +101,7 @@ def write_tune_outputs(stage: StagedOutput, tune: dict[str, Any]) -> None:
     from matplotlib.figure import Figure
 
     history = tune["history"]
-    (stage.path / "gains.json").write_text(
-        json.dumps({k: v for k, v in tune.items() if k != "history"}, indent=2,
-                   allow_nan=False) + "\n", encoding="utf-8")
+    write_json(stage.path / "gains.json", {k: v for k, v in tune.items() if k != "history"})
     with open(stage.path / "convergence.csv", "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(["iteration", "best_cost"])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -36,3 +38,8 @@ def from_json_number(v: Any) -> Any:
     if isinstance(v, str) and v in ("inf", "-inf"):
         return float(v)
     return v
+
+
+def write_json(path: Path, data: Any) -> None:
+    """``data`` as strict JSON (no NaN or infinity allowed), indented, with a final newline."""
+    path.write_text(json.dumps(data, indent=2, allow_nan=False) + "\n", encoding="utf-8")
