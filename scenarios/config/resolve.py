@@ -49,6 +49,15 @@ def initial_gap_m(sc: Scenario, speed_mps: float | None = None) -> float:
     return float(policy.desired_gap_m(v))
 
 
+def departure_gap_m(sc: Scenario, speed_mps: float | None = None) -> float:
+    """The gap each ego departs at: `initial_gap_m`, plus `SUMO_INSERTION_SLACK_M` for
+    egos that SUMO's own models drive."""
+    gap = initial_gap_m(sc, speed_mps)
+    if not controller_kind(sc.ego.controller).plant_driven:
+        gap += SUMO_INSERTION_SLACK_M
+    return gap
+
+
 def ego_length_m(sc: Scenario) -> float:
     """The egos' (mean) vehicle length in m."""
     return float(np.mean(vehicle_params(sc).length_m))
@@ -64,10 +73,7 @@ def lead_start_pos_m(sc: Scenario, speed_mps: float | None = None,
     if sc.lead.start_pos_m is not None:
         return float(sc.lead.start_pos_m)
     length = ego_length_m(sc) if ego_length is None else ego_length
-    gap = initial_gap_m(sc, speed_mps)
-    if not controller_kind(sc.ego.controller).plant_driven:
-        gap += SUMO_INSERTION_SLACK_M  # the egos' departure gap (`departure_positions_m`)
-    string_m = sc.ego.count * (gap + length)
+    string_m = sc.ego.count * (departure_gap_m(sc, speed_mps) + length)
     return max(LEAD_START_MIN_M, string_m + LEAD_START_MARGIN_M)
 
 

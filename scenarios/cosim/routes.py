@@ -17,12 +17,7 @@ import numpy as np
 from acc_ctrl.errors import ConfigError
 from acc_ctrl.params import VehicleParams
 from scenarios.config.controllers import CONTROLLERS, controller_kind
-from scenarios.config.resolve import (
-    SUMO_INSERTION_SLACK_M,
-    delay_bounds_s,
-    initial_gap_m,
-    lead_start_pos_m,
-)
+from scenarios.config.resolve import delay_bounds_s, departure_gap_m, lead_start_pos_m
 from scenarios.config.schema import Scenario, vehicle_params
 
 #: The one route of a run (the network is a single edge).
@@ -202,9 +197,7 @@ def departure_positions_m(sc: Scenario, ego_params: VehicleParams,
     lead, ego = sc.lead, sc.ego
     v0 = lead_speed0_mps
     ids = ["lead"]
-    gap0 = initial_gap_m(sc, v0)
-    if not controller_kind(ego.controller).plant_driven:
-        gap0 += SUMO_INSERTION_SLACK_M
+    gap0 = departure_gap_m(sc, v0)
     start = lead_start_pos_m(sc, v0, float(np.mean(ego_params.length_m)))
     pos = [start]
     front = start
