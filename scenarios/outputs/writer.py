@@ -202,7 +202,13 @@ def run_metrics_of(run: RunData, df: pd.DataFrame, *, string_stability: dict[str
 
 
 def _string_stability(run: RunData) -> dict[str, Any] | None:
-    """Time-domain string stability of a string of two or more egos, from its arrays."""
+    """Time-domain string stability of a string of two or more egos, from its arrays
+    (before the tidy table takes them); its wall time goes into ``run.timings_s``."""
+    with StageClock(run.timings_s).stage("string_stability_s"):
+        return _string_stability_of(run)
+
+
+def _string_stability_of(run: RunData) -> dict[str, Any] | None:
     from analysis.string_stability import string_stability_from_arrays
 
     if run.scenario.ego.count < 2:
@@ -406,18 +412,14 @@ def run_scenario(
                               "(give out=..., or --out)")
         with tempfile.TemporaryDirectory(prefix="hev-acc-") as tmp:
             run = cosim(Path(tmp))
-            with StageClock(run.timings_s).stage("string_stability_s"):
-                ss = _string_stability(run)
-            df, metrics = _results(run, command_line, ss)
+            df, metrics = _results(run, command_line, _string_stability(run))
             return _result(sc, df, metrics, run, Path(tmp))
     with StagedOutput(Path(out), "run", overwrite=overwrite, protect=protect) as stage:
         d = stage.path
         t0 = time.perf_counter()
         run = cosim(d)
         clock = StageClock(run.timings_s)
-        # From the run's own arrays, before the tidy table takes them over.
-        with clock.stage("string_stability_s"):
-            ss = _string_stability(run)
+        ss = _string_stability(run)
         rec_s = None
         if sc.output.recording if recording is None else recording:
             with clock.stage("recording_s"):  # Rerun's import included
