@@ -215,26 +215,36 @@ class IsoEnvelope:
 
 class DemandShaper:
     """The ACC law's demand kept inside an envelope: a rate- and jerk-limited copy of
-    the desired speed, vectorised over vehicles, identity while the demand is inside.
+    the desired speed, vectorised over vehicles, the identity while the law's demand
+    is inside.
 
-    Each step the desired speed ``v_raw`` of the law is followed by ``v_cmd``, whose
-    rate ``a_cmd`` is the one that would reach ``v_raw`` in one step, then limited:
-    (1) to ``a_raw +- (|v_raw - v_cmd| / return_time_s + j dt)`` around the law's own
-    rate ``a_raw`` (after a limit bound, ``v_cmd`` returns to the law gently, about
-    exponentially in ``return_time_s``, instead of as fast as the limits allow, which
-    in a string hands every follower a harder transient than its leader's; ``j dt``
-    of slack because ``a_raw`` differs from the law's increments by about that much);
-    (2) to ``j x 1 s`` of change over the last second (the jerk averaged over 1 s, as
-    the standards define it: a sample-to-sample wobble of a noisy demand, e.g. behind
-    the radar, passes); (3) to ``[-d(v), a_max]``; where ``d`` and
-    ``j`` are the envelope's limits at the ego speed ``v`` times ``fraction`` and
-    ``jerk_fraction``, and ``a_max`` the acceleration limit times ``accel_fraction``
-    (< 1 leaves room for the speed controller and the actuator lag, which realise the
-    demand with some overshoot, and, behind a radar, for the sample-to-sample wobble of
-    a demand computed from a noisy range-rate, which rides on top of it; a share of its
-    own on the acceleration side keeps that margin without capping the braking).
-    While the law's demand changes within the limits, ``v_cmd == v_raw`` and ``a_cmd``
-    is its rate: the small-signal behaviour (string stability) is the law's.
+    Each step the law gives its desired speed ``v_raw`` and that speed's rate
+    ``a_raw`` (the law's own acceleration, computed from the measured accelerations
+    and speeds, not differenced from ``v_raw``).  The shaped demand ``(v_cmd, a_cmd)``
+    is the law's, ``v_cmd = v_raw`` and ``a_cmd = a_raw``, wherever
+
+    * ``a_raw`` is within ``[-d(v), a_max]``,
+    * ``a_raw`` differs from ``a_cmd`` of one second ago by at most ``j x 1 s`` (the
+      jerk averaged over 1 s, as the standards define it), and
+    * ``v_raw`` continues ``v_cmd``: ``|v_raw - (v_cmd + a_raw dt)| <= band_mps + j
+      dt^2``, i.e. the law's speed moved as its own rate says, up to what the sensor's
+      noise explains (``band_mps``; behind a noisy radar every sample moves ``v_raw``
+      by a random amount that is not a manoeuvre) and the discretisation.
+
+    Elsewhere (a step of the demand at a mode switch or a cut-in, a rate or a jerk
+    beyond the limits, and the return afterwards) ``v_cmd`` integrates
+    ``a_cmd = a_raw + (v_raw - v_cmd) / return_time_s``, the law's rate plus a gentle
+    pull back to the law's speed (about exponential in ``return_time_s``, so that
+    after a limit bound each follower of a string is not handed a harder transient
+    than its leader; a pull of ``|err| / dt`` would differentiate the sensor noise),
+    limited to ``j x 1 s`` of change over the last second and then to
+    ``[-d(v), a_max]``, until the three conditions hold again and the law's demand
+    is taken over (a step of at most ``band_mps``).  ``d`` and ``j`` are the envelope's
+    limits at the ego speed ``v`` times ``fraction`` and ``jerk_fraction``, ``a_max``
+    the acceleration limit times ``accel_fraction`` (< 1 leaves room for the speed
+    controller and the actuator lag, which realise the demand with some overshoot,
+    and, behind a radar, for the noise wobble riding on it).  Inside the limits the
+    small-signal behaviour (string stability) is the law's, noise included.
 
     Parameters
     ----------
@@ -250,14 +260,33 @@ class DemandShaper:
         None: ``fraction``, the same share as the deceleration).
     return_time_s : float
         Time constant of the return to the law's demand after a limit bound, s (> 0).
+    band_mps : float
+        Largest departure of ``v_raw`` from its own rate in one step that is taken as
+        the law's (the sensor noise's share of the demand), m/s (>= 0; 0 for a
+        noise-free sensor).
+    catch_up_gain_per_s : float or None
+        The speed controller's acceleration per m/s of speed error, 1/s (> 0; None:
+        no tube).  ``v_cmd`` is kept within ``(1 - accel_fraction) a_lim / k`` above
+        and ``(1 - fraction) d_lim(v) / k`` below the ego's speed (``a_lim``, ``d_lim``
+        the envelope's full limits): where the car lags its demand (the actuator's lag
+        and delay after a hard brake), the controller's catch-up on that speed error
+        then adds at most the margin the fractions leave, instead of carrying the
+        realised motion beyond the limits; the demand waits for the car.
     """
 
     def __init__(self, envelope: IsoEnvelope, fraction: float = 1.0,
                  jerk_fraction: float = 1.0, return_time_s: float = 2.0,
-                 accel_fraction: float | None = None) -> None:
+                 accel_fraction: float | None = None, band_mps: float = 0.0,
+                 catch_up_gain_per_s: float | None = None) -> None:
         if not return_time_s > 0.0:
             raise ConfigError("return_time_s", return_time_s, "must be > 0")
+        if not band_mps >= 0.0:
+            raise ConfigError("band_mps", band_mps, "must be >= 0")
         self.return_time_s = float(return_time_s)
+        self.band_mps = float(band_mps)
+        if catch_up_gain_per_s is not None and not catch_up_gain_per_s > 0.0:
+            raise ConfigError("catch_up_gain_per_s", catch_up_gain_per_s, "must be > 0")
+        self.catch_up_gain_per_s = catch_up_gain_per_s
         if accel_fraction is None:
             accel_fraction = fraction
         for name, f in (("fraction", fraction), ("jerk_fraction", jerk_fraction),
@@ -275,10 +304,17 @@ class DemandShaper:
             fa * e.accel_max_mps2, f * e.decel_high_speed_mps2,
             f * (e.decel_low_speed_mps2 - e.decel_high_speed_mps2),
             fj * e.jerk_high_speed_mps3, fj * (e.jerk_low_speed_mps3 - e.jerk_high_speed_mps3))
+        # the tube's half-widths: above (m/s), below at high speed and its slope
+        k = catch_up_gain_per_s
+        self._tube = None if k is None else (
+            (1.0 - fa) * e.accel_max_mps2 / k, (1.0 - f) * e.decel_high_speed_mps2 / k,
+            (1.0 - f) * (e.decel_low_speed_mps2 - e.decel_high_speed_mps2) / k)
         self._v: np.ndarray | None = None
         self._a: np.ndarray | None = None
         self._past: np.ndarray | None = None  # a_cmd of the last second, a ring
         self._k = 0
+        #: Per vehicle, whether the last step passed the law's demand unchanged.
+        self.passed: np.ndarray | None = None
 
     def shape(self, desired_speed_mps: np.ndarray, desired_accel_mps2: np.ndarray,
               speed_mps: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -298,23 +334,33 @@ class DemandShaper:
             n_win = max(1, int(round(JERK_WINDOW_S / dt_s)))
             self._past = np.repeat(self._a[None, :] if self._a.ndim else self._a[None],
                                    n_win, axis=0)
+            self.passed = self._a == a_raw
             return self._v.copy(), self._a.copy(), np.zeros_like(v_raw)
-        err = v_raw - self._v
-        # Back to the law gently: at most |err| / return_time_s beyond the law's own
-        # rate a_raw, plus the j dt by which a_raw may differ from the law's increments
-        # (so that a demand inside the envelope passes exactly).
-        slack = np.abs(err) * (1.0 / self.return_time_s) + jd
-        a = np.minimum(np.maximum(err * (1.0 / dt_s), a_raw - slack), a_raw + slack)
-        # The jerk as the standard averages it: the change over the last second at most
-        # j x 1 s (a sample-to-sample wobble of a noisy demand passes).
         assert self._past is not None
         old = self._past[self._k]
         span = jd * self._past.shape[0]
+        err = v_raw - self._v
+        # the law's demand, where it is inside the limits and continues v_cmd
+        passed = ((a_raw <= a_max) & (a_raw >= -d_max) & (np.abs(a_raw - old) <= span)
+                  & (np.abs(err - a_raw * dt_s) <= self.band_mps + jd * dt_s))
+        # elsewhere the law's rate, pulled gently back to the law's speed, limited
+        a = a_raw + err * (1.0 / self.return_time_s)
         a = np.minimum(np.maximum(a, old - span), old + span)
         a = np.minimum(np.maximum(a, -d_max), a_max)
+        a = np.where(passed, a_raw, a)
+        v = np.where(passed, v_raw, self._v + a * dt_s)
+        if self._tube is not None:  # the demand waits for a car that lags it
+            up, down, slope = self._tube
+            hi = speed_mps + up
+            lo = speed_mps - (down + slope * w)
+            held = (v > hi) | (v < lo)
+            if held.any():
+                v = np.minimum(np.maximum(v, lo), hi)
+                passed = passed & ~held
         self._past[self._k] = a
         self._k = (self._k + 1) % self._past.shape[0]
         jerk = (a - self._a) / dt_s
-        self._v = self._v + a * dt_s
+        self._v = v
         self._a = a
-        return self._v.copy(), a.copy(), jerk
+        self.passed = passed
+        return v.copy(), a.copy(), jerk

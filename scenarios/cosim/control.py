@@ -142,7 +142,41 @@ def make_shaper(sc: Scenario) -> DemandShaper | None:
         low_speed_mps=c.low_speed_mps, high_speed_mps=c.high_speed_mps,
         min_time_gap_s=IsoEnvelope().min_time_gap_s,
     )
-    return DemandShaper(env, c.demand_fraction, c.jerk_fraction, accel_fraction=c.accel_fraction)
+    return DemandShaper(env, c.demand_fraction, c.jerk_fraction, accel_fraction=c.accel_fraction,
+                        band_mps=sensor_band_mps(sc), catch_up_gain_per_s=catch_up_gain_per_s(sc))
+
+
+def catch_up_gain_per_s(sc: Scenario) -> float | None:
+    """The egos' speed controller's acceleration per m/s of speed error, 1/s, for the
+    shaper's tube: the SMC's speed-surface rate ``k1`` (its law asks ``dv_d/dt - k1
+    s1``, so a car lagging its demand by ``e`` is asked ``k1 e`` more: measured behind
+    the radar, the SMC platoons reached 2.2-2.4 m/s^2 in the recovery after a brake
+    without the tube).  None for the PID: its catch-up is no fixed gain (the integral
+    state, the derivative on the measurement), its runs comply without a tube, and one
+    of ``K_p C1 / M_eq`` (0.75 m/s wide) stalled ``paper_pid`` into a collision."""
+    if sc.ego.controller == "smc":
+        return float(sc.ego.smc.k1_per_s)
+    return None
+
+
+#: Standard deviations of a sample-to-sample change of the law's desired speed that
+#: the shaper takes as the sensor's noise (about 1 in 370 changes of Gaussian noise
+#: falls outside 3 of them and is shaped as a step).
+NOISE_BAND_SIGMAS = 3.0
+
+
+def sensor_band_mps(sc: Scenario) -> float:
+    """How far the sensor's noise alone moves the ACC law's desired speed from one
+    report to the next, m/s: ``NOISE_BAND_SIGMAS`` standard deviations of the change of
+    ``k_v v_l + k_g gap`` between two independent reports, ``sqrt(2 ((k_v s_rr)^2 +
+    (k_g s_r)^2))`` (0 for the ideal sensor)."""
+    sensor = sc.ego.sensor
+    if sensor.kind == "ideal":
+        return 0.0
+    params = make_acc(sc)[1]
+    kv, kg = float(np.max(params.speed_gain)), float(np.max(params.gap_gain_per_s))
+    sigma = np.hypot(kv * sensor.range_rate_noise_mps, kg * sensor.range_noise_m)
+    return float(NOISE_BAND_SIGMAS * np.sqrt(2.0) * sigma)
 
 
 def make_v2v(sc: Scenario, n: int, rng: np.random.Generator) -> V2VLink:

@@ -170,3 +170,97 @@ def test_shaper_accel_fraction_caps_the_acceleration_side_only() -> None:
         with pytest.raises(ConfigError) as info:
             DemandShaper(env, 0.75, 0.6, accel_fraction=bad)
         assert info.value.field == "accel_fraction"
+
+
+def _noisy_demand(sigma_mps: float, seed: int = 3) -> tuple[np.ndarray, np.ndarray, float]:
+    """The law's demand behind a noisy sensor: a slow sine (0.5 m/s^2 at most) plus
+    white noise of ``sigma_mps`` on every sample; its rate is the sine's exact one."""
+    dt = 0.1
+    t = np.arange(0.0, 120.0, dt)
+    w = 2 * np.pi * 0.08
+    v = 25.0 + np.sin(w * t)[:, None] * np.array([1.0, 0.5])
+    a = np.cos(w * t)[:, None] * np.array([1.0, 0.5]) * w
+    noise = np.random.default_rng(seed).normal(0.0, sigma_mps, v.shape)
+    return v + noise, a, dt
+
+
+def test_shaper_passes_the_sensor_noise_and_the_laws_rate() -> None:
+    """Behind a noisy sensor (0.12 m/s per sample, the radar's range-rate) the law's
+    demand inside the limits passes: ``v_cmd = v_raw`` and ``a_cmd = a_raw`` (the law's
+    own rate, not the noise differenced) at all but the rare sample whose change falls
+    outside the band.  Without the band the noise's 1.7 m/s^2 of sample-to-sample rate
+    is shaped nearly everywhere (the lag that made long strings collide)."""
+    sigma = 0.12
+    v_raw, a_raw, dt = _noisy_demand(sigma)
+    band = 3.0 * np.sqrt(2.0) * sigma
+
+    def run(band_mps: float) -> tuple[float, float, float]:
+        shaper = DemandShaper(IsoEnvelope(), 0.75, 0.6, accel_fraction=0.6, band_mps=band_mps)
+        same, a_same, lag = [], [], []
+        for k in range(v_raw.shape[0]):
+            v, a, _ = shaper.shape(v_raw[k], a_raw[k], v_raw[k], dt)
+            same.append(v == v_raw[k])
+            a_same.append(a == a_raw[k])
+            lag.append(np.abs(v - v_raw[k]))
+        return float(np.mean(same)), float(np.mean(a_same)), float(np.mean(lag))
+
+    passed, a_passed, lag = run(band)
+    assert passed > 0.985 and a_passed == pytest.approx(passed)
+    assert lag < 0.01  # m/s: the rare shaped sample is taken back at once
+    passed0, _, lag0 = run(0.0)
+    assert passed0 < 0.15 and lag0 > 0.05
+
+
+def test_shaper_shapes_a_step_beyond_the_band_and_returns() -> None:
+    """A 4 m/s step of a noisy demand (beyond the 0.51 m/s band): shaped at the
+    acceleration share, then the law's demand is taken over again, without overshoot
+    beyond the band."""
+    sigma = 0.12
+    v_raw, a_raw, dt = _noisy_demand(sigma, seed=5)
+    v_raw = v_raw.copy()
+    k0 = 400
+    v_raw[k0:] += 4.0
+    env = IsoEnvelope()
+    shaper = DemandShaper(env, 0.75, 0.6, accel_fraction=0.6, band_mps=3.0 * np.sqrt(2.0) * sigma)
+    out, acc, passed = [], [], []
+    for k in range(v_raw.shape[0]):
+        v, a, _ = shaper.shape(v_raw[k], a_raw[k], v_raw[k], dt)
+        out.append(v)
+        acc.append(a)
+        passed.append(shaper.passed.copy())
+    out, acc, passed = np.array(out), np.array(acc), np.array(passed)
+    assert not passed[k0].any()
+    assert np.max(acc) <= 0.6 * env.accel_max_mps2 + 1e-12
+    # it takes at least 4 m/s / 1.2 m/s^2 to catch up, and is back on the law later
+    assert np.all(out[k0 + 30] < v_raw[k0 + 30] - 0.3)
+    assert passed[k0 + 300:].mean() > 0.98
+    assert np.max(out[k0:] - v_raw[k0:]) < 0.6
+
+
+def test_shaper_rejects_a_negative_band() -> None:
+    with pytest.raises(ConfigError) as info:
+        DemandShaper(IsoEnvelope(), 0.75, 0.6, band_mps=-0.1)
+    assert info.value.field == "band_mps"
+
+
+def test_the_tube_holds_the_demand_near_a_car_that_lags_it() -> None:
+    """A car that does not move (its speed held at 20 m/s) under a demand that steps to
+    30 m/s and one that steps to 10 m/s: with the tube (k = 0.5 /s, the SMC's k1) the
+    demand stays within (1 - 0.6) x 2.0 / 0.5 = 1.6 m/s above and (1 - 0.75) x 3.5 /
+    0.5 = 1.75 m/s below the car's speed at 20 m/s (so the controller's catch-up adds at
+    most the margins the shares leave); without it the demand runs off to the target."""
+    dt = 0.1
+    env = IsoEnvelope()
+    for target, bound in ((30.0, 20.0 + 1.6), (10.0, 20.0 - 1.75)):
+        tubed = DemandShaper(env, 0.75, 0.6, accel_fraction=0.6, catch_up_gain_per_s=0.5)
+        free = DemandShaper(env, 0.75, 0.6, accel_fraction=0.6)
+        car = np.array([20.0])
+        for shaper in (tubed, free):
+            shaper.shape(car, np.zeros(1), car, dt)
+        for _ in range(300):
+            v, _, _ = tubed.shape(np.array([target]), np.zeros(1), car, dt)
+            v_free, _, _ = free.shape(np.array([target]), np.zeros(1), car, dt)
+        assert v[0] == pytest.approx(bound, abs=1e-9)
+        assert v_free[0] == pytest.approx(target, abs=1e-6)
+    with pytest.raises(ConfigError):
+        DemandShaper(env, 0.75, 0.6, catch_up_gain_per_s=0.0)

@@ -73,23 +73,41 @@ def test_a_short_time_gap_is_run_and_reported_not_compliant() -> None:
     assert iso["min_steady_time_gap_s"] < 0.8 and iso["time_gap_setting_s"] == 0.5
 
 
-def test_platoon_brake_behind_the_radar_complies_without_weaker_braking() -> None:
-    """The bundled ``platoon_brake`` (8 SMC egos, the default radar) broke the
-    acceleration clause with the acceleration share equal to the braking one (0.75:
-    2.27 m/s^2 in the recovery, the radar's range-rate noise riding on the demand).
-    With the default ``accel_fraction`` (0.6) it complies, and the braking, whose share
-    is unchanged, keeps the same smallest gap.  First 60 s (the brake at 20 s and the
-    recovery), no background: a few seconds of wall time a run."""
+def test_platoon_brake_behind_the_radar_complies_because_the_demand_waits(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The bundled ``platoon_brake`` (8 SMC egos, the default radar) complies, and the
+    shaper's tube is what keeps it inside: after the brake the cars lag their demand
+    (the actuator's lag and delay), and without the tube the SMC's ``k1 s1`` catch-up
+    on that speed error carried the recovery to 2.40 m/s^2 and the braking to 1.04 of
+    its limit.  The braking keeps its smallest gap.  First 60 s (the brake at 20 s and
+    the recovery), no background: a few seconds of wall time a run."""
+    from scenarios.cosim import control
+
     short = {"simulation.duration_s": 60.0, "background.count": 0,
              "background.vehicles_per_hour": 0.0, "output.plots": False}
     res = run("platoon_brake", overrides=short, recording=False)
     assert res.scenario.ego.sensor.kind == "radar"
-    old = run("platoon_brake", overrides={**short, "ego.iso15622.accel_fraction": 0.75},
-              recording=False)
+    monkeypatch.setattr(control, "catch_up_gain_per_s", lambda sc: None)
+    old = run("platoon_brake", overrides=short, recording=False)
     iso, iso_old = res.metrics["overall"]["iso15622"], old.metrics["overall"]["iso15622"]
-    assert iso["compliant"] and all(iso["pass"].values()) and iso["max_accel_mps2"] < 2.0
-    assert not iso_old["pass"]["accel"] and iso_old["max_accel_mps2"] > 2.1
+    assert iso["compliant"] and all(iso["pass"].values()) and iso["max_accel_mps2"] < 1.9
+    assert not iso_old["pass"]["accel"] and iso_old["max_accel_mps2"] > 2.2
+    assert iso["max_decel_ratio"] < 0.95 < iso_old["max_decel_ratio"]
     assert res.metrics["overall"]["collisions"] == 0
-    # the braking is the old one: the same deceleration and the same smallest gap
-    assert iso["max_decel_ratio"] == pytest.approx(iso_old["max_decel_ratio"], abs=0.02)
     assert res.metrics["overall"]["min_gap_m"] >= old.metrics["overall"]["min_gap_m"] - 0.1
+
+
+def test_a_long_string_behind_the_radar_keeps_its_gaps_with_the_envelope() -> None:
+    """50 PID egos at h = 2.0 s (string stable behind the radar: 1.67 s) on the
+    bundled ``highway`` with the envelope on, 300 s: no collision, and the smallest gap
+    stays near the desired one.  A shaper that binds on the radar's noise lags every
+    ego's demand and a string amplifies the lag: the previous shaper had 5 collision
+    steps here (smallest gap -32.5 m; 137 with 100 egos over 400 s)."""
+    res = run("highway", overrides={
+        "ego.controller": "pid", "ego.count": 50, "ego.time_gap_s": 2.0,
+        "simulation.duration_s": 300.0, "output.plots": False}, recording=False)
+    m = res.metrics
+    assert m["complete"], m["error"]
+    assert m["overall"]["collisions"] == 0 and not m["collision_events"]
+    assert m["overall"]["min_gap_m"] > 35.0
+    assert m["overall"]["iso15622"]["compliant"] is True

@@ -36,16 +36,11 @@ HETERO = {"ego.heterogeneity.mass_rel_std": 0.1, "ego.heterogeneity.lag_rel_std"
           "ego.heterogeneity.delay_min_s": 0.1, "ego.heterogeneity.delay_max_s": 0.3}
 
 
-#: The string's linear behaviour is what these tests judge: the ISO 15622 envelope off
-#: (behind the default radar its limits bind on the noisy demand and it is no longer
-#: the identity; measured with it on: a cut-in's excited pairs L2 1.047, the
-#: heterogeneous string's spread check 0.0136 against 0.005).
-UNLIMITED = {"ego.iso15622.enabled": False}
-
-
 def _scenario(name: str, **overrides: object):
+    # the string's linear behaviour is judged with the ISO 15622 envelope on (the
+    # default): inside its limits it passes the law's demand, noise included
     return apply_overrides(load_scenario(bundled_scenario_path(name)),
-                           {**QUIET, **UNLIMITED, **overrides})
+                           {**QUIET, **overrides})
 
 
 def _sine(controller: str, h: float, **overrides: object):

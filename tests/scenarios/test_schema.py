@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from acc_ctrl.errors import ConfigError
@@ -491,3 +492,22 @@ def test_iso15622_accel_fraction_reaches_the_shaper_and_is_checked() -> None:
             scenario_from_dict({"ego": {"iso15622": {"accel_fraction": bad}}})
         assert str(exc.value).splitlines() == [
             f"ego.iso15622.accel_fraction: {bad}: must be in [0.05, 1.0]"]
+
+
+def test_the_shapers_noise_band_follows_the_sensor() -> None:
+    """The shaper takes 3 standard deviations of the sensor noise's sample-to-sample
+    change of the law's demand as the law's own: behind the default radar (0.12 m/s
+    range-rate, 0.1 m range; k_v = 1, k_g = 0.25 /s) 3 sqrt(2 (0.12^2 + 0.025^2)) =
+    0.520 m/s; a noisier radar widens it; the ideal sensor has none."""
+    from scenarios.cosim.control import make_shaper
+
+    sc = load_scenario(bundled_scenario_path("highway"))
+    shaper = make_shaper(sc)
+    assert shaper is not None
+    assert shaper.band_mps == pytest.approx(3.0 * np.sqrt(2.0 * (0.12**2 + 0.025**2)), rel=1e-12)
+    noisy = make_shaper(apply_overrides(sc, {"ego.sensor.range_rate_noise_mps": 0.3,
+                                             "ego.gap_gain_per_s": 0.4}))
+    assert noisy is not None
+    assert noisy.band_mps == pytest.approx(3.0 * np.sqrt(2.0 * (0.3**2 + 0.04**2)), rel=1e-12)
+    ideal = make_shaper(apply_overrides(sc, {"ego.sensor.kind": "ideal"}))
+    assert ideal is not None and ideal.band_mps == 0.0

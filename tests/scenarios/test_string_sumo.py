@@ -58,11 +58,8 @@ def _scenario(controller: str, h: float, freq_hz: float):
         "background.count": 0, "background.vehicles_per_hour": 0.0,
         "simulation.duration_s": DURATION_S, "lead.profile.frequency_hz": freq_hz,
         "lead.profile.filter_time_s": 1.0,
-        # The linear law against its analysis: the ISO 15622 envelope off.  Behind the
-        # radar the law's demand wobbles from sample to sample and the envelope is no
-        # longer the identity (measured: empirical gains 0.87-1.14 against analytic
-        # 0.95-1.10 with it on); with the ideal sensor it is (these tests passed so).
-        "ego.iso15622.enabled": False,
+        # The ISO 15622 envelope on (the default): inside its limits it is the
+        # identity, the radar's noise included, so the law is the one analysed.
         "output.recording": False, "output.plots": False,
     })
 

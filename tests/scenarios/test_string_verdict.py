@@ -123,9 +123,7 @@ def test_a_multisine_run_can_prove_string_stability(sensor: str, h: float, durat
                                                "simulation.duration_s": duration_s,
                                                "background.count": 0,
                                                "background.vehicles_per_hour": 0.0,
-                                               "ego.sensor.kind": sensor,
-                                               # the linear law the analysis describes
-                                               "ego.iso15622.enabled": False})
+                                               "ego.sensor.kind": sensor})
     ss = res.metrics["string_stability"]
     assert ss["sensor"] == sensor
     assert ss["method"] == "multisine_fit" and ss["verdict"] == verdict
@@ -216,7 +214,7 @@ def test_the_study_reports_the_runs_verdict_beside_the_analysis(
     sc = apply_overrides(load_scenario(bundled_scenario_path("platoon_sine")), {
         "ego.controller": ctrl, "ego.count": 3, "simulation.duration_s": 90.0,
         "background.count": 0, "background.vehicles_per_hour": 0.0,
-        "ego.sensor.kind": sensor, "ego.iso15622.enabled": False})  # the linear law
+        "ego.sensor.kind": sensor})
     report = string_stability_study(sc, None, time_gaps_s=[h])
     key = f"{h:.3f}"
     ana = report["analysis"]["time_gaps"][key]["sampled"]
