@@ -113,10 +113,10 @@ def timed(cmd: list[str], cwd: Path | None = None) -> tuple[float, float]:
 
 def bench_scenario(work: Path) -> Path:
     """The bundled ``highway`` with the unlimited ACC law (``[ego.iso15622] enabled =
-    false``).  With the ISO 15622 envelope's demand shaper on, strings of 100 PID egos on
-    this profile collide (303 collision steps at h = 1.5 s, 137 at 2.0 s; none without
-    it: an open defect of the shaper, see the README's ISO 15622 section), and a run
-    with collisions is not one to time."""
+    false``).  At the scenario's 1.5 s the PID string is string unstable behind the
+    radar (boundary 1.67 s): down a string of 100 the unlimited law brakes at up to
+    7.5 m/s^2, which the envelope does not allow, so with it on the tail collides (64
+    collision steps; none at 2.0 s), and a run with collisions is not one to time."""
     from scenarios.config.schema import bundled_scenario_path
 
     path = work / "highway_unlimited.toml"
