@@ -41,6 +41,7 @@ class PlantController:
         u_max = np.asarray(veh.max_traction_force_n) / np.asarray(veh.actuator_gain_n)
         params = controller_params(sc)
         self._n = n
+        self._gain_n = np.asarray(veh.actuator_gain_n, float)
         self._sliding = isinstance(params, SmcParams)
         if isinstance(params, SmcParams):
             self._ctl: Any = SmcController(
@@ -73,6 +74,13 @@ class PlantController:
         )
         if self._state is None:
             self._state = self._ctl.reset(self._n, obs)
+            if not self._sliding:
+                # Bumpless start: the integrator holds the control of the force the
+                # plant was reset with (its equilibrium on the grade), as in the
+                # paper's experiments; from zero, the car would first coast and sag
+                # (paper_pid: -0.34 m/s over 2.5 s, about 20 s to recover).
+                self._state = dataclasses.replace(
+                    self._state, integral=np.asarray(traction_force_n, float) / self._gain_n)
         u, self._state = self._ctl.step(obs, self._state, dt_s)
         if self._sliding:
             return u, self._state.s1_mps, self._state.s2_n
