@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from acc_ctrl.plant import HevPlant
-from scenarios.config.schema import apply_overrides, bundled_scenario_path, load_scenario, vehicle_params
+from scenarios.config.schema import bundled_scenario_path, load_scenario, vehicle_params
 from scenarios.cosim.control import make_controller
 
 
@@ -16,7 +16,7 @@ def test_the_pid_starts_bumpless_from_the_plants_equilibrium(grade_pct: float) -
     held at 20 m/s: the PID's first output is the control of the force the plant holds
     (its integral starts there) and over 10 s the speed stays within 1 cm/s.  From a
     zero integral the first output was 0 and the car sagged (0.34 m/s on paper_pid)."""
-    sc = apply_overrides(load_scenario(bundled_scenario_path("paper_pid")), {})
+    sc = load_scenario(bundled_scenario_path("paper_pid"))
     veh = vehicle_params(sc)
     n, dt = 2, sc.simulation.step_length_s
     plant = HevPlant(veh, n, substep_s=sc.simulation.plant_substep_s)
