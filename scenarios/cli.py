@@ -167,11 +167,21 @@ def version_text() -> str:
             f"Rerun {ver('rerun-sdk')}, Python {py})")
 
 
+class _VersionAction(argparse._VersionAction):  # noqa: SLF001 - argparse's own printing
+    """``--version`` with `version_text` looked up only when asked for (reading the
+    packages' metadata costs every other command ~50 ms)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: Any, option_string: str | None = None) -> None:
+        self.version = version_text()
+        super().__call__(parser, namespace, values, option_string)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The parser of ``hev-acc`` and its commands."""
     ap = _Parser(prog=PROG, description=DESCRIPTION, epilog=EPILOG,
                  formatter_class=_TopFormatter)
-    ap.add_argument("--version", action="version", version=version_text(),
+    ap.add_argument("--version", action=_VersionAction,
                     help="print the hev-acc, SUMO and Rerun versions")
     _verbosity_flags(ap, default=None)
     sub = ap.add_subparsers(title="commands", dest="command", metavar="COMMAND",

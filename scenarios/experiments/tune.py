@@ -2,7 +2,8 @@
 
 Kept apart from `scenarios.experiments.paper` so that the command imports numpy,
 matplotlib's Agg canvas and the tuner only (matplotlib in a second process,
-`scenarios.outputs.worker`, while the swarm runs; it then draws the figure):
+`scenarios.outputs.worker`, at the normal priority while the swarm runs; it then draws
+the figure of `analysis.convergence_plot`):
 python-control (about a second to import, mostly scipy.signal) is not needed to tune.
 The tuned gains' cost is checked here by a second method, the exact state-space
 propagation (`acc_ctrl.pso.exact_cost`); the paper experiment checks it against
@@ -21,6 +22,8 @@ from typing import Any
 import numpy as np
 
 from acc_ctrl.pso import FitnessConfig, PsoConfig, batch_cost, exact_cost, tune_pid
+from analysis.convergence_plot import PRELOAD as FIGURE_PRELOAD
+from analysis.convergence_plot import draw_convergence
 from scenarios.outputs.files import StagedOutput
 from scenarios.outputs.jsonable import write_json
 from scenarios.outputs.worker import OutputWorker
@@ -126,38 +129,6 @@ def write_tune_outputs(stage: StagedOutput, tune: dict[str, Any],
         draw_convergence(**figure)
 
 
-def draw_convergence(*, path: str, history: Sequence[float], paper_gains_cost: float,
-                     n_particles: int, kp: float, ki: float, kd: float, cost: float) -> None:
-    """``convergence.png`` (Fig. 6): the best cost per iteration, the paper's gains' cost."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    # Fixed margins (a constrained layout draws the figure twice) and fast PNG
-    # compression: the command's whole budget is about a second.
-    fig = Figure(figsize=(7.0, 4.0), dpi=100)
-    fig.subplots_adjust(left=0.11, right=0.98, bottom=0.12, top=0.91)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    ax.plot(np.arange(len(history)), history, "b.-", lw=1.2, ms=3,
-            label="best cost (hybrid chaotic PSO)")
-    ax.axhline(paper_gains_cost, color="r", ls="--", lw=1.0,
-               label=f"paper's gains: J = {paper_gains_cost:.3f}")
-    ax.set_yscale("log")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("best cost J = w1 IAE + w2 t_s")
-    ax.set_title(
-        f"PSO convergence ({n_particles} particles): "
-        f"Kp={kp:.3f} Ki={ki:.4f} Kd={kd:.3f}, J={cost:.3f}"
-    )
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(loc="upper right")
-    fig.savefig(path, format="png", pil_kwargs={"compress_level": 1})
-
-
-#: What the figure's worker imports while the swarm runs.
-FIGURE_PRELOAD: tuple[str, ...] = ("matplotlib.figure", "matplotlib.backends.backend_agg")
-
-
 def run_tune(
     out_dir: str | os.PathLike[str], seed: int = 0, particles: int = 30, iterations: int = 100,
     *, overwrite: bool = False,
@@ -182,8 +153,10 @@ def run_tune(
     """
     with StagedOutput(Path(out_dir), "tune", overwrite=overwrite) as stage, \
             contextlib.ExitStack() as stack:
-        # matplotlib (~0.4 s to import) is imported by a second process meanwhile
-        worker = stack.enter_context(OutputWorker(FIGURE_PRELOAD)) \
+        # matplotlib (~0.4 s to import) is imported by a second process meanwhile, at
+        # the normal priority: the command waits for the figure anyway, and niced
+        # imports would only wait for other processes on a busy machine
+        worker = stack.enter_context(OutputWorker(FIGURE_PRELOAD, niceness=0)) \
             if worker_enabled() else None
         tune = tune_summary(seed, particles, iterations)
         write_tune_outputs(stage, tune, worker)

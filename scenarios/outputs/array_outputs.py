@@ -8,6 +8,10 @@
   dictionary encoding for the id columns (``vehicle``, ``role``) only: the float
   signals have few repeats, and trying a dictionary for each of them cost more than
   half of the write.
+* `verdict_job` / `string_verdict`: metrics.json's ``string_stability`` (the run's
+  string-stability verdict, `scenarios.experiments.string_study.run_verdict`) from the
+  speeds and spacing errors, in an output worker that imported the study (with
+  python-control and scipy) while the loop ran, or in this process.
 * `outputs_job` / `write_worker_outputs`: the recording and the figures from the
   string's wide arrays (`analysis.recording.StringSignals` blocks and
   `analysis.plots.StringSeries`, views of the same buffers), in the output worker
@@ -35,7 +39,8 @@ from analysis.signals import (
     signal_names,
 )
 
-__all__ = ["RECORDED_COLUMNS", "outputs_job", "timeseries_table", "write_timeseries_table",
+__all__ = ["RECORDED_COLUMNS", "outputs_job", "string_verdict", "timeseries_table",
+           "verdict_job", "write_string_figure", "write_timeseries_table",
            "write_worker_outputs"]
 
 #: Simulated times are written rounded to this many decimals (as `writer.TIME_DECIMALS`).
@@ -166,6 +171,47 @@ def write_timeseries_table(table: Any, path: Path) -> Path:
 
     pq.write_table(table, path, use_dictionary=["vehicle", "role"])
     return path
+
+
+# ----------------------------------------------------------------------------- verdict
+def verdict_job(run: Any) -> dict[str, Any]:
+    """The arguments of `string_verdict` for a run (`RunData`): the string's speeds and
+    spacing errors (gap minus desired gap; NaN where there is no gap)."""
+    sp = run.signals["gap_m"] - run.signals["desired_gap_m"]
+    sp[~np.isfinite(sp)] = np.nan
+    return {"scenario": run.scenario, "time_s": run.time_s,
+            "speed_mps": run.signals["speed_mps"], "spacing_error_m": sp,
+            "vehicle_ids": list(run.vehicle_ids)}
+
+
+def string_verdict(*, scenario: Any, time_s: np.ndarray, speed_mps: np.ndarray,
+                   spacing_error_m: np.ndarray, vehicle_ids: list[str]) -> dict[str, Any]:
+    """metrics.json's ``string_stability`` of a run of two or more egos (JSON values;
+    ``{"error": ...}`` if the verdict fails: reported, not hidden), and in
+    ``string_stability_s`` its wall time (s, the study's import included)."""
+    from scenarios.outputs.jsonable import jsonable
+
+    t0 = time.perf_counter()
+    try:
+        from scenarios.experiments.string_study import run_verdict
+
+        ss: dict[str, Any] = dict(jsonable(run_verdict(scenario, time_s, speed_mps,
+                                                       spacing_error_m, vehicle_ids)))
+    except Exception as exc:  # noqa: BLE001 - reported, not hidden
+        ss = {"error": str(exc)}
+    return {"string_stability": ss, "string_stability_s": time.perf_counter() - t0}
+
+
+def write_string_figure(*, out_dir: str, string_stability: dict[str, Any]) -> dict[str, float]:
+    """``string_amplification.png`` of ``string_stability`` (when it has pairs: what
+    `analysis.plots.write_run_figures` draws last), apart from the other figures so that
+    these need not wait for the verdict; returns ``figures_s``."""
+    t0 = time.perf_counter()
+    if isinstance(string_stability, dict) and string_stability.get("pairs"):
+        from analysis.plots import plot_string_amplification
+
+        plot_string_amplification(string_stability, Path(out_dir) / "string_amplification.png")
+    return {"figures_s": time.perf_counter() - t0}
 
 
 # ----------------------------------------------------------------------------- figures, recording

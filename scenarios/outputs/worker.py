@@ -39,6 +39,7 @@ import importlib
 import os
 import pickle
 import signal
+import struct
 import subprocess
 import sys
 import tempfile
@@ -51,6 +52,8 @@ from typing import Any, BinaryIO
 
 __all__ = ["JOBS", "OutputWorker", "OutputWorkerError", "enabled"]
 
+#: A job's length in bytes, before its pickle on the child's stdin.
+_LENGTH = struct.Struct("<Q")
 #: Environment variable: ``0`` disables the worker (outputs written in the process).
 ENV_VAR = "HEV_ACC_OUTPUT_WORKER"
 _PACKAGE_ROOT = Path(__file__).resolve().parents[2]
@@ -82,8 +85,20 @@ def _run_outputs(**kwargs: Any) -> dict[str, float]:
     return write_worker_outputs(**kwargs)
 
 
+def _string_verdict(**kwargs: Any) -> dict[str, Any]:
+    from scenarios.outputs.array_outputs import string_verdict
+
+    return string_verdict(**kwargs)
+
+
+def _string_figure(**kwargs: Any) -> dict[str, float]:
+    from scenarios.outputs.array_outputs import write_string_figure
+
+    return write_string_figure(**kwargs)
+
+
 def _tune_figure(**kwargs: Any) -> dict[str, float]:
-    from scenarios.experiments.tune import draw_convergence
+    from analysis.convergence_plot import draw_convergence
 
     t0 = time.perf_counter()
     draw_convergence(**kwargs)
@@ -103,6 +118,8 @@ def _echo(**kwargs: Any) -> Any:  # the tests' job: the arguments back, or a fai
 #: Job name -> function run in the child (keyword arguments, returns a picklable value).
 JOBS: dict[str, Callable[..., Any]] = {
     "run_outputs": _run_outputs,
+    "string_verdict": _string_verdict,
+    "string_figure": _string_figure,
     "tune_figure": _tune_figure,
     "echo": _echo,
 }
@@ -112,23 +129,34 @@ JOBS: dict[str, Callable[..., Any]] = {
 class OutputWorker:
     """A child process that imports ``preload`` now and runs jobs later (see module).
 
+    ``niceness``: of the child's importing thread (`PRELOAD_NICENESS` by default, for a
+    run whose loop goes on meanwhile; 0 where the parent waits for the imports anyway).
     Use as a context manager (or call `close`): leaving it kills a child still running.
     """
 
-    def __init__(self, preload: Sequence[str] = ()) -> None:
+    def __init__(self, preload: Sequence[str] = (), *,
+                 niceness: int | None = None) -> None:
         self._stderr = tempfile.TemporaryFile()
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(
             [str(_PACKAGE_ROOT), *filter(None, [env.get("PYTHONPATH")])])
         self._pending = 0
         self._proc: subprocess.Popen[bytes] | None = subprocess.Popen(
-            [sys.executable, "-m", "scenarios.outputs.worker", str(os.getpid()), *preload],
+            # -P: not the current directory first on sys.path (a run started in another
+            # checkout of hev-acc would run that checkout's worker)
+            [sys.executable, "-P", "-m", "scenarios.outputs.worker", str(os.getpid()),
+             str(PRELOAD_NICENESS if niceness is None else int(niceness)), *preload],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, env=env,
             close_fds=True)
 
     @property
     def pid(self) -> int | None:
         return None if self._proc is None else self._proc.pid
+
+    @property
+    def pending(self) -> int:
+        """Jobs sent whose answer `result` has not read yet."""
+        return self._pending
 
     def submit(self, job: str, **kwargs: Any) -> None:
         """Send one job (a name of `JOBS`); its answer comes with `result`."""
@@ -137,7 +165,11 @@ class OutputWorker:
         proc = self._alive()
         assert proc.stdin is not None
         try:
-            pickle.dump((job, kwargs), proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
+            # length-prefixed, so that the child can read a job before it may unpickle
+            # it (`_serve`)
+            data = pickle.dumps((job, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
+            proc.stdin.write(_LENGTH.pack(len(data)))
+            proc.stdin.write(data)
             proc.stdin.flush()
         except BrokenPipeError:
             raise self._died() from None
@@ -214,12 +246,23 @@ def _die_with_parent(parent: int) -> None:
         os._exit(1)
 
 
-def _serve(inp: BinaryIO, out: BinaryIO) -> int:
+def _serve(inp: BinaryIO, out: BinaryIO, ready: Callable[[], None] = lambda: None) -> int:
+    """Answer jobs until stdin closes.
+
+    A job's bytes are read as they come, its unpickling waits for ``ready()`` (the
+    preload's end): unpickling imports modules (numpy's), which must not happen in two
+    threads at once (a partially initialised module)."""
     while True:
-        try:
-            job, kwargs = pickle.load(inp)
-        except EOFError:
+        head = inp.read(_LENGTH.size)
+        if len(head) < _LENGTH.size:
             return 0
+        (size,) = _LENGTH.unpack(head)
+        data = inp.read(size)
+        if len(data) < size:  # the parent is gone
+            return 0
+        ready()  # a failed import ends the child (the parent: "ended without an answer")
+        job, kwargs = pickle.loads(data)
+        del data
         try:
             reply: tuple[Any, ...] = ("ok", JOBS[job](**kwargs))
         except BaseException as exc:  # noqa: BLE001 - every failure goes to the parent
@@ -233,28 +276,39 @@ def _serve(inp: BinaryIO, out: BinaryIO) -> int:
 
 
 def main(argv: Sequence[str]) -> int:
-    """The child: ``PARENT_PID [MODULE ...]`` (modules imported before any job)."""
+    """The child: ``PARENT_PID NICENESS [MODULE ...]`` (modules imported before any job,
+    in a thread of that niceness)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(int(argv[0]))
     out = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # a stray print goes to stderr
-    _preload(argv[1:])
-    return _serve(sys.stdin.buffer, out)
+    # The first job is read while the imports run: the parent's send of a run's arrays
+    # never waits for them (on a busy machine niced imports may take seconds).
+    ready = _preload(argv[2:], int(argv[1]))
+    return _serve(sys.stdin.buffer, out, ready)
 
 
 #: Niceness of the thread that imports the preloaded modules (Linux: per thread).
 PRELOAD_NICENESS = 10
 
 
-def _preload(modules: Sequence[str]) -> None:
-    """Import ``modules`` in a thread of low priority: the imports use only CPU that
-    the run (its loop, the swarm of ``tune``) leaves idle; the jobs then run in the
-    main thread at the normal priority (a process cannot lower its niceness again)."""
+def _preload(modules: Sequence[str], niceness: int = PRELOAD_NICENESS) -> Callable[[], None]:
+    """Start importing ``modules`` in a thread of niceness ``niceness`` (by default low
+    priority: the imports use only CPU that the run's loop leaves idle); returns the
+    function that waits for the imports to end (and raises their error).
+
+    The jobs run in the main thread at the normal priority.  A job that arrives before
+    the imports are done (a busy machine starves a niced thread) gives the importing
+    thread the normal priority back where the system allows it (raising a priority
+    needs ``CAP_SYS_NICE`` or an ``RLIMIT_NICE``, e.g. as root); elsewhere it waits."""
     failed: list[BaseException] = []
+    tid: list[int] = []
 
     def work() -> None:
+        tid.append(threading.get_native_id())
         with contextlib.suppress(OSError, AttributeError):
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), PRELOAD_NICENESS)
+            if niceness:
+                os.setpriority(os.PRIO_PROCESS, tid[0], niceness)
         try:
             for module in modules:
                 importlib.import_module(module)
@@ -263,10 +317,22 @@ def _preload(modules: Sequence[str]) -> None:
 
     t = threading.Thread(target=work, name="preload", daemon=True)
     t.start()
-    t.join()
-    if failed:
-        raise failed[0]
 
+    def ready() -> None:
+        if t.is_alive() and niceness and tid:
+            with contextlib.suppress(OSError, AttributeError):
+                os.setpriority(os.PRIO_PROCESS, tid[0], 0)
+        t.join()
+        if failed:
+            raise failed[0]
+
+    return ready
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv[1:]))
+    # Every job has answered (and closed its files) before stdin closes: the child ends
+    # without the interpreter's teardown of matplotlib, rerun-sdk and pyarrow (~0.2 s,
+    # which the parent would wait for when it reaps the child).
+    code = main(sys.argv[1:])
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)

@@ -61,7 +61,9 @@ from scenarios.cosim.loop import RunData, run_cosim
 from scenarios.cosim.sumo_io import CONFIG_FILE, NETWORK_FILE, ROUTE_FILE
 from scenarios.outputs.array_outputs import (
     outputs_job,
+    string_verdict,
     timeseries_table,
+    verdict_job,
     write_worker_outputs,
 )
 from scenarios.outputs.files import StagedOutput
@@ -81,6 +83,8 @@ MAX_LISTED_COLLISIONS = 1000
 #: Parquet table (and the recording, with rerun-sdk), the one that draws the figures.
 FILES_PRELOAD: tuple[str, ...] = ("pyarrow.parquet", "scenarios.outputs.array_outputs")
 RECORDING_PRELOAD: tuple[str, ...] = ("analysis.recording",)
+#: The string-stability verdict (strings of two or more egos): python-control, scipy.
+STUDY_PRELOAD: tuple[str, ...] = ("scenarios.experiments.string_study",)
 FIGURES_PRELOAD: tuple[str, ...] = ("analysis.plots", *FILES_PRELOAD)
 #: Above this many string values per signal (samples x vehicles) the figures' worker
 #: writes the Parquet table, the other one the recording alone.  Measured (2026-12-16,
@@ -245,16 +249,7 @@ def _string_stability(run: RunData) -> dict[str, Any] | None:
 def _string_stability_of(run: RunData) -> dict[str, Any] | None:
     if run.scenario.ego.count < 2:
         return None
-    from scenarios.experiments.string_study import run_verdict
-
-    try:
-        sp = run.signals["gap_m"] - run.signals["desired_gap_m"]
-        sp[~np.isfinite(sp)] = np.nan
-        ss = run_verdict(run.scenario, run.time_s, run.signals["speed_mps"], sp,
-                         run.vehicle_ids)
-        return dict(jsonable(ss))
-    except Exception as exc:  # noqa: BLE001 - reported, not hidden
-        return {"error": str(exc)}
+    return string_verdict(**verdict_job(run))["string_stability"]
 
 
 def _road_layout(sc: Scenario) -> Any:  # -> analysis.recording.RoadLayout
@@ -454,26 +449,18 @@ def run_scenario(
     rec = bool(sc.output.recording if recording is None else recording)
     plots = bool(sc.output.plots)
     with StagedOutput(Path(out), "run", overwrite=overwrite, protect=protect) as stage, \
-            _output_workers(recording=rec, plots=plots, allowed=output_worker) as workers:
+            _output_workers(recording=rec, plots=plots, verdict=sc.ego.count >= 2,
+                            allowed=output_worker) as workers:
         d = stage.path
         t0 = time.perf_counter()
         run = cosim(d)
         t_out = time.perf_counter()
         clock = StageClock(run.timings_s)
-        ss = _string_stability(run)
         side: dict[str, float] = {}
-        if workers:  # the figures, the recording and the table there, the metrics here
-            # The table goes with the figures when the recording is large: the figures
-            # hardly grow with the string, the table and the recording do.
-            big = rec and run.time_s.size * len(run.vehicle_ids) > PARQUET_WITH_FIGURES_VALUES
-            table_with_figures = "figures" in workers and big
-            with clock.stage("worker_send_s"):
-                if "figures" in workers:
-                    workers["figures"].submit("run_outputs", **outputs_job(
-                        run, d, ss, plots=True, parquet=table_with_figures))
-                workers["files"].submit("run_outputs", **outputs_job(
-                    run, d, ss, recording=rec, parquet=not table_with_figures))
+        if workers:  # the figures, the recording, the table and the verdict there
+            ss = _outputs_to_workers(run, d, workers, clock, recording=rec)
         else:
+            ss = _string_stability(run)
             side = write_worker_outputs(**outputs_job(run, d, ss, recording=rec, plots=plots,
                                                       parquet=True))
         (d / "scenario.toml").write_text(scenario_toml(sc), encoding="utf-8")
@@ -481,7 +468,9 @@ def run_scenario(
         if workers:
             with clock.stage("worker_wait_s"):
                 for w in workers.values():
-                    side.update(w.result())
+                    while w.pending:
+                        for name, seconds in w.result().items():
+                            side[name] = side.get(name, 0.0) + seconds
         for name in ("parquet_s", "recording_s", "figures_s"):
             if name in side:  # in a worker: beside the stages above, not after them
                 clock.add(name, side[name])
@@ -494,13 +483,49 @@ def run_scenario(
     return _result(sc, _lazy_table(run), metrics, run, saved, saved_to=saved)
 
 
+def _outputs_to_workers(run: RunData, d: Path, workers: dict[str, OutputWorker],
+                        clock: StageClock, *, recording: bool) -> dict[str, Any] | None:
+    """Send a run's output jobs to its workers (`_output_workers`); returns the run's
+    string-stability verdict (`_string_stability`; None for fewer than two egos).
+
+    The files' worker computes the verdict first (it imported the study, with
+    python-control and scipy, ~0.6 s, while the loop ran) while the figures' worker
+    starts on the figures that do not show it; then the files' worker writes the table
+    (or not: see below) and the recording, and the figures' worker draws
+    ``string_amplification.png``.  The answers are read by the caller
+    (`OutputWorker.pending`)."""
+    # The table goes with the figures when the recording is large: the figures hardly
+    # grow with the string, the table and the recording do.
+    big = recording and run.time_s.size * len(run.vehicle_ids) > PARQUET_WITH_FIGURES_VALUES
+    table_with_figures = "figures" in workers and big
+    verdict = run.scenario.ego.count >= 2
+    with clock.stage("worker_send_s"):
+        if verdict:
+            workers["files"].submit("string_verdict", **verdict_job(run))
+        if "figures" in workers:
+            workers["figures"].submit("run_outputs", **outputs_job(
+                run, d, None, plots=True, parquet=table_with_figures))
+    ss = None
+    if verdict:
+        with clock.stage("string_stability_wait_s"):
+            got = workers["files"].result()
+        clock.add("string_stability_s", got["string_stability_s"])
+        ss = got["string_stability"]
+    with clock.stage("worker_send_s"):
+        workers["files"].submit("run_outputs", **outputs_job(
+            run, d, ss, recording=recording, parquet=not table_with_figures))
+        if "figures" in workers and ss is not None:
+            workers["figures"].submit("string_figure", out_dir=str(d), string_stability=ss)
+    return ss
+
+
 @contextlib.contextmanager
-def _output_workers(*, recording: bool, plots: bool,
+def _output_workers(*, recording: bool, plots: bool, verdict: bool,
                     allowed: bool | None) -> Iterator[dict[str, OutputWorker]]:
     """The run's output workers (`scenarios.outputs.worker`), importing what their jobs
-    need while the run goes on: ``files`` (the Parquet table, the recording) and
-    ``figures`` (matplotlib); none when not allowed (``allowed=False``) or where they
-    do not pay (one CPU)."""
+    need while the run goes on: ``files`` (the string-stability verdict with
+    ``verdict``, the Parquet table, the recording) and ``figures`` (matplotlib); none
+    when not allowed (``allowed=False``) or where they do not pay (one CPU)."""
     if allowed is False or not worker_enabled():
         yield {}
         return
@@ -509,7 +534,8 @@ def _output_workers(*, recording: bool, plots: bool,
         if plots:
             workers["figures"] = stack.enter_context(OutputWorker(FIGURES_PRELOAD))
         workers["files"] = stack.enter_context(OutputWorker(
-            FILES_PRELOAD + (RECORDING_PRELOAD if recording else ())))
+            FILES_PRELOAD + (RECORDING_PRELOAD if recording else ())
+            + (STUDY_PRELOAD if verdict else ())))
         yield workers
 
 
