@@ -128,6 +128,89 @@ def test_worker_ignores_sigint_and_dies_with_its_parent(tmp_path: Path) -> None:
         parent.wait()
 
 
+def _module(tmp_path: Path, name: str, body: str) -> Path:
+    d = tmp_path / "mods"
+    d.mkdir(exist_ok=True)
+    (d / f"{name}.py").write_text(textwrap.dedent(body))
+    return d
+
+
+def test_a_job_is_read_while_the_imports_run(tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    # A job far larger than the pipe's buffer is taken off the pipe while a slow
+    # preload (1.5 s) goes on: the parent's send does not wait for the imports, and the
+    # job then runs (unpickled after them) with every value intact.
+    d = _module(tmp_path, "hev_acc_slow_import", "import time\ntime.sleep(1.5)\n")
+    monkeypatch.setenv("PYTHONPATH", str(d))
+    a = np.random.default_rng(2).normal(size=(200_000, 4))  # 6.4 MB
+    with OutputWorker(("hev_acc_slow_import",)) as w:
+        t0 = time.monotonic()
+        w.submit("echo", values=a)
+        sent_s = time.monotonic() - t0
+        back = w.result()
+        answered_s = time.monotonic() - t0
+    np.testing.assert_array_equal(back["values"], a)
+    assert answered_s > 1.0  # the job waited for the imports ...
+    assert sent_s < 0.5 * answered_s  # ... its send did not
+
+
+@pytest.mark.parametrize("niceness", [None, 0])
+def test_the_preload_runs_at_the_niceness_asked_for(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, niceness: int | None) -> None:
+    # By default the imports run niced (a run's loop goes on meanwhile); tune's worker
+    # asks for 0: the imports run at the process's own priority.
+    mark = tmp_path / "nice.txt"
+    d = _module(tmp_path, "hev_acc_nice_probe", f"""
+        import os, threading
+        with open({str(mark)!r} + ".tmp", "w") as fh:
+            fh.write(str(os.getpriority(os.PRIO_PROCESS, threading.get_native_id())))
+        os.replace({str(mark)!r} + ".tmp", {str(mark)!r})
+    """)
+    monkeypatch.setenv("PYTHONPATH", str(d))
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    with OutputWorker(("hev_acc_nice_probe",), niceness=niceness) as w:
+        end = time.monotonic() + 30.0
+        while not mark.exists():  # no job before the probe ran (a job lifts the niceness)
+            assert time.monotonic() < end
+            time.sleep(0.02)
+        w.submit("echo")
+        w.result()
+    assert int(mark.read_text()) == (max(10, base) if niceness is None else base)
+
+
+def test_the_worker_is_this_checkouts_whatever_the_directory(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Started from a directory that holds another `scenarios` package (another
+    # checkout of hev-acc), the child still runs this package's worker.
+    fake = tmp_path / "scenarios" / "outputs"
+    fake.mkdir(parents=True)
+    for init in (tmp_path / "scenarios", fake):
+        (init / "__init__.py").write_text("")
+    (fake / "worker.py").write_text("raise SystemExit('the wrong worker')\n")
+    monkeypatch.chdir(tmp_path)
+    with OutputWorker() as w:
+        w.submit("echo", name="ours")
+        assert w.result()["name"] == "ours"
+
+
+def test_the_tune_figure_job_does_not_import_the_tune_command() -> None:
+    # The worker draws Fig. 6 from analysis.convergence_plot: neither scenarios.
+    # experiments.tune nor the worker imports the other (no cycle).
+    code = textwrap.dedent("""
+        import sys, tempfile, pathlib
+        import scenarios.outputs.worker as w
+        out = pathlib.Path(tempfile.mkdtemp()) / "c.png"
+        w.JOBS["tune_figure"](path=str(out), history=[3.0, 2.0, 1.5], paper_gains_cost=7.0,
+                              n_particles=30, kp=4.7, ki=0.09, kd=5.2, cost=1.5)
+        print(out.read_bytes()[:4] == b"\\x89PNG",
+              "scenarios.experiments.tune" in sys.modules,
+              "scenarios.experiments" in sys.modules)
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=Path(writer.__file__).resolve().parents[2])
+    assert out.stdout.split() == ["True", "False", "False"], out.stderr
+
+
 def test_enabled_follows_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "0")
     assert not enabled()
@@ -188,10 +271,36 @@ def test_workers_write_the_same_files_as_the_process(tmp_path: Path,
     assert ma == mb
     t = json.loads((a / "metrics.json").read_text())["timings_s"]
     parts = ("worker_send_s", "metrics_s", "worker_wait_s")  # the run's own, in turn
-    assert {*parts, "parquet_s", "recording_s", "figures_s", "outputs_s"} <= set(t)
+    assert {*parts, "string_stability_s", "parquet_s", "recording_s", "figures_s",
+            "outputs_s"} <= set(t)
     assert sum(t[k] for k in parts) <= t["outputs_s"] <= t["run_s"]
     marker = json.loads((a / ".hev-acc-output.json").read_text())
     assert {"recording.rrd", "timeseries.parquet", "speed_gap.png"} <= set(marker["files"])
+
+
+@pytest.mark.sumo
+def test_a_run_with_workers_imports_no_heavy_library(tmp_path: Path) -> None:
+    # The output workers import the study (python-control, scipy), matplotlib,
+    # rerun-sdk and pyarrow; the run's own process computes the metrics only, and its
+    # metrics.json has the verdict the files' worker computed.
+    out = tmp_path / "r"
+    code = textwrap.dedent(f"""
+        import os, sys
+        os.sched_getaffinity = lambda _pid: {{0, 1}}
+        from scenarios.cli import main
+        rc = main({[*SHORT, "--out", str(out), "-q"]!r})
+        print(rc, sorted(m for m in ("scenarios.experiments.string_study", "control",
+                                     "scipy", "matplotlib", "rerun", "pyarrow", "pandas")
+                         if m in sys.modules))
+    """)
+    env = {**os.environ, "HEV_ACC_OUTPUT_WORKER": "1"}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, cwd=Path(writer.__file__).resolve().parents[2])
+    assert res.stdout.split() == ["0", "[]"], res.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["string_stability"]["verdict"] and "pairs" in m["string_stability"]
+    assert m["timings_s"]["string_stability_s"] > 0.0
+    assert (out / "string_amplification.png").stat().st_size > 0
 
 
 @pytest.mark.sumo

@@ -9,6 +9,7 @@ above the measured agreement, which is given next to each.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -216,11 +217,15 @@ def test_tune_full_defaults_beats_paper_gains(tmp_path: Path) -> None:
 
 
 def test_tune_command_does_not_import_python_control(tmp_path: Path) -> None:
-    """`hev-acc tune` stays fast: python-control (about 1 s of imports) is not loaded."""
-    code = ("import sys; from scenarios.cli import main; "
+    """`hev-acc tune` stays fast: python-control and scipy (about 1 s of imports) are not
+    loaded, nor, with its output worker (two CPUs), matplotlib: the worker draws."""
+    code = ("import os, sys; os.sched_getaffinity = lambda _pid: {0, 1}; "
+            "from scenarios.cli import main; "
             f"rc = main(['tune', '--out', {str(tmp_path / 't')!r}, '--iterations', '2', '-q']); "
-            "print(rc, sorted(m for m in ('control', 'scipy.signal', 'pandas', 'libsumo') "
-            "if m in sys.modules))")
+            "print(rc, sorted(m for m in ('control', 'scipy', 'matplotlib', 'pandas', "
+            "'libsumo', 'scenarios.experiments.paper') if m in sys.modules))")
+    env = {**os.environ, "HEV_ACC_OUTPUT_WORKER": "1"}
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True).stdout.split()
+                         check=True, env=env).stdout.split()
     assert out == ["0", "[]"]
+    assert (tmp_path / "t" / "convergence.png").read_bytes()[:4] == b"\x89PNG"
