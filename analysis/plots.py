@@ -30,10 +30,9 @@ import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 from matplotlib import colormaps
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.cm import ScalarMappable
@@ -45,6 +44,9 @@ from matplotlib.path import Path as MplPath
 from matplotlib.ticker import MaxNLocator
 
 from acc_ctrl.errors import ConfigError
+
+if TYPE_CHECKING:  # pandas is imported where a tidy table is pivoted (`string_series`):
+    import pandas as pd  # a run's figures, drawn from its arrays, never need it
 
 __all__ = [
     "CROWD_LINES",
@@ -184,6 +186,8 @@ def string_series(tidy: pd.DataFrame) -> StringSeries:
         Columns ``time_s`` (s), ``vehicle``, ``role``, ``speed_mps`` (m/s); ``pos_m``,
         ``gap_m``, ``desired_gap_m`` (m) are taken where present.
     """
+    import pandas as pd
+
     _require(tidy, ("time_s", "vehicle", "role", "speed_mps"))
     role = tidy["role"]
     rows = np.flatnonzero(role.isin(("lead", "ego")).to_numpy(dtype=bool))

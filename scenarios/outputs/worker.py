@@ -6,8 +6,10 @@ goes on (a run's co-simulation loop, the PSO of ``tune``), then waits for jobs o
 stdin.  The imports run in a thread of low priority (`PRELOAD_NICENESS`), so that on a
 busy machine they take no CPU from the parent; the jobs run at the normal priority.
 A job is a name from `JOBS` and its arguments (numpy arrays and plain values,
-pickled); the child runs it and answers on its stdout with the job's result or its
-error.  The parent meanwhile writes its own outputs (the metrics), then waits for the
+pickled; arrays of a megabyte or more are written once into a shared file in
+``/dev/shm``, which the child maps and unlinks); the child reads it while its imports
+run, unpickles it after them, runs it and answers on its stdout with the job's result
+or its error.  The parent meanwhile writes its own outputs (the metrics), then waits for the
 answer: on a machine with two cores the figures, the table and the recording cost the
 run the part of them that outlasts the parent's own work.
 
@@ -26,6 +28,8 @@ Guarantees (tested in ``tests/scenarios/test_output_worker.py``):
   its stdin closes;
 * nothing the child prints reaches the terminal unless it fails (its stderr goes to a
   temporary file, shown in the error).
+* no shared file outlives the job: the child unlinks it once mapped, the parent on
+  `OutputWorker.close` if the child died first.
 
 `enabled` says whether a worker pays: at least two CPUs available to this process, and
 ``HEV_ACC_OUTPUT_WORKER`` not ``0`` (``0`` runs every output in the process itself,
@@ -36,6 +40,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import mmap
 import os
 import pickle
 import signal
@@ -141,6 +146,7 @@ class OutputWorker:
         env["PYTHONPATH"] = os.pathsep.join(
             [str(_PACKAGE_ROOT), *filter(None, [env.get("PYTHONPATH")])])
         self._pending = 0
+        self._shared: list[str] = []  # files of arrays sent (the child unlinks them)
         self._proc: subprocess.Popen[bytes] | None = subprocess.Popen(
             # -P: not the current directory first on sys.path (a run started in another
             # checkout of hev-acc would run that checkout's worker)
@@ -164,11 +170,11 @@ class OutputWorker:
             raise KeyError(job)
         proc = self._alive()
         assert proc.stdin is not None
+        # Length-prefixed, so that the child can read a job before it may unpickle it
+        # (`_serve`); large arrays go through a shared file (`_share`).
+        kind, data = _share((job, kwargs), self._shared)
         try:
-            # length-prefixed, so that the child can read a job before it may unpickle
-            # it (`_serve`)
-            data = pickle.dumps((job, kwargs), protocol=pickle.HIGHEST_PROTOCOL)
-            proc.stdin.write(_LENGTH.pack(len(data)))
+            proc.stdin.write(kind + _LENGTH.pack(len(data)))
             proc.stdin.write(data)
             proc.stdin.flush()
         except BrokenPipeError:
@@ -212,6 +218,10 @@ class OutputWorker:
             if proc.stdout is not None:
                 proc.stdout.close()
             self._stderr.close()
+            for path in self._shared:  # gone unless the child died before mapping it
+                with contextlib.suppress(OSError):
+                    os.unlink(path)
+            self._shared.clear()
 
     def __enter__(self) -> OutputWorker:
         return self
@@ -231,6 +241,63 @@ class OutputWorker:
         err = self._stderr.read().decode(errors="replace")
         last = err.strip().splitlines()[-1] if err.strip() else f"exit status {code}"
         return OutputWorkerError(f"output worker ended without an answer: {last}", err)
+
+
+# ----------------------------------------------------------------------------- transfer
+#: Jobs whose arrays hold at least this many bytes send them through a shared file.
+SHARED_MIN_BYTES = 1 << 20
+#: Alignment of each array in the shared file (bytes).
+_ALIGN = 64
+
+
+def _shared_dir() -> str:
+    """Where shared files go: ``/dev/shm`` (memory) where there is one, else the
+    temporary directory."""
+    shm = "/dev/shm"  # noqa: S108 - a private file (mkstemp), unlinked once mapped
+    return shm if os.path.isdir(shm) and os.access(shm, os.W_OK) else tempfile.gettempdir()
+
+
+def _share(obj: Any, shared: list[str]) -> tuple[bytes, bytes]:
+    """``(kind, bytes)`` of a job: ``b"I"`` and its pickle, or, when its arrays are
+    large, ``b"S"`` and a pickle of the shared file's path, the arrays' spans in it and
+    the job's pickle without them (pickle protocol 5's out-of-band buffers).  The file
+    (in `_shared_dir`, listed in ``shared``) is written once; the child maps it instead
+    of reading and unpickling a copy of every array (~0.1 s per 64 MB on each side).
+    If the file cannot be written (a full ``/dev/shm``), the job goes inline."""
+    buffers: list[pickle.PickleBuffer] = []
+    data = pickle.dumps(obj, protocol=5, buffer_callback=buffers.append)
+    views = [b.raw() for b in buffers]
+    if sum(v.nbytes for v in views) < SHARED_MIN_BYTES:
+        return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    fd, path = tempfile.mkstemp(prefix=".hev-acc-job-", dir=_shared_dir())
+    spans: list[tuple[int, int]] = []
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            for v in views:
+                offset = -(-fh.tell() // _ALIGN) * _ALIGN
+                fh.seek(offset)
+                fh.write(v)
+                spans.append((offset, v.nbytes))
+    except OSError:
+        with contextlib.suppress(OSError):
+            os.unlink(path)
+        return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    shared.append(path)
+    return b"S", pickle.dumps((path, spans, data), protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def _unshare(kind: bytes, data: bytes) -> Any:
+    """The job `_share` sent: its arrays are copy-on-write maps of the shared file,
+    which is unlinked at once (it lives on as long as they do)."""
+    if kind == b"I":
+        return pickle.loads(data)
+    path, spans, payload = pickle.loads(data)
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        mem = mmap.mmap(fh.fileno(), size, access=mmap.ACCESS_COPY) if size else b""
+    os.unlink(path)
+    view = memoryview(mem)
+    return pickle.loads(payload, buffers=[view[a:a + n] for a, n in spans])
 
 
 # ----------------------------------------------------------------------------- child
@@ -253,15 +320,15 @@ def _serve(inp: BinaryIO, out: BinaryIO, ready: Callable[[], None] = lambda: Non
     preload's end): unpickling imports modules (numpy's), which must not happen in two
     threads at once (a partially initialised module)."""
     while True:
-        head = inp.read(_LENGTH.size)
-        if len(head) < _LENGTH.size:
+        head = inp.read(1 + _LENGTH.size)
+        if len(head) < 1 + _LENGTH.size:
             return 0
-        (size,) = _LENGTH.unpack(head)
+        (size,) = _LENGTH.unpack(head[1:])
         data = inp.read(size)
         if len(data) < size:  # the parent is gone
             return 0
         ready()  # a failed import ends the child (the parent: "ended without an answer")
-        job, kwargs = pickle.loads(data)
+        job, kwargs = _unshare(head[:1], data)
         del data
         try:
             reply: tuple[Any, ...] = ("ok", JOBS[job](**kwargs))

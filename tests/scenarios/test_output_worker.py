@@ -154,6 +154,39 @@ def test_a_job_is_read_while_the_imports_run(tmp_path: Path,
     assert sent_s < 0.5 * answered_s  # ... its send did not
 
 
+def test_large_arrays_go_through_a_shared_file_left_nowhere(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from scenarios.outputs import worker
+
+    shm = tmp_path / "shm"
+    shm.mkdir()
+    monkeypatch.setattr(worker, "_shared_dir", lambda: str(shm))
+    rng = np.random.default_rng(3)
+    signals = {"a": rng.normal(size=(4001, 101)), "b": rng.normal(size=(300, 7))}
+    signals["a"][5, 6] = np.nan
+    strided = signals["a"][:, 1:]  # not contiguous: pickled inline beside the others
+    with OutputWorker() as w:
+        w.submit("echo", signals=signals, strided=strided, name="x")
+        assert len(list(shm.iterdir())) <= 1  # one file for the job's arrays
+        back = w.result()
+        assert list(shm.iterdir()) == []  # the child unlinked it once mapped
+        for k, v in signals.items():
+            np.testing.assert_array_equal(back["signals"][k], v)
+        np.testing.assert_array_equal(back["strided"], strided)
+        assert back["name"] == "x"
+        w.submit("echo", small=np.arange(10))  # small arrays: inline, no file
+        assert list(shm.iterdir()) == []
+        assert list(w.result()["small"]) == list(range(10))
+    # a child that dies before it maps the file: the parent removes it on close
+    d = _module(tmp_path, "hev_acc_slow_import", "import time\ntime.sleep(30)\n")
+    monkeypatch.setenv("PYTHONPATH", str(d))
+    w = OutputWorker(("hev_acc_slow_import",))
+    w.submit("echo", signals=signals)
+    assert len(list(shm.iterdir())) == 1
+    w.close()
+    assert list(shm.iterdir()) == []
+
+
 @pytest.mark.parametrize("niceness", [None, 0])
 def test_the_preload_runs_at_the_niceness_asked_for(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, niceness: int | None) -> None:
