@@ -269,7 +269,10 @@ def _share(obj: Any, shared: list[str]) -> tuple[bytes, bytes]:
     views = [b.raw() for b in buffers]
     if sum(v.nbytes for v in views) < SHARED_MIN_BYTES:
         return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    fd, path = tempfile.mkstemp(prefix=".hev-acc-job-", dir=_shared_dir())
+    try:
+        fd, path = tempfile.mkstemp(prefix=".hev-acc-job-", dir=_shared_dir())
+    except OSError:
+        return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
     spans: list[tuple[int, int]] = []
     try:
         with os.fdopen(fd, "wb") as fh:

@@ -177,6 +177,12 @@ def test_large_arrays_go_through_a_shared_file_left_nowhere(
         w.submit("echo", small=np.arange(10))  # small arrays: inline, no file
         assert list(shm.iterdir()) == []
         assert list(w.result()["small"]) == list(range(10))
+    # no room for the file (here: no directory): the job goes inline
+    monkeypatch.setattr(worker, "_shared_dir", lambda: str(tmp_path / "missing"))
+    with OutputWorker() as w:
+        w.submit("echo", signals=signals)
+        np.testing.assert_array_equal(w.result()["signals"]["a"], signals["a"])
+    monkeypatch.setattr(worker, "_shared_dir", lambda: str(shm))
     # a child that dies before it maps the file: the parent removes it on close
     d = _module(tmp_path, "hev_acc_slow_import", "import time\ntime.sleep(30)\n")
     monkeypatch.setenv("PYTHONPATH", str(d))
