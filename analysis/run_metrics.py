@@ -47,13 +47,25 @@ StepWindow = tuple[float, float, float, float]
 def max_overshoot_pct(
     time_s: np.ndarray, speed_mps: np.ndarray, windows: Sequence[StepWindow]
 ) -> float | None:
-    """Largest step overshoot (%) of ``speed_mps`` over the step windows; None if none."""
+    """Largest step overshoot (%) of ``speed_mps`` over the step windows; None if none.
+
+    `analysis.metrics.step_metrics`'s ``overshoot_pct``, computed alone (the same
+    operations, so the same bits: its other figures cost a run of hundreds of egos
+    ~1 ms per ego); a window it would refuse is still handed to it, to raise."""
     best: float | None = None
+    v = np.asarray(speed_mps, dtype=float)
+    t = np.asarray(time_s, dtype=float)
+    fast = v.ndim == 1 and t.shape == v.shape and bool(np.all(np.diff(t) > 0.0))
     for t0, t1, v0, v1 in windows:
         m = (time_s >= t0) & (time_s < t1)
         if m.sum() < 3 or abs(v1 - v0) < 1e-6:
             continue
-        ov = step_metrics(time_s[m], speed_mps[m], v0, v1).overshoot_pct
+        step = float(v1) - float(v0)
+        if fast and np.isfinite(step):
+            z = (v[m] - float(v0)) / step
+            ov = max(float(z.max()) - 1.0, 0.0) * 100.0
+        else:
+            ov = step_metrics(time_s[m], speed_mps[m], v0, v1).overshoot_pct
         best = ov if best is None else max(best, ov)
     return best
 

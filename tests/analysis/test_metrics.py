@@ -176,3 +176,30 @@ def test_jerk_nonuniform_steps() -> None:
     a = 2.0 * t
     a[3] += 0.1  # a kink: 0.1 / 0.05 + 2 = 4 m/s^3
     assert max_abs_jerk_mps3(t, a) == pytest.approx(4.0)
+
+
+def test_run_overshoot_is_step_metrics_overshoot_to_the_bit() -> None:
+    # analysis.run_metrics computes the overshoot alone (fast); it must be the number
+    # step_metrics gives, bit for bit, over rising and falling steps, NaN samples and
+    # windows too short to count.
+    from analysis.run_metrics import max_overshoot_pct
+
+    rng = np.random.default_rng(5)
+    t = np.arange(4001) * 0.1
+    windows = [(10.0, 60.0, 20.0, 25.0), (60.0, 150.0, 25.0, 18.0),
+               (150.0, 150.15, 18.0, 30.0), (150.0, 300.0, 18.0, 18.0 + 1e-3),
+               (300.0, 400.0, 22.0, 22.0)]
+    for trial in range(20):
+        v = 20.0 + np.cumsum(rng.normal(scale=0.05, size=t.size))
+        if trial % 3 == 0:
+            v[rng.integers(0, t.size)] = np.nan
+        expected = None
+        for t0, t1, v0, v1 in windows:
+            m = (t >= t0) & (t < t1)
+            if m.sum() < 3 or abs(v1 - v0) < 1e-6:
+                continue
+            ov = step_metrics(t[m], v[m], v0, v1).overshoot_pct
+            expected = ov if expected is None else max(expected, ov)
+        got = max_overshoot_pct(t, v, windows)
+        assert (got == expected) or (np.isnan(got) and np.isnan(expected)), (got, expected)
+    assert max_overshoot_pct(t, t * 0.0 + 20.0, []) is None
