@@ -2,7 +2,7 @@
 
 Kept apart from `scenarios.experiments.paper` so that the command imports numpy,
 matplotlib's Agg canvas and the tuner only (matplotlib in a second process,
-`scenarios.outputs.worker`, at the normal priority while the swarm runs; it then draws
+`scenarios.outputs.worker`, while the swarm runs, where a CPU is idle; it then draws
 the figure of `analysis.convergence_plot`):
 python-control (about a second to import, mostly scipy.signal) is not needed to tune.
 The tuned gains' cost is checked here by a second method, the exact state-space
@@ -26,8 +26,7 @@ from analysis.convergence_plot import PRELOAD as FIGURE_PRELOAD
 from analysis.convergence_plot import draw_convergence
 from scenarios.outputs.files import StagedOutput
 from scenarios.outputs.jsonable import write_json
-from scenarios.outputs.worker import OutputWorker
-from scenarios.outputs.worker import enabled as worker_enabled
+from scenarios.outputs.worker import OutputWorker, idle_cpu
 
 __all__ = ["PAPER_GAINS", "draw_convergence", "run_tune", "tune_summary",
            "write_tune_outputs"]
@@ -153,11 +152,9 @@ def run_tune(
     """
     with StagedOutput(Path(out_dir), "tune", overwrite=overwrite) as stage, \
             contextlib.ExitStack() as stack:
-        # matplotlib (~0.4 s to import) is imported by a second process meanwhile, at
-        # the normal priority: the command waits for the figure anyway, and niced
-        # imports would only wait for other processes on a busy machine
-        worker = stack.enter_context(OutputWorker(FIGURE_PRELOAD, niceness=0)) \
-            if worker_enabled() else None
+        # matplotlib (~0.4 s to import) is imported by a second process meanwhile, if a
+        # CPU is idle (niced: it does not slow the swarm; the figure's job lifts it)
+        worker = stack.enter_context(OutputWorker(FIGURE_PRELOAD)) if idle_cpu() else None
         tune = tune_summary(seed, particles, iterations)
         write_tune_outputs(stage, tune, worker)
         stage.commit()

@@ -55,7 +55,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
-__all__ = ["JOBS", "OutputWorker", "OutputWorkerError", "enabled"]
+__all__ = ["JOBS", "OutputWorker", "OutputWorkerError", "enabled", "idle_cpu"]
 
 #: A job's length in bytes, before its pickle on the child's stdin.
 _LENGTH = struct.Struct("<Q")
@@ -72,15 +72,36 @@ class OutputWorkerError(RuntimeError):
         self.details = details
 
 
+def _cpus() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
+
+
 def enabled() -> bool:
     """Whether outputs go to a worker process: two or more CPUs, not disabled."""
     if os.environ.get(ENV_VAR, "1").strip() == "0":
         return False
+    return _cpus() >= 2
+
+
+def idle_cpu() -> bool:
+    """Whether a worker would find a CPU idle: `enabled`, and the one-minute load average
+    leaves one free (below the CPUs less a half), or ``HEV_ACC_OUTPUT_WORKER=1`` says to
+    use one anyway.  For a short command (``tune``, ~1 s) whose parent waits for the
+    worker: on a busy machine the worker's imports only compete with the parent's own
+    work, and the command is faster in one process (measured: 1.59 s against 1.74 s
+    at load 5 on 2 cores)."""
+    if not enabled():
+        return False
+    if os.environ.get(ENV_VAR, "").strip() == "1":
+        return True
     try:
-        cpus = len(os.sched_getaffinity(0))
+        load = os.getloadavg()[0]
     except (AttributeError, OSError):
-        cpus = os.cpu_count() or 1
-    return cpus >= 2
+        return True
+    return load < _cpus() - 0.5
 
 
 # ----------------------------------------------------------------------------- jobs
@@ -134,8 +155,8 @@ JOBS: dict[str, Callable[..., Any]] = {
 class OutputWorker:
     """A child process that imports ``preload`` now and runs jobs later (see module).
 
-    ``niceness``: of the child's importing thread (`PRELOAD_NICENESS` by default, for a
-    run whose loop goes on meanwhile; 0 where the parent waits for the imports anyway).
+    ``niceness``: of the child's importing thread (`PRELOAD_NICENESS` by default: the
+    imports take no CPU from the parent's own work; 0: the process's own priority).
     Use as a context manager (or call `close`): leaving it kills a child still running.
     """
 

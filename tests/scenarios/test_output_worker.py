@@ -196,8 +196,8 @@ def test_large_arrays_go_through_a_shared_file_left_nowhere(
 @pytest.mark.parametrize("niceness", [None, 0])
 def test_the_preload_runs_at_the_niceness_asked_for(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, niceness: int | None) -> None:
-    # By default the imports run niced (a run's loop goes on meanwhile); tune's worker
-    # asks for 0: the imports run at the process's own priority.
+    # By default the imports run niced (a run's loop goes on meanwhile); with 0 they
+    # run at the process's own priority.
     mark = tmp_path / "nice.txt"
     d = _module(tmp_path, "hev_acc_nice_probe", f"""
         import os, threading
@@ -248,6 +248,25 @@ def test_the_tune_figure_job_does_not_import_the_tune_command() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, cwd=Path(writer.__file__).resolve().parents[2])
     assert out.stdout.split() == ["True", "False", "False"], out.stderr
+
+
+def test_tune_uses_a_worker_only_where_a_cpu_is_idle(monkeypatch: pytest.MonkeyPatch) -> None:
+    from scenarios.outputs.worker import idle_cpu
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    monkeypatch.delenv("HEV_ACC_OUTPUT_WORKER", raising=False)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.3, 0.3, 0.3))
+    assert idle_cpu()
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.6, 0.3, 0.3))  # the 2nd CPU is busy
+    assert not idle_cpu()
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "1")  # asked for: a worker anyway
+    assert idle_cpu()
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "0")
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert not idle_cpu()
+    monkeypatch.delenv("HEV_ACC_OUTPUT_WORKER")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0})
+    assert not idle_cpu()  # one CPU
 
 
 def test_enabled_follows_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -483,7 +502,17 @@ def test_tune_draws_the_same_figure_in_a_worker(tmp_path: Path,
     from scenarios.experiments.tune import run_tune
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "1")  # a worker whatever the load
+    started: list[int] = []
+    real_init = OutputWorker.__init__
+
+    def counting(self: OutputWorker, *a: object, **kw: object) -> None:
+        real_init(self, *a, **kw)  # type: ignore[arg-type]
+        started.append(self.pid or 0)
+
+    monkeypatch.setattr(OutputWorker, "__init__", counting)
     a = run_tune(tmp_path / "w", seed=3, particles=6, iterations=8)
+    assert len(started) == 1
     monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "0")
     b = run_tune(tmp_path / "p", seed=3, particles=6, iterations=8)
     assert (a["kp"], a["ki"], a["kd"], a["cost"]) == (b["kp"], b["ki"], b["kd"], b["cost"])
