@@ -43,6 +43,7 @@ import importlib
 import mmap
 import os
 import pickle
+import select
 import signal
 import struct
 import subprocess
@@ -55,8 +56,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, BinaryIO
 
-__all__ = ["JOBS", "OutputWorker", "OutputWorkerError", "enabled", "idle_cpu"]
+__all__ = ["JOBS", "OutputWorker", "OutputWorkerError", "enabled", "forced_workers",
+           "idle_cpu"]
 
+#: The child's first byte on its stdout: its imports are done.
+_PRELOADED = b"R"
 #: A job's length in bytes, before its pickle on the child's stdin.
 _LENGTH = struct.Struct("<Q")
 #: Environment variable: ``0`` disables the worker (outputs written in the process).
@@ -86,6 +90,12 @@ def enabled() -> bool:
     return _cpus() >= 2
 
 
+def forced_workers() -> bool:
+    """``HEV_ACC_OUTPUT_WORKER=1``: workers wherever they can run (`enabled`), whatever
+    the load (unset: where they pay, `idle_cpu` and `OutputWorker.preloaded`)."""
+    return enabled() and os.environ.get(ENV_VAR, "").strip() == "1"
+
+
 def idle_cpu() -> bool:
     """Whether a worker would find a CPU idle: `enabled`, and the one-minute load average
     leaves one free (below the CPUs less a half), or ``HEV_ACC_OUTPUT_WORKER=1`` says to
@@ -95,7 +105,7 @@ def idle_cpu() -> bool:
     at load 5 on 2 cores)."""
     if not enabled():
         return False
-    if os.environ.get(ENV_VAR, "").strip() == "1":
+    if forced_workers():
         return True
     try:
         load = os.getloadavg()[0]
@@ -167,6 +177,7 @@ class OutputWorker:
         env["PYTHONPATH"] = os.pathsep.join(
             [str(_PACKAGE_ROOT), *filter(None, [env.get("PYTHONPATH")])])
         self._pending = 0
+        self._preloaded = False  # the child's first byte read (`preloaded`)
         self._shared: list[str] = []  # files of arrays sent (the child unlinks them)
         self._proc: subprocess.Popen[bytes] | None = subprocess.Popen(
             # -P: not the current directory first on sys.path (a run started in another
@@ -202,11 +213,30 @@ class OutputWorker:
             raise self._died() from None
         self._pending += 1
 
+    def preloaded(self, timeout_s: float = 0.0) -> bool:
+        """Whether the child's imports are done (waiting at most ``timeout_s``)."""
+        if self._preloaded:
+            return True
+        proc = self._alive()
+        assert proc.stdout is not None
+        if not select.select([proc.stdout], [], [], timeout_s)[0]:
+            return False
+        self._read_preloaded(proc)
+        return True
+
+    def _read_preloaded(self, proc: subprocess.Popen[bytes]) -> None:
+        assert proc.stdout is not None
+        if proc.stdout.read(1) != _PRELOADED:
+            raise self._died()
+        self._preloaded = True
+
     def result(self) -> Any:
         """The answer to the oldest job not yet answered; raises the job's error."""
         proc = self._alive()
         assert proc.stdout is not None
         try:
+            if not self._preloaded:
+                self._read_preloaded(proc)
             reply = pickle.load(proc.stdout)
         except (EOFError, pickle.UnpicklingError):
             raise self._died() from None
@@ -375,7 +405,7 @@ def main(argv: Sequence[str]) -> int:
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # a stray print goes to stderr
     # The first job is read while the imports run: the parent's send of a run's arrays
     # never waits for them (on a busy machine niced imports may take seconds).
-    ready = _preload(argv[2:], int(argv[1]))
+    ready = _preload(argv[2:], int(argv[1]), out)
     return _serve(sys.stdin.buffer, out, ready)
 
 
@@ -383,7 +413,8 @@ def main(argv: Sequence[str]) -> int:
 PRELOAD_NICENESS = 10
 
 
-def _preload(modules: Sequence[str], niceness: int = PRELOAD_NICENESS) -> Callable[[], None]:
+def _preload(modules: Sequence[str], niceness: int = PRELOAD_NICENESS,
+             out: BinaryIO | None = None) -> Callable[[], None]:
     """Start importing ``modules`` in a thread of niceness ``niceness`` (by default low
     priority: the imports use only CPU that the run's loop leaves idle); returns the
     function that waits for the imports to end (and raises their error).
@@ -405,6 +436,10 @@ def _preload(modules: Sequence[str], niceness: int = PRELOAD_NICENESS) -> Callab
                 importlib.import_module(module)
         except BaseException as exc:  # noqa: BLE001 - raised again in the main thread
             failed.append(exc)
+        if out is not None:  # the first byte the parent reads (`OutputWorker.preloaded`);
+            with contextlib.suppress(OSError):  # no answer is written before it
+                out.write(_PRELOADED)
+                out.flush()
 
     t = threading.Thread(target=work, name="preload", daemon=True)
     t.start()

@@ -68,7 +68,7 @@ from scenarios.outputs.array_outputs import (
 )
 from scenarios.outputs.files import StagedOutput
 from scenarios.outputs.jsonable import jsonable
-from scenarios.outputs.worker import OutputWorker
+from scenarios.outputs.worker import OutputWorker, forced_workers
 from scenarios.outputs.worker import enabled as worker_enabled
 
 if TYPE_CHECKING:  # pandas is imported where a table is made (not by a CLI run)
@@ -492,21 +492,27 @@ def _outputs_to_workers(run: RunData, d: Path, workers: dict[str, OutputWorker],
     python-control and scipy, ~0.6 s, while the loop ran) while the figures' worker
     starts on the figures that do not show it; then the files' worker writes the table
     (or not: see below) and the recording, and the figures' worker draws
-    ``string_amplification.png``.  The answers are read by the caller
+    ``string_amplification.png``.  If the files' worker is still importing when the
+    loop ends (a busy machine starves its niced imports), this process computes the
+    verdict itself meanwhile (the same numbers), unless ``HEV_ACC_OUTPUT_WORKER=1``
+    asks for the workers whatever the load.  The answers are read by the caller
     (`OutputWorker.pending`)."""
     # The table goes with the figures when the recording is large: the figures hardly
     # grow with the string, the table and the recording do.
     big = recording and run.time_s.size * len(run.vehicle_ids) > PARQUET_WITH_FIGURES_VALUES
     table_with_figures = "figures" in workers and big
     verdict = run.scenario.ego.count >= 2
+    in_worker = verdict and (workers["files"].preloaded() or forced_workers())
     with clock.stage("worker_send_s"):
-        if verdict:
+        if in_worker:
             workers["files"].submit("string_verdict", **verdict_job(run))
         if "figures" in workers:
             workers["figures"].submit("run_outputs", **outputs_job(
                 run, d, None, plots=True, parquet=table_with_figures))
     ss = None
-    if verdict:
+    if verdict and not in_worker:
+        ss = _string_stability(run)
+    elif verdict:
         with clock.stage("string_stability_wait_s"):
             got = workers["files"].result()
         clock.add("string_stability_s", got["string_stability_s"])

@@ -193,6 +193,21 @@ def test_large_arrays_go_through_a_shared_file_left_nowhere(
     assert list(shm.iterdir()) == []
 
 
+def test_preloaded_says_when_the_imports_are_done(tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    d = _module(tmp_path, "hev_acc_slow_import", "import time\ntime.sleep(1.0)\n")
+    monkeypatch.setenv("PYTHONPATH", str(d))
+    with OutputWorker(("hev_acc_slow_import",)) as w:
+        assert not w.preloaded()  # still importing
+        assert w.preloaded(timeout_s=30.0)
+        assert w.preloaded()
+        w.submit("echo", name="after")  # the answers follow the marker
+        assert w.result()["name"] == "after"
+    with OutputWorker() as w:  # nothing to import; result() reads the marker itself
+        w.submit("echo", name="x")
+        assert w.result()["name"] == "x" and w.preloaded()
+
+
 @pytest.mark.parametrize("niceness", [None, 0])
 def test_the_preload_runs_at_the_niceness_asked_for(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch, niceness: int | None) -> None:
@@ -359,6 +374,30 @@ def test_a_run_with_workers_imports_no_heavy_library(tmp_path: Path) -> None:
     assert m["string_stability"]["verdict"] and "pairs" in m["string_stability"]
     assert m["timings_s"]["string_stability_s"] > 0.0
     assert (out / "string_amplification.png").stat().st_size > 0
+
+
+@pytest.mark.sumo
+def test_the_verdict_is_the_runs_own_while_the_files_worker_imports(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The files' worker still importing when the loop ends (a busy machine): the run
+    # computes the verdict itself, the same as the worker would.
+    d = _fault_module(tmp_path, "hev_acc_slow_files", "time.sleep(4)")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    monkeypatch.setenv("PYTHONPATH", str(d))
+    monkeypatch.delenv("HEV_ACC_OUTPUT_WORKER", raising=False)
+    monkeypatch.setattr(writer, "FILES_PRELOAD", (*writer.FILES_PRELOAD, "hev_acc_slow_files"))
+    code, err = _call(*SHORT, "--no-recording", "--out", str(tmp_path / "slow"))
+    assert code == 0 and err == "", err
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "1")  # the worker's verdict: the same
+    monkeypatch.setattr(writer, "FILES_PRELOAD", writer.FILES_PRELOAD[:-1])
+    code, err = _call(*SHORT, "--no-recording", "--out", str(tmp_path / "fast"))
+    assert code == 0 and err == "", err
+    slow, fast = (json.loads((tmp_path / n / "metrics.json").read_text())
+                  for n in ("slow", "fast"))
+    assert "string_stability_wait_s" not in slow["timings_s"]
+    assert "string_stability_wait_s" in fast["timings_s"]
+    assert slow["string_stability"] == fast["string_stability"]
+    assert slow["string_stability"]["verdict"]
 
 
 @pytest.mark.sumo
