@@ -488,13 +488,13 @@ def _outputs_to_workers(run: RunData, d: Path, workers: dict[str, OutputWorker],
     """Send a run's output jobs to its workers (`_output_workers`); returns the run's
     string-stability verdict (`_string_stability`; None for fewer than two egos).
 
-    The files' worker computes the verdict first (it imported the study, with
+    The verdict's worker computes the verdict (it imported the study, with
     python-control and scipy, ~0.6 s, while the loop ran) while the figures' worker
     starts on the figures that do not show it; then the files' worker writes the table
     (or not: see below) and the recording, and the figures' worker draws
-    ``string_amplification.png``.  If the files' worker is still importing when the
-    loop ends (a busy machine starves its niced imports), this process computes the
-    verdict itself meanwhile (the same numbers), unless ``HEV_ACC_OUTPUT_WORKER=1``
+    ``string_amplification.png``.  If the verdict's worker is still importing when the
+    loop ends (a busy machine starves its niced imports), it is closed and this process
+    computes the verdict itself (the same numbers), unless ``HEV_ACC_OUTPUT_WORKER=1``
     asks for the workers whatever the load.  The answers are read by the caller
     (`OutputWorker.pending`)."""
     # The table goes with the figures when the recording is large: the figures hardly
@@ -502,10 +502,13 @@ def _outputs_to_workers(run: RunData, d: Path, workers: dict[str, OutputWorker],
     big = recording and run.time_s.size * len(run.vehicle_ids) > PARQUET_WITH_FIGURES_VALUES
     table_with_figures = "figures" in workers and big
     verdict = run.scenario.ego.count >= 2
-    in_worker = verdict and (workers["files"].preloaded() or forced_workers())
+    in_worker = "verdict" in workers and (workers["verdict"].preloaded()
+                                          or forced_workers())
+    if "verdict" in workers and not in_worker:
+        workers["verdict"].close()  # still importing: its CPU goes to the others now
     with clock.stage("worker_send_s"):
         if in_worker:
-            workers["files"].submit("string_verdict", **verdict_job(run))
+            workers["verdict"].submit("string_verdict", **verdict_job(run))
         if "figures" in workers:
             workers["figures"].submit("run_outputs", **outputs_job(
                 run, d, None, plots=True, parquet=table_with_figures))
@@ -514,7 +517,7 @@ def _outputs_to_workers(run: RunData, d: Path, workers: dict[str, OutputWorker],
         ss = _string_stability(run)
     elif verdict:
         with clock.stage("string_stability_wait_s"):
-            got = workers["files"].result()
+            got = workers["verdict"].result()
         clock.add("string_stability_s", got["string_stability_s"])
         ss = got["string_stability"]
     with clock.stage("worker_send_s"):
@@ -529,9 +532,10 @@ def _outputs_to_workers(run: RunData, d: Path, workers: dict[str, OutputWorker],
 def _output_workers(*, recording: bool, plots: bool, verdict: bool,
                     allowed: bool | None) -> Iterator[dict[str, OutputWorker]]:
     """The run's output workers (`scenarios.outputs.worker`), importing what their jobs
-    need while the run goes on: ``files`` (the string-stability verdict with
-    ``verdict``, the Parquet table, the recording) and ``figures`` (matplotlib); none
-    when not allowed (``allowed=False``) or where they do not pay (one CPU)."""
+    need while the run goes on: ``files`` (the Parquet table, the recording),
+    ``figures`` (matplotlib) and, with ``verdict``, ``verdict`` (the string-stability
+    study: python-control, scipy); none when not allowed (``allowed=False``) or where
+    they do not pay (one CPU)."""
     if allowed is False or not worker_enabled():
         yield {}
         return
@@ -540,8 +544,9 @@ def _output_workers(*, recording: bool, plots: bool, verdict: bool,
         if plots:
             workers["figures"] = stack.enter_context(OutputWorker(FIGURES_PRELOAD))
         workers["files"] = stack.enter_context(OutputWorker(
-            FILES_PRELOAD + (RECORDING_PRELOAD if recording else ())
-            + (STUDY_PRELOAD if verdict else ())))
+            FILES_PRELOAD + (RECORDING_PRELOAD if recording else ())))
+        if verdict:
+            workers["verdict"] = stack.enter_context(OutputWorker(STUDY_PRELOAD))
         yield workers
 
 

@@ -326,12 +326,12 @@ def test_workers_write_the_same_files_as_the_process(tmp_path: Path,
     monkeypatch.setattr(writer, "PARQUET_WITH_FIGURES_VALUES", 0)
     code, err = _call(*SHORT, "--out", str(tmp_path / "w"))
     assert code == 0 and err == "", err
-    assert len(started) == 2  # the figures' worker and the files' worker
+    assert len(started) == 3  # the figures', the files' and the verdict's workers
     assert all(_gone_within(pid, 3.0) for pid in started)
     monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "0")
     code, err = _call(*SHORT, "--out", str(tmp_path / "p"))
     assert code == 0 and err == "", err
-    assert len(started) == 2  # none this time
+    assert len(started) == 3  # none this time
     a, b = tmp_path / "w", tmp_path / "p"
     for png in ("speed_gap.png", "time_space.png", "string_amplification.png"):
         assert (a / png).read_bytes() == (b / png).read_bytes(), png
@@ -379,17 +379,19 @@ def test_a_run_with_workers_imports_no_heavy_library(tmp_path: Path) -> None:
 @pytest.mark.sumo
 def test_the_verdict_is_the_runs_own_while_the_files_worker_imports(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    # The files' worker still importing when the loop ends (a busy machine): the run
-    # computes the verdict itself, the same as the worker would.
-    d = _fault_module(tmp_path, "hev_acc_slow_files", "time.sleep(4)")
+    # The verdict's worker still importing when the loop ends (a busy machine): the
+    # run closes it and computes the verdict itself, the same as the worker would.
+    d = _fault_module(tmp_path, "hev_acc_slow_files", "time.sleep(30)")
     monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
     monkeypatch.setenv("PYTHONPATH", str(d))
     monkeypatch.delenv("HEV_ACC_OUTPUT_WORKER", raising=False)
-    monkeypatch.setattr(writer, "FILES_PRELOAD", (*writer.FILES_PRELOAD, "hev_acc_slow_files"))
+    monkeypatch.setattr(writer, "STUDY_PRELOAD", (*writer.STUDY_PRELOAD, "hev_acc_slow_files"))
+    t0 = time.monotonic()
     code, err = _call(*SHORT, "--no-recording", "--out", str(tmp_path / "slow"))
     assert code == 0 and err == "", err
+    assert time.monotonic() - t0 < 25.0  # the slow worker was not waited for
     monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "1")  # the worker's verdict: the same
-    monkeypatch.setattr(writer, "FILES_PRELOAD", writer.FILES_PRELOAD[:-1])
+    monkeypatch.setattr(writer, "STUDY_PRELOAD", writer.STUDY_PRELOAD[:-1])
     code, err = _call(*SHORT, "--no-recording", "--out", str(tmp_path / "fast"))
     assert code == 0 and err == "", err
     slow, fast = (json.loads((tmp_path / n / "metrics.json").read_text())
