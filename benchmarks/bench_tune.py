@@ -3,8 +3,11 @@
     python benchmarks/bench_tune.py [--repeats 5] [--baseline OTHER/.venv/bin/hev-acc]
 
 Per process: the wall time, the CPU time (user + system, with the output worker that
-draws the figure) and the tuned gains (which must be the same for both: the seed is
-the default one).  Medians over the repeats; the ratio is taken repeat by repeat.
+draws the figure where one is used: a CPU idle, or ``HEV_ACC_OUTPUT_WORKER=1``) and the
+tuned gains (which must be the same for both: the seed is the default one).  Medians
+over the repeats; the ratio is taken repeat by repeat.  Run it from a directory
+outside both checkouts (an older checkout's output worker is found on the current
+directory first).
 """
 
 from __future__ import annotations
