@@ -128,6 +128,162 @@ def test_worker_ignores_sigint_and_dies_with_its_parent(tmp_path: Path) -> None:
         parent.wait()
 
 
+def _module(tmp_path: Path, name: str, body: str) -> Path:
+    d = tmp_path / "mods"
+    d.mkdir(exist_ok=True)
+    (d / f"{name}.py").write_text(textwrap.dedent(body))
+    return d
+
+
+def test_a_job_is_read_while_the_imports_run(tmp_path: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    # A job far larger than the pipe's buffer is taken off the pipe while a slow
+    # preload (1.5 s) goes on: the parent's send does not wait for the imports, and the
+    # job then runs (unpickled after them) with every value intact.
+    d = _module(tmp_path, "hev_acc_slow_import", "import time\ntime.sleep(1.5)\n")
+    monkeypatch.setenv("PYTHONPATH", str(d))
+    a = np.random.default_rng(2).normal(size=(200_000, 4))  # 6.4 MB
+    with OutputWorker(("hev_acc_slow_import",)) as w:
+        t0 = time.monotonic()
+        w.submit("echo", values=a)
+        sent_s = time.monotonic() - t0
+        back = w.result()
+        answered_s = time.monotonic() - t0
+    np.testing.assert_array_equal(back["values"], a)
+    assert answered_s > 1.0  # the job waited for the imports ...
+    assert sent_s < 0.5 * answered_s  # ... its send did not
+
+
+def test_large_arrays_go_through_a_shared_file_left_nowhere(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from scenarios.outputs import worker
+
+    shm = tmp_path / "shm"
+    shm.mkdir()
+    monkeypatch.setattr(worker, "_shared_dir", lambda: str(shm))
+    rng = np.random.default_rng(3)
+    signals = {"a": rng.normal(size=(4001, 101)), "b": rng.normal(size=(300, 7))}
+    signals["a"][5, 6] = np.nan
+    strided = signals["a"][:, 1:]  # not contiguous: pickled inline beside the others
+    with OutputWorker() as w:
+        w.submit("echo", signals=signals, strided=strided, name="x")
+        assert len(list(shm.iterdir())) <= 1  # one file for the job's arrays
+        back = w.result()
+        assert list(shm.iterdir()) == []  # the child unlinked it once mapped
+        for k, v in signals.items():
+            np.testing.assert_array_equal(back["signals"][k], v)
+        np.testing.assert_array_equal(back["strided"], strided)
+        assert back["name"] == "x"
+        w.submit("echo", small=np.arange(10))  # small arrays: inline, no file
+        assert list(shm.iterdir()) == []
+        assert list(w.result()["small"]) == list(range(10))
+    # no room for the file (here: no directory): the job goes inline
+    monkeypatch.setattr(worker, "_shared_dir", lambda: str(tmp_path / "missing"))
+    with OutputWorker() as w:
+        w.submit("echo", signals=signals)
+        np.testing.assert_array_equal(w.result()["signals"]["a"], signals["a"])
+    monkeypatch.setattr(worker, "_shared_dir", lambda: str(shm))
+    # a child that dies before it maps the file: the parent removes it on close
+    d = _module(tmp_path, "hev_acc_slow_import", "import time\ntime.sleep(30)\n")
+    monkeypatch.setenv("PYTHONPATH", str(d))
+    w = OutputWorker(("hev_acc_slow_import",))
+    w.submit("echo", signals=signals)
+    assert len(list(shm.iterdir())) == 1
+    w.close()
+    assert list(shm.iterdir()) == []
+
+
+def test_preloaded_says_when_the_imports_are_done(tmp_path: Path,
+                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    d = _module(tmp_path, "hev_acc_slow_import", "import time\ntime.sleep(1.0)\n")
+    monkeypatch.setenv("PYTHONPATH", str(d))
+    with OutputWorker(("hev_acc_slow_import",)) as w:
+        assert not w.preloaded()  # still importing
+        assert w.preloaded(timeout_s=30.0)
+        assert w.preloaded()
+        w.submit("echo", name="after")  # the answers follow the marker
+        assert w.result()["name"] == "after"
+    with OutputWorker() as w:  # nothing to import; result() reads the marker itself
+        w.submit("echo", name="x")
+        assert w.result()["name"] == "x" and w.preloaded()
+
+
+@pytest.mark.parametrize("niceness", [None, 0])
+def test_the_preload_runs_at_the_niceness_asked_for(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, niceness: int | None) -> None:
+    # By default the imports run niced (a run's loop goes on meanwhile); with 0 they
+    # run at the process's own priority.
+    mark = tmp_path / "nice.txt"
+    d = _module(tmp_path, "hev_acc_nice_probe", f"""
+        import os, threading
+        with open({str(mark)!r} + ".tmp", "w") as fh:
+            fh.write(str(os.getpriority(os.PRIO_PROCESS, threading.get_native_id())))
+        os.replace({str(mark)!r} + ".tmp", {str(mark)!r})
+    """)
+    monkeypatch.setenv("PYTHONPATH", str(d))
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    with OutputWorker(("hev_acc_nice_probe",), niceness=niceness) as w:
+        end = time.monotonic() + 30.0
+        while not mark.exists():  # no job before the probe ran (a job lifts the niceness)
+            assert time.monotonic() < end
+            time.sleep(0.02)
+        w.submit("echo")
+        w.result()
+    assert int(mark.read_text()) == (max(10, base) if niceness is None else base)
+
+
+def test_the_worker_is_this_checkouts_whatever_the_directory(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # Started from a directory that holds another `scenarios` package (another
+    # checkout of hev-acc), the child still runs this package's worker.
+    fake = tmp_path / "scenarios" / "outputs"
+    fake.mkdir(parents=True)
+    for init in (tmp_path / "scenarios", fake):
+        (init / "__init__.py").write_text("")
+    (fake / "worker.py").write_text("raise SystemExit('the wrong worker')\n")
+    monkeypatch.chdir(tmp_path)
+    with OutputWorker() as w:
+        w.submit("echo", name="ours")
+        assert w.result()["name"] == "ours"
+
+
+def test_the_tune_figure_job_does_not_import_the_tune_command() -> None:
+    # The worker draws Fig. 6 from analysis.convergence_plot: neither scenarios.
+    # experiments.tune nor the worker imports the other (no cycle).
+    code = textwrap.dedent("""
+        import sys, tempfile, pathlib
+        import scenarios.outputs.worker as w
+        out = pathlib.Path(tempfile.mkdtemp()) / "c.png"
+        w.JOBS["tune_figure"](path=str(out), history=[3.0, 2.0, 1.5], paper_gains_cost=7.0,
+                              n_particles=30, kp=4.7, ki=0.09, kd=5.2, cost=1.5)
+        print(out.read_bytes()[:4] == b"\\x89PNG",
+              "scenarios.experiments.tune" in sys.modules,
+              "scenarios.experiments" in sys.modules)
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, cwd=Path(writer.__file__).resolve().parents[2])
+    assert out.stdout.split() == ["True", "False", "False"], out.stderr
+
+
+def test_tune_uses_a_worker_only_where_a_cpu_is_idle(monkeypatch: pytest.MonkeyPatch) -> None:
+    from scenarios.outputs.worker import idle_cpu
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    monkeypatch.delenv("HEV_ACC_OUTPUT_WORKER", raising=False)
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.3, 0.3, 0.3))
+    assert idle_cpu()
+    monkeypatch.setattr(os, "getloadavg", lambda: (1.6, 0.3, 0.3))  # the 2nd CPU is busy
+    assert not idle_cpu()
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "1")  # asked for: a worker anyway
+    assert idle_cpu()
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "0")
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.0, 0.0, 0.0))
+    assert not idle_cpu()
+    monkeypatch.delenv("HEV_ACC_OUTPUT_WORKER")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0})
+    assert not idle_cpu()  # one CPU
+
+
 def test_enabled_follows_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "0")
     assert not enabled()
@@ -170,12 +326,12 @@ def test_workers_write_the_same_files_as_the_process(tmp_path: Path,
     monkeypatch.setattr(writer, "PARQUET_WITH_FIGURES_VALUES", 0)
     code, err = _call(*SHORT, "--out", str(tmp_path / "w"))
     assert code == 0 and err == "", err
-    assert len(started) == 2  # the figures' worker and the files' worker
+    assert len(started) == 3  # the figures', the files' and the verdict's workers
     assert all(_gone_within(pid, 3.0) for pid in started)
     monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "0")
     code, err = _call(*SHORT, "--out", str(tmp_path / "p"))
     assert code == 0 and err == "", err
-    assert len(started) == 2  # none this time
+    assert len(started) == 3  # none this time
     a, b = tmp_path / "w", tmp_path / "p"
     for png in ("speed_gap.png", "time_space.png", "string_amplification.png"):
         assert (a / png).read_bytes() == (b / png).read_bytes(), png
@@ -188,10 +344,62 @@ def test_workers_write_the_same_files_as_the_process(tmp_path: Path,
     assert ma == mb
     t = json.loads((a / "metrics.json").read_text())["timings_s"]
     parts = ("worker_send_s", "metrics_s", "worker_wait_s")  # the run's own, in turn
-    assert {*parts, "parquet_s", "recording_s", "figures_s", "outputs_s"} <= set(t)
+    assert {*parts, "string_stability_s", "parquet_s", "recording_s", "figures_s",
+            "outputs_s"} <= set(t)
     assert sum(t[k] for k in parts) <= t["outputs_s"] <= t["run_s"]
     marker = json.loads((a / ".hev-acc-output.json").read_text())
     assert {"recording.rrd", "timeseries.parquet", "speed_gap.png"} <= set(marker["files"])
+
+
+@pytest.mark.sumo
+def test_a_run_with_workers_imports_no_heavy_library(tmp_path: Path) -> None:
+    # The output workers import the study (python-control, scipy), matplotlib,
+    # rerun-sdk and pyarrow; the run's own process computes the metrics only, and its
+    # metrics.json has the verdict the files' worker computed.
+    out = tmp_path / "r"
+    code = textwrap.dedent(f"""
+        import os, sys
+        os.sched_getaffinity = lambda _pid: {{0, 1}}
+        from scenarios.cli import main
+        rc = main({[*SHORT, "--out", str(out), "-q"]!r})
+        print(rc, sorted(m for m in ("scenarios.experiments.string_study", "control",
+                                     "scipy", "matplotlib", "rerun", "pyarrow", "pandas")
+                         if m in sys.modules))
+    """)
+    env = {**os.environ, "HEV_ACC_OUTPUT_WORKER": "1"}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, cwd=Path(writer.__file__).resolve().parents[2])
+    assert res.stdout.split() == ["0", "[]"], res.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["string_stability"]["verdict"] and "pairs" in m["string_stability"]
+    assert m["timings_s"]["string_stability_s"] > 0.0
+    assert (out / "string_amplification.png").stat().st_size > 0
+
+
+@pytest.mark.sumo
+def test_the_verdict_is_the_runs_own_while_the_files_worker_imports(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The verdict's worker still importing when the loop ends (a busy machine): the
+    # run closes it and computes the verdict itself, the same as the worker would.
+    d = _fault_module(tmp_path, "hev_acc_slow_files", "time.sleep(30)")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    monkeypatch.setenv("PYTHONPATH", str(d))
+    monkeypatch.delenv("HEV_ACC_OUTPUT_WORKER", raising=False)
+    monkeypatch.setattr(writer, "STUDY_PRELOAD", (*writer.STUDY_PRELOAD, "hev_acc_slow_files"))
+    t0 = time.monotonic()
+    code, err = _call(*SHORT, "--no-recording", "--out", str(tmp_path / "slow"))
+    assert code == 0 and err == "", err
+    assert time.monotonic() - t0 < 25.0  # the slow worker was not waited for
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "1")  # the worker's verdict: the same
+    monkeypatch.setattr(writer, "STUDY_PRELOAD", writer.STUDY_PRELOAD[:-1])
+    code, err = _call(*SHORT, "--no-recording", "--out", str(tmp_path / "fast"))
+    assert code == 0 and err == "", err
+    slow, fast = (json.loads((tmp_path / n / "metrics.json").read_text())
+                  for n in ("slow", "fast"))
+    assert "string_stability_wait_s" not in slow["timings_s"]
+    assert "string_stability_wait_s" in fast["timings_s"]
+    assert slow["string_stability"] == fast["string_stability"]
+    assert slow["string_stability"]["verdict"]
 
 
 @pytest.mark.sumo
@@ -335,7 +543,17 @@ def test_tune_draws_the_same_figure_in_a_worker(tmp_path: Path,
     from scenarios.experiments.tune import run_tune
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "1")  # a worker whatever the load
+    started: list[int] = []
+    real_init = OutputWorker.__init__
+
+    def counting(self: OutputWorker, *a: object, **kw: object) -> None:
+        real_init(self, *a, **kw)  # type: ignore[arg-type]
+        started.append(self.pid or 0)
+
+    monkeypatch.setattr(OutputWorker, "__init__", counting)
     a = run_tune(tmp_path / "w", seed=3, particles=6, iterations=8)
+    assert len(started) == 1
     monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "0")
     b = run_tune(tmp_path / "p", seed=3, particles=6, iterations=8)
     assert (a["kp"], a["ki"], a["kd"], a["cost"]) == (b["kp"], b["ki"], b["kd"], b["cost"])
