@@ -82,8 +82,9 @@ import numpy as np
 
 from acc_ctrl.errors import ConfigError
 
-__all__ = ["LRR3_CYCLE_S", "TRACK_GATE_M", "Radar", "RadarParams", "accel_noise_std_mps2",
-           "whole_steps"]
+__all__ = ["ESTIMATORS", "LRR3_CYCLE_S", "TRACKER_JERK_PSD", "TRACK_GATE_M", "Radar",
+           "RadarParams", "TrackerGains", "accel_noise_std_mps2", "tracker_gains",
+           "tracker_noise_std", "whole_steps"]
 
 #: Bosch LRR3 (de Ponte Mueller 2017): cycle time, s.
 LRR3_CYCLE_S = 0.08
@@ -95,6 +96,15 @@ LRR3_RANGE_RATE_NOISE_MPS = 0.12
 LRR3_FIELD_OF_VIEW_DEG = 30.0
 #: Time constant of the leader-acceleration filter, s (ours; see the module docstring).
 ACCEL_FILTER_S = 0.8
+#: White relative-jerk spectral density q of the tracker's model, m^2/s^5 (ours; see
+#: the module docstring, "The object tracker").
+TRACKER_JERK_PSD = 0.3
+#: How the leader's speed and acceleration are estimated: the object tracker (default)
+#: or the former differentiating filter of the leader-speed estimate.
+ESTIMATORS = ("tracker", "derivative")
+#: Floor on the accuracies the tracker is designed for (a noise-free radar would make
+#: the Kalman design singular): 1 mm, 1 mm/s.
+_DESIGN_FLOOR = 1e-3
 #: A range jump larger than this (plus the range-rate's travel over a cycle) starts a new
 #: track, m: shorter than a car, larger than many standard deviations of the noise.
 TRACK_GATE_M = 2.5
@@ -122,7 +132,13 @@ class RadarParams:
         Azimuth field of view, degrees in all, in (0, 180]; centred on the heading.
     accel_filter_s : float
         Time constant T_a of the leader-acceleration filter, s (>= 0; 0: a plain
-        backward difference).
+        backward difference); used by ``estimator = "derivative"`` only.
+    estimator : {"tracker", "derivative"}
+        ``tracker`` (default): the steady-state Kalman tracker of range, range-rate and
+        relative acceleration (`tracker_gains`).  ``derivative``: the former estimate,
+        the raw report and ``a_l_hat = F v_l_hat`` (reproduces earlier numbers).
+    tracker_jerk_psd_m2ps5 : float
+        Spectral density q of the tracker's white relative jerk, m^2/s^5 (> 0).
     """
 
     range_noise_m: float = LRR3_RANGE_NOISE_M
@@ -133,8 +149,16 @@ class RadarParams:
     latency_s: float = 0.1
     field_of_view_deg: float = LRR3_FIELD_OF_VIEW_DEG
     accel_filter_s: float = ACCEL_FILTER_S
+    estimator: str = "derivative"
+    tracker_jerk_psd_m2ps5: float = TRACKER_JERK_PSD
 
     def __post_init__(self) -> None:
+        if self.estimator not in ESTIMATORS:
+            raise ConfigError("estimator", self.estimator, "must be tracker or derivative")
+        q = float(self.tracker_jerk_psd_m2ps5)
+        if not (math.isfinite(q) and q > 0.0):
+            raise ConfigError("tracker_jerk_psd_m2ps5", self.tracker_jerk_psd_m2ps5,
+                              "must be finite and > 0")
         for name in ("range_noise_m", "range_rate_noise_mps", "latency_s", "accel_filter_s"):
             v = float(getattr(self, name))
             if not (math.isfinite(v) and v >= 0.0):
@@ -165,6 +189,68 @@ def accel_noise_std_mps2(params: RadarParams, step_s: float) -> float:
     t_a = float(params.accel_filter_s)
     c = t_a / (t_a + step_s)
     return float(params.range_rate_noise_mps) * math.sqrt(2.0 / (1.0 + c)) / (t_a + step_s)
+
+
+@dataclass(frozen=True)
+class TrackerGains:
+    """The steady-state tracker of one radar cycle ``T_u`` (see `tracker_gains`).
+
+    Attributes
+    ----------
+    transition : ndarray (3, 3)
+        ``Phi``: constant relative acceleration over ``T_u``.
+    gain : ndarray (3, 2)
+        Steady-state Kalman gain ``K`` (state from the innovations of range, m, and
+        range-rate, m/s).
+    closed : ndarray (3, 3)
+        ``(I - K H) Phi``: ``x[m] = closed x[m-1] + K y[m]``.
+    """
+
+    transition: np.ndarray
+    gain: np.ndarray
+    closed: np.ndarray
+
+
+def tracker_gains(params: RadarParams, cycle_s: float) -> TrackerGains:
+    """The steady-state Kalman tracker for range and range-rate measured every
+    ``cycle_s`` (module docstring, "The object tracker").
+
+    State ``x = (r, dr/dt, d2r/dt2)`` (m, m/s, m/s^2), constant relative acceleration
+    driven by white jerk of density ``q`` (the discretised continuous Wiener-process
+    acceleration model), measurement ``y = (r, dr/dt) + noise`` with the radar's
+    accuracies (floored at 1 mm, 1 mm/s).  The gain solves the discrete algebraic
+    Riccati equation for the predicted covariance ``P``: ``K = P H' (H P H' + R)^-1``.
+    """
+    import scipy.linalg  # acc_ctrl may use scipy; imported here to keep radar light
+
+    t = float(cycle_s)
+    q = float(params.tracker_jerk_psd_m2ps5)
+    phi = np.array([[1.0, t, 0.5 * t * t], [0.0, 1.0, t], [0.0, 0.0, 1.0]])
+    qm = q * np.array([[t**5 / 20.0, t**4 / 8.0, t**3 / 6.0],
+                       [t**4 / 8.0, t**3 / 3.0, t**2 / 2.0],
+                       [t**3 / 6.0, t**2 / 2.0, t]])
+    h = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    sr = max(float(params.range_noise_m), _DESIGN_FLOOR)
+    srr = max(float(params.range_rate_noise_mps), _DESIGN_FLOOR)
+    rm = np.diag([sr * sr, srr * srr])
+    p = scipy.linalg.solve_discrete_are(phi.T, h.T, qm, rm)
+    k = p @ h.T @ np.linalg.inv(h @ p @ h.T + rm)
+    return TrackerGains(phi, k, (np.eye(3) - k @ h) @ phi)
+
+
+def tracker_noise_std(params: RadarParams, cycle_s: float,
+                      n_cycles: int = 5000) -> np.ndarray:
+    """Standard deviations of the tracker's range, range-rate and relative-acceleration
+    estimates (m, m/s, m/s^2) for the radar's white measurement noise (the actual
+    noise, not the design floor): the root sum of squares of the impulse responses."""
+    g = tracker_gains(params, cycle_s)
+    sig = np.array([float(params.range_noise_m), float(params.range_rate_noise_mps)])
+    x = g.gain * sig
+    total = np.zeros(3)
+    for _ in range(n_cycles):
+        total += np.sum(x * x, axis=1)
+        x = g.closed @ x
+    return np.sqrt(total)
 
 
 class Radar:
@@ -200,6 +286,10 @@ class Radar:
         self._ring_r = np.full((self._depth, n), np.inf)
         self._ring_rr = np.zeros((self._depth, n))
         self._ring_seen = np.zeros((self._depth, n), dtype=bool)
+        # The ego's own odometer and speed at each measurement (the tracker's frame).
+        self._ring_de = np.zeros((self._depth, n))
+        self._ring_ve = np.zeros((self._depth, n))
+        self._odometer_m = np.zeros(n)
         t_a = float(params.accel_filter_s)
         self._c = t_a / (t_a + self.step_s)
         self._g = 1.0 / (t_a + self.step_s)
@@ -210,6 +300,11 @@ class Radar:
         self._prev_v_hat = np.zeros(n)
         self._prev_r = np.zeros(n)  # the last reported range of a seen target (finite)
         self._prev_seen = np.zeros(n, dtype=bool)
+        self._tracker = None if params.estimator != "tracker" else tracker_gains(
+            params, self.update_steps * self.step_s)
+        self._x = np.zeros((3, n))  # tracker state (r, dr/dt, d2r/dt2) per ego
+        self._prev_v = np.zeros(n)
+        self.gap_hat_m = np.full(n, np.inf)
         # The report of the current step (views into the ring: valid until the next step).
         self.gap_m: np.ndarray = self._ring_r[0]
         self.seen: np.ndarray = self._ring_seen[0]
@@ -241,17 +336,20 @@ class Radar:
         own speed (m/s), to the ACC's estimates (the attributes)."""
         depth = self._depth
         slot = k % depth
+        if self._started:  # SUMO's Euler position update: x[k] = x[k-1] + dt v[k]
+            self._odometer_m += self.step_s * ego_speed_mps
+        rings = (self._ring_r, self._ring_rr, self._ring_seen, self._ring_de, self._ring_ve)
         if not self._started or k % self.update_steps == 0:
             self._measure(slot, gap_m, rel_speed_mps, bearing_rad)
+            np.copyto(self._ring_de[slot], self._odometer_m)
+            np.copyto(self._ring_ve[slot], ego_speed_mps)
             if not self._started:  # the radar has tracked before the run: every slot
-                self._ring_r[:] = self._ring_r[slot]  # holds the first report
-                self._ring_rr[:] = self._ring_rr[slot]
-                self._ring_seen[:] = self._ring_seen[slot]
+                for ring in rings:  # holds the first report
+                    ring[:] = ring[slot]
         elif depth > 1:  # hold the last measurement
             last = (k - 1) % depth
-            self._ring_r[slot] = self._ring_r[last]
-            self._ring_rr[slot] = self._ring_rr[last]
-            self._ring_seen[slot] = self._ring_seen[last]
+            for ring in rings:
+                ring[slot] = ring[last]
         out = (k - self.latency_steps) % depth
         r, rr, seen = self._ring_r[out], self._ring_rr[out], self._ring_seen[out]
         v_hat = ego_speed_mps + rr
@@ -261,13 +359,37 @@ class Radar:
         else:
             new = seen.copy()
             self._started = True
-        a = self.leader_accel_mps2
-        a *= self._c
-        a += self._g * (v_hat - self._prev_v_hat)
-        a[new | ~seen] = 0.0
         self.new_tracks += int(np.count_nonzero(new))
-        np.copyto(self.leader_speed_mps, np.where(seen, v_hat, 0.0))
-        self.gap_m, self.seen, self.range_rate_mps = r, seen, rr
+        if self._tracker is None:
+            a = self.leader_accel_mps2
+            a *= self._c
+            a += self._g * (v_hat - self._prev_v_hat)
+            a[new | ~seen] = 0.0
+            np.copyto(self.leader_speed_mps, np.where(seen, v_hat, 0.0))
+            self.gap_m = r
+        else:
+            self._track(k, r, rr, seen, new, ego_speed_mps, out)
+        self.seen, self.range_rate_mps = seen, rr
         self._prev_v_hat = v_hat
         np.copyto(self._prev_r, r, where=seen)
         np.copyto(self._prev_seen, seen)
+
+    def _track(self, k: int, r: np.ndarray, rr: np.ndarray, seen: np.ndarray,
+               new: np.ndarray, ego_speed_mps: np.ndarray, out: int) -> None:
+        """The tracker's step (module docstring, "The object tracker").  In the frame
+        of the ego's odometer ``d_e`` the leader's position and speed are measured as
+        ``r + d_e`` and ``dr/dt + v_e`` (the ego's values at the measurement); on a new
+        report ``x = A x + K y``; a new track starts at ``(r + d_e, dr/dt + v_e, 0)``."""
+        g = self._tracker
+        assert g is not None
+        d_e, v_e = self._ring_de[out], self._ring_ve[out]
+        x = self._x
+        if (k - self.latency_steps) % self.update_steps == 0:  # a new report
+            y = np.vstack([np.where(seen, r, 0.0) + d_e, rr + v_e])
+            x[:] = g.closed @ x + g.gain @ y
+        if np.any(new):
+            x[0, new], x[1, new], x[2, new] = r[new] + d_e[new], rr[new] + v_e[new], 0.0
+        np.copyto(self.gap_hat_m, np.where(seen, x[0] - d_e, np.inf))
+        self.gap_m = self.gap_hat_m
+        np.copyto(self.leader_speed_mps, np.where(seen, ego_speed_mps + x[1] - v_e, 0.0))
+        np.copyto(self.leader_accel_mps2, np.where(seen, x[2], 0.0))

@@ -120,7 +120,7 @@ from acc_ctrl.errors import ConfigError
 from acc_ctrl.linear import _scalar, drag_slope_n_per_mps, pade_unit_constant
 from acc_ctrl.params import PAPER_VEHICLE, VehicleParams
 from acc_ctrl.pid import PidParams
-from acc_ctrl.radar import RadarParams, whole_steps
+from acc_ctrl.radar import RadarParams, tracker_gains, whole_steps
 from acc_ctrl.smc import SmcParams
 
 if TYPE_CHECKING:
@@ -441,6 +441,31 @@ def _sensor_ops(loop: AccLoop, ops: _Ops) -> tuple[np.ndarray | float, np.ndarra
     return zi**n_lat * hold, (1.0 - zi) / (t_a + dt - t_a * zi)
 
 
+def _tracker_ops(sp: RadarParams, loop: AccLoop, ops: _Ops
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tracker's leader position, speed and acceleration estimates per unit of
+    ``V_p`` after the report ``S``: ``Phi_i = M_i0 Int + M_i1`` with ``M(z_u) = (I -
+    A z_u^-1)^-1 K``, ``A = (I - K H) Phi``, the tracker running at its cycle ``T_u = N
+    dt`` (``z_u = z^N``; continuous form: ``e^{s T_u}``, the sampled tracker seen as an
+    operator on the continuous signal)."""
+    dt = loop.sample_time_s
+    if dt is None:
+        t_u = float(sp.update_period_s)
+        zu = np.exp(ops.s * t_u)
+    else:
+        n_upd = whole_steps("sensor.update_period_s", float(sp.update_period_s), dt, 1)
+        t_u = n_upd * dt
+        assert ops.z is not None
+        zu = ops.z**n_upd
+    g = tracker_gains(sp, t_u)
+    # (I - A/z_u)^{-1} K for every z_u: a 3x3 solve per frequency.
+    eye = np.eye(3)
+    mats = eye[None, :, :] - g.closed[None, :, :] / zu[:, None, None]
+    m = np.linalg.solve(mats, np.broadcast_to(g.gain, (zu.size, 3, 2)))
+    out = [m[:, i, 0] * ops.integ + m[:, i, 1] for i in range(3)]
+    return out[0], out[1], out[2]
+
+
 def _gamma(
     ctl: PidParams | SmcParams, w: np.ndarray, vehicle: VehicleParams, v0_mps: float, loop: AccLoop
 ) -> np.ndarray:
@@ -452,14 +477,26 @@ def _gamma(
     # from V2V (or the oracle) D_l V_p, or from the radar's filter F of its speed.
     report, filt = _sensor_ops(loop, ops)
     v2v = loop.v2v_accel if loop.v2v_accel is not None else ka > 0.0
-    if filt is None or v2v:
-        a_p, a_v = ops.diff * ops.latency, 0.0
-    else:
-        a_p, a_v = filt * report, filt * (1.0 - report)
     vl_p, vl_v = report, 1.0 - report
     g_p = report * ops.integ
+    g_v = -g_p
+    tracker = loop.sensor is not None and loop.sensor.estimator == "tracker"
+    if tracker:
+        # The tracker in the ego's odometer frame sees S Int V_p and S V_p only: its
+        # estimates are S Phi_i V_p (`_tracker_ops`); the ego's own position and speed
+        # at the measurement (S Int V, S V) are taken off the range and speed.
+        phi_r, phi_v, phi_a = _tracker_ops(loop.sensor, loop, ops)
+        g_p, g_v = report * phi_r, -report * ops.integ
+        vl_p = report * phi_v
+        filt = report * phi_a
+    if filt is None or v2v:
+        a_p, a_v = ops.diff * ops.latency, 0.0
+    elif tracker:
+        a_p, a_v = filt, 0.0
+    else:
+        a_p, a_v = filt * report, filt * (1.0 - report)
     r_p = vl_p + kg * g_p + ka * a_p  # V_r
-    r_v = vl_v - kg * g_p - kg * h + ka * a_v
+    r_v = vl_v + kg * g_v - kg * h + ka * a_v
     q_p = a_p + kg * vl_p  # A_r
     q_v = a_v + kg * (vl_v - 1.0 - h * ops.diff)
     lhs = 1.0 - k_v * ops.p_v - k_f * ops.p_f - (k_r * r_v + k_a * q_v) * ops.p_v

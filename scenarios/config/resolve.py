@@ -124,7 +124,8 @@ def radar_params(sc: Scenario) -> RadarParams | None:
         range_noise_m=s.range_noise_m, range_rate_noise_mps=s.range_rate_noise_mps,
         range_bias_m=s.range_bias_m, range_rate_bias_mps=s.range_rate_bias_mps,
         update_period_s=sensor_update_period_s(sc), latency_s=sensor_latency_s(sc),
-        field_of_view_deg=s.field_of_view_deg, accel_filter_s=s.accel_filter_s)
+        field_of_view_deg=s.field_of_view_deg, accel_filter_s=s.accel_filter_s,
+        estimator=s.estimator, tracker_jerk_psd_m2ps5=s.tracker_jerk_psd_m2ps5)
 
 
 def resolved(sc: Scenario) -> Scenario:

@@ -556,6 +556,7 @@ class Iso15622Config:
 
 
 SensorKind = Literal["radar", "ideal"]
+SensorEstimator = Literal["tracker", "derivative"]
 
 
 @dataclass(frozen=True)
@@ -597,7 +598,17 @@ class SensorConfig:
         Azimuth field of view, degrees in all (centred on the ego's heading), in
         (0, 180].
     accel_filter_s : float
-        Time constant of the leader-acceleration filter, s (0: a plain difference).
+        Time constant of the leader-acceleration filter, s (0: a plain difference);
+        read with ``estimator = "derivative"`` only.
+    estimator : str
+        How the leader's range, speed and acceleration are estimated from the reports:
+        ``tracker`` (default: a steady-state Kalman tracker of the leader's position,
+        speed and acceleration, `acc_ctrl.radar.tracker_gains`) or ``derivative`` (the
+        raw report and the filtered derivative of the leader speed, the estimate
+        before the tracker).
+    tracker_jerk_psd_m2ps5 : float
+        The tracker's process noise: spectral density of the leader's white jerk,
+        m^2/s^5.
     """
 
     kind: SensorKind = "radar"
@@ -610,6 +621,8 @@ class SensorConfig:
     field_of_view_deg: float = field(default=30.0, metadata={
         "bounds": ("gt", 0.0, None), "schema": {"maximum": 180.0}})
     accel_filter_s: float = _within(0.8, 0.0, 100.0)
+    estimator: SensorEstimator = "derivative"
+    tracker_jerk_psd_m2ps5: float = _within(0.3, 1e-6, 1e4)
 
     def validate(self, p: str, col: Collector) -> None:
         fov = f"{p}.field_of_view_deg"

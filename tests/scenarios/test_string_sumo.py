@@ -86,12 +86,16 @@ def _analytic(sc, h: float, freq_hz: float) -> float:
 
 
 SENSORS = {"radar": {}, "ideal": {"ego.sensor.kind": "ideal"},
-           "slow-radar": {"ego.sensor.update_period_s": 0.3, "ego.sensor.latency_s": 0.2}}
+           "slow-radar": {"ego.sensor.update_period_s": 0.3, "ego.sensor.latency_s": 0.2},
+           "tracker": {"ego.sensor.estimator": "tracker"},
+           "slow-tracker": {"ego.sensor.estimator": "tracker", "ego.sensor.update_period_s": 0.3,
+                            "ego.sensor.latency_s": 0.2}}
 
 
 @pytest.mark.parametrize(("controller", "sensor", "h"), [
     ("pid", "radar", 1.5), ("smc", "radar", 1.5), ("pid", "ideal", 1.5), ("smc", "ideal", 1.5),
-    ("smc", "slow-radar", 2.5)])
+    ("smc", "slow-radar", 2.5), ("smc", "tracker", 2.5), ("pid", "tracker", 1.5),
+    ("smc", "slow-tracker", 2.5)])
 def test_empirical_gain_matches_analysis(controller: str, sensor: str, h: float,
                                          tmp_path: Path) -> None:
     """Behind the default radar (noise on: the sine fit at w0), the ideal sensor, and a
@@ -100,7 +104,10 @@ def test_empirical_gain_matches_analysis(controller: str, sensor: str, h: float,
     Measured median pair gain / analytic: radar PID 1.034 / 1.027, SMC 1.097 / 1.097
     (pairs 1.090-1.102: the noise; without it 1.0967-1.0969); ideal PID 0.997 / 0.991,
     SMC 0.910 / 0.909; 0.3 s cycle and 0.2 s latency, SMC at h = 2.5 s: 0.958 / 0.952
-    (pairs 0.946-0.971).
+    (pairs 0.946-0.971).  The object tracker (``estimator = "tracker"``): SMC at 2.5 s
+    and PID at 1.5 s pass at 3 %; with the 0.3 s cycle the median is 0.9092 / 0.9090
+    but the pairs scatter 0.887-0.946 (the slow tracker's noise lies near w0; the same
+    run without noise: pairs 0.684-0.692 / 0.692), so there the pairs get 6 %.
     """
     f_hz = 0.08
     sc = apply_overrides(_scenario(controller, h, f_hz), SENSORS[sensor])
@@ -108,8 +115,9 @@ def test_empirical_gain_matches_analysis(controller: str, sensor: str, h: float,
     analytic = _analytic(sc, h, f_hz)
     assert emp["median_gain"] == pytest.approx(analytic, rel=0.03)
     # every pair, not only the median (identical followers)
+    pair_tol = 0.06 if sensor == "slow-tracker" else 0.03
     for p in emp["pairs"]:
-        assert p["gain"] == pytest.approx(analytic, rel=0.03)
+        assert p["gain"] == pytest.approx(analytic, rel=pair_tol)
 
 
 def test_time_domain_gains_on_both_sides_of_one(tmp_path: Path) -> None:
@@ -134,9 +142,11 @@ def test_time_domain_gains_on_both_sides_of_one(tmp_path: Path) -> None:
     assert big["agrees_with_analysis"] and small["agrees_with_analysis"]
 
 
-@pytest.mark.parametrize("controller", ["pid", "smc"])
-def test_min_stable_time_gap_confirmed_in_sumo(controller: str, tmp_path: Path) -> None:
-    sc0 = _scenario(controller, 1.5, 0.1)
+@pytest.mark.parametrize(("controller", "sensor"),
+                         [("pid", "radar"), ("smc", "radar"), ("smc", "tracker")])
+def test_min_stable_time_gap_confirmed_in_sumo(controller: str, sensor: str,
+                                               tmp_path: Path) -> None:
+    sc0 = apply_overrides(_scenario(controller, 1.5, 0.1), SENSORS[sensor])
     kw = loop_kwargs(sc0)
     params = controller_params(sc0)
     dt = sc0.simulation.step_length_s
@@ -145,8 +155,10 @@ def test_min_stable_time_gap_confirmed_in_sumo(controller: str, tmp_path: Path) 
     w_peak = gamma_peak(params, time_gap_s=0.75 * h_min, sample_time_s=dt, **kw)[1]
     f_hz = round(w_peak / (2 * np.pi), 3)
     below, above = 0.75 * h_min, 1.25 * h_min
-    _, emp_lo = _run(_scenario(controller, below, f_hz), tmp_path / "below")
-    _, emp_hi = _run(_scenario(controller, above, f_hz), tmp_path / "above")
+    _, emp_lo = _run(apply_overrides(_scenario(controller, below, f_hz), SENSORS[sensor]),
+                     tmp_path / "below")
+    _, emp_hi = _run(apply_overrides(_scenario(controller, above, f_hz), SENSORS[sensor]),
+                     tmp_path / "above")
     assert _analytic(sc0, below, f_hz) > 1.03 and _analytic(sc0, above, f_hz) < 0.97
     assert emp_lo["median_gain"] > 1.0 and emp_lo["min_gain"] > 1.0
     assert emp_hi["median_gain"] < 1.0 and emp_hi["max_gain"] < 1.0
