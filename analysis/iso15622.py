@@ -24,7 +24,11 @@ realised acceleration ``a`` (the plant's ``dv/dt``, every sample of the run):
 
 A clause without samples to judge (no steady following) passes.  Besides the clauses
 the block reports the control-reversal rate (`control_reversals_per_s`), the measure of
-chattering.
+chattering, and beside it in steady following the rate of reversals by more than a
+stated swing (`control_swing_reversals_per_s`, amplitude hysteresis of
+`REVERSAL_SWING_U`): the first counts every wiggle of ``du/dt``'s sign beyond a slope
+dead band, however small its amplitude (behind the radar a PID reverses 5 times a second
+with 56 N of force noise); the second only swings of a physically felt size.
 
 This module imports numpy only (and `acc_ctrl.spacing` for the limits).
 """
@@ -40,11 +44,13 @@ from acc_ctrl.spacing import IsoEnvelope
 __all__ = [
     "JERK_WINDOW_S",
     "REVERSAL_DEAD_BAND_PER_S",
+    "REVERSAL_SWING_U",
     "STEADY_ACCEL_MPS2",
     "STEADY_GAP_ERROR_FRAC",
     "STEADY_MIN_S",
     "STEADY_REL_SPEED_MPS",
     "control_reversals_per_s",
+    "control_swing_reversals_per_s",
     "iso15622_blocks",
     "jerk_1s_mps3",
     "steady_following",
@@ -65,6 +71,13 @@ STEADY_MIN_SPEED_MPS = 1.0
 #: A change of the control signal slower than this (|du/dt|, 1/s; 37 N/s of demanded
 #: force with the paper's C1 = 743 N) has no direction: it does not count as a reversal.
 REVERSAL_DEAD_BAND_PER_S = 0.05
+#: The swing of the control signal (dimensionless ``u``) that makes a reversal in
+#: `control_swing_reversals_per_s` *(ours)*: 0.1 is 74 N of demanded force with the
+#: paper's C1 = 743 N, 0.05 m/s^2 on its 1500 kg equivalent mass -- the acceleration a
+#: 0.5 % change of grade gives (g x 0.005), which the bundled road's grade vertices
+#: impose every few seconds; a swing smaller than that is not a change of intent that
+#: an occupant could tell from the road.
+REVERSAL_SWING_U = 0.1
 #: Rounding slack of the comparisons with the limits.
 _TOL = 1e-9
 
@@ -162,6 +175,64 @@ def control_reversals_per_s(time_s: np.ndarray, control_u: np.ndarray,
     return out
 
 
+def control_swing_reversals_per_s(time_s: np.ndarray, control_u: np.ndarray,
+                                  mask: np.ndarray | None = None,
+                                  swing_u: float = REVERSAL_SWING_U) -> np.ndarray:
+    """Reversals of the control signal per second with amplitude hysteresis, ``(N,)``:
+    a reversal counts when ``u`` has moved back by more than ``swing_u`` from its last
+    extremum (the extremum since the previous reversal), so a wiggle smaller than the
+    swing never counts however often ``du/dt`` changes sign.  The first swing of a
+    stretch sets the direction and is not a reversal.  Time covered as in
+    `control_reversals_per_s`; each unbroken stretch of ``mask`` is judged on its own
+    (no swing across a break).  NaN where no time is covered.
+
+    Parameters
+    ----------
+    time_s : ndarray (T,)
+        Uniform sample times, s.
+    control_u : ndarray (T, N)
+        Control signal (dimensionless), NaN where undefined.
+    mask : ndarray of bool (T, N), optional
+        Samples to judge (default: every finite one).
+    swing_u : float
+        The swing (in ``u``, > 0) that makes a reversal (default `REVERSAL_SWING_U`).
+    """
+    t = np.asarray(time_s, float)
+    u = np.asarray(control_u, float)
+    n_veh = u.shape[1]
+    out = np.full(n_veh, np.nan)
+    if t.size < 3:
+        return out
+    dt = float(np.median(np.diff(t)))
+    ok = np.isfinite(u)
+    if mask is not None:
+        ok &= np.asarray(mask, bool)
+    covered = (ok[1:] & ok[:-1]).sum(axis=0) * dt
+    # One pass over time, vectorised over the vehicles: direction 0 (not yet set),
+    # +1 (rising: hi is the running maximum) or -1 (falling: lo the running minimum).
+    count = np.zeros(n_veh)
+    direction = np.zeros(n_veh)
+    hi = np.full(n_veh, np.nan)
+    lo = np.full(n_veh, np.nan)
+    for i in range(u.shape[0]):
+        on = ok[i]
+        x = np.where(on, u[i], np.nan)
+        direction[~on] = 0.0  # a break: start afresh
+        hi[~on] = np.nan
+        lo[~on] = np.nan
+        hi = np.where(on & ((direction >= 0) & ~(x <= hi)), x, hi)  # NaN hi: take x
+        lo = np.where(on & ((direction <= 0) & ~(x >= lo)), x, lo)
+        up = on & (direction <= 0) & (x - lo > swing_u)
+        down = on & (direction >= 0) & (hi - x > swing_u)
+        count += (up & (direction < 0)) + (down & (direction > 0))
+        direction = np.where(up, 1.0, np.where(down, -1.0, direction))
+        hi = np.where(up, x, hi)
+        lo = np.where(down, x, lo)
+    has = covered > 0
+    out[has] = count[has] / covered[has]
+    return out
+
+
 def _at(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
     return np.take_along_axis(values, idx[None, :], axis=0)[0]
 
@@ -240,6 +311,7 @@ def iso15622_blocks(
     tg_min = np.min(tg, axis=0)
     rev = control_reversals_per_s(t, control_u)
     rev_steady = control_reversals_per_s(t, control_u, steady)
+    swing_steady = control_swing_reversals_per_s(t, control_u, steady)
     setting_ok = float(time_gap_setting_s) >= env.min_time_gap_s - _TOL
     blocks = []
     for j in range(n_veh):
@@ -275,6 +347,8 @@ def iso15622_blocks(
             "control_reversals_per_s": None if np.isnan(rev[j]) else float(rev[j]),
             "control_reversals_per_s_steady": (None if np.isnan(rev_steady[j])
                                                else float(rev_steady[j])),
+            "control_swing_reversals_per_s_steady": (None if np.isnan(swing_steady[j])
+                                                     else float(swing_steady[j])),
             "pass": clauses,
             "compliant": all(clauses.values()),
         })
@@ -300,6 +374,8 @@ def overall_block(blocks: list[dict[str, Any]]) -> dict[str, Any]:
         "min_steady_time_gap_s": worst("min_steady_time_gap_s", min),
         "control_reversals_per_s": worst("control_reversals_per_s", max),
         "control_reversals_per_s_steady": worst("control_reversals_per_s_steady", max),
+        "control_swing_reversals_per_s_steady": worst("control_swing_reversals_per_s_steady",
+                                                      max),
         "pass": clauses,
         "compliant": all(clauses.values()),
         "egos_compliant": sum(1 for b in real if b["compliant"]),

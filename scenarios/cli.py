@@ -468,6 +468,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def iso15622_line(iso: dict[str, Any], n_egos: int) -> str:
     """One line of ISO 15622 compliance (worst ego) for the summary table."""
+    from analysis.iso15622 import REVERSAL_SWING_U  # numpy only
+
     def f(v: Any, spec: str) -> str:
         return "-" if v is None else spec.format(v)
 
@@ -479,7 +481,9 @@ def iso15622_line(iso: dict[str, Any], n_egos: int) -> str:
             f"{f(iso.get('max_jerk_1s_mps3'), '{:.2f}')} m/s^3 "
             f"({f(iso.get('max_jerk_ratio'), '{:.2f}')} x limit), min steady time gap "
             f"{f(iso.get('min_steady_time_gap_s'), '{:.2f}')} s, control reversals "
-            f"{f(iso.get('control_reversals_per_s_steady'), '{:.2f}')} /s (steady)")
+            f"{f(iso.get('control_reversals_per_s_steady'), '{:.2f}')} /s (steady; swings > "
+            f"{REVERSAL_SWING_U:g}: "
+            f"{f(iso.get('control_swing_reversals_per_s_steady'), '{:.2f}')} /s)")
 
 
 def summary_table(metrics: dict[str, Any]) -> str:
