@@ -290,6 +290,8 @@ class Radar:
         self._ring_de = np.zeros((self._depth, n))
         self._ring_ve = np.zeros((self._depth, n))
         self._odometer_m = np.zeros(n)
+        self._ring_k = np.zeros(self._depth, dtype=np.int64)  # the measurement's step
+        self._tracked_k = -1  # the step of the last measurement the tracker took in
         t_a = float(params.accel_filter_s)
         self._c = t_a / (t_a + self.step_s)
         self._g = 1.0 / (t_a + self.step_s)
@@ -343,13 +345,16 @@ class Radar:
             self._measure(slot, gap_m, rel_speed_mps, bearing_rad)
             np.copyto(self._ring_de[slot], self._odometer_m)
             np.copyto(self._ring_ve[slot], ego_speed_mps)
+            self._ring_k[slot] = k
             if not self._started:  # the radar has tracked before the run: every slot
                 for ring in rings:  # holds the first report
                     ring[:] = ring[slot]
+                self._ring_k[:] = k
         elif depth > 1:  # hold the last measurement
             last = (k - 1) % depth
             for ring in rings:
                 ring[slot] = ring[last]
+            self._ring_k[slot] = self._ring_k[last]
         out = (k - self.latency_steps) % depth
         r, rr, seen = self._ring_r[out], self._ring_rr[out], self._ring_seen[out]
         v_hat = ego_speed_mps + rr
@@ -379,17 +384,20 @@ class Radar:
         """The tracker's step (module docstring, "The object tracker").  In the frame
         of the ego's odometer ``d_e`` the leader's position and speed are measured as
         ``r + d_e`` and ``dr/dt + v_e`` (the ego's values at the measurement); on a new
-        report ``x = A x + K y``; a new track starts at ``(r + d_e, dr/dt + v_e, 0)``."""
+        measurement ``x = A x + K y``; a new track starts at ``(r + d_e, dr/dt + v_e,
+        0)``.  The ACC reads ``gap_hat = x_r - d_e``, ``v_l_hat = x_v``, ``a_l_hat =
+        x_a`` (all of the measurement's time)."""
         g = self._tracker
         assert g is not None
         d_e, v_e = self._ring_de[out], self._ring_ve[out]
         x = self._x
-        if (k - self.latency_steps) % self.update_steps == 0:  # a new report
+        if self._ring_k[out] != self._tracked_k:  # a new measurement (not a held copy)
+            self._tracked_k = int(self._ring_k[out])
             y = np.vstack([np.where(seen, r, 0.0) + d_e, rr + v_e])
             x[:] = g.closed @ x + g.gain @ y
         if np.any(new):
             x[0, new], x[1, new], x[2, new] = r[new] + d_e[new], rr[new] + v_e[new], 0.0
         np.copyto(self.gap_hat_m, np.where(seen, x[0] - d_e, np.inf))
         self.gap_m = self.gap_hat_m
-        np.copyto(self.leader_speed_mps, np.where(seen, ego_speed_mps + x[1] - v_e, 0.0))
+        np.copyto(self.leader_speed_mps, np.where(seen, x[1], 0.0))
         np.copyto(self.leader_accel_mps2, np.where(seen, x[2], 0.0))

@@ -108,6 +108,7 @@ Imports numpy, scipy, python-control and ``acc_ctrl`` only (no SUMO).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal, Union
@@ -457,13 +458,28 @@ def _tracker_ops(sp: RadarParams, loop: AccLoop, ops: _Ops
         t_u = n_upd * dt
         assert ops.z is not None
         zu = ops.z**n_upd
-    g = tracker_gains(sp, t_u)
-    # (I - A/z_u)^{-1} K for every z_u: a 3x3 solve per frequency.
-    eye = np.eye(3)
-    mats = eye[None, :, :] - g.closed[None, :, :] / zu[:, None, None]
-    m = np.linalg.solve(mats, np.broadcast_to(g.gain, (zu.size, 3, 2)))
+    a, k = _tracker_matrices(sp, t_u)
+    # (I - A/z)^-1 = z (zI - A)^-1 = z adj(zI - A) / det(zI - A), by Cayley-Hamilton:
+    # adj(zI - A) = z^2 I + z (A - c1 I) + (A^2 - c1 A + c2 I), det = z^3 - c1 z^2 + c2 z
+    # - c3 (c1 the trace, c2 the sum of the principal 2x2 minors, c3 the determinant).
+    c1 = float(np.trace(a))
+    c2 = 0.5 * (c1 * c1 - float(np.trace(a @ a)))
+    c3 = float(np.linalg.det(a))
+    b1 = (a - c1 * np.eye(3)) @ k
+    b2 = (a @ a - c1 * a + c2 * np.eye(3)) @ k
+    det = ((zu - c1) * zu + c2) * zu - c3
+    m = (zu[:, None, None] * (zu[:, None, None] ** 2 * k + zu[:, None, None] * b1 + b2)
+         / det[:, None, None])
     out = [m[:, i, 0] * ops.integ + m[:, i, 1] for i in range(3)]
     return out[0], out[1], out[2]
+
+
+@functools.lru_cache(maxsize=64)
+def _tracker_matrices(sp: RadarParams, cycle_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``A = (I - K H) Phi`` and ``K`` of `acc_ctrl.radar.tracker_gains` (cached: the
+    time-gap searches evaluate the same tracker many times)."""
+    g = tracker_gains(sp, cycle_s)
+    return g.closed, g.gain
 
 
 def _gamma(
@@ -483,11 +499,12 @@ def _gamma(
     tracker = loop.sensor is not None and loop.sensor.estimator == "tracker"
     if tracker:
         # The tracker in the ego's odometer frame sees S Int V_p and S V_p only: its
-        # estimates are S Phi_i V_p (`_tracker_ops`); the ego's own position and speed
-        # at the measurement (S Int V, S V) are taken off the range and speed.
+        # estimates are S Phi_i V_p (`_tracker_ops`); the ego's own position at the
+        # measurement (S Int V) is taken off the range; the leader's speed and
+        # acceleration are the tracker's own (no V).
         phi_r, phi_v, phi_a = _tracker_ops(loop.sensor, loop, ops)
         g_p, g_v = report * phi_r, -report * ops.integ
-        vl_p = report * phi_v
+        vl_p, vl_v = report * phi_v, 0.0
         filt = report * phi_a
     if filt is None or v2v:
         a_p, a_v = ops.diff * ops.latency, 0.0

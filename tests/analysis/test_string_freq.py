@@ -25,7 +25,7 @@ import pytest
 from acc_ctrl.controller import Observation
 from acc_ctrl.params import PAPER_VEHICLE, VehicleParams
 from acc_ctrl.pid import PidController, PidParams
-from acc_ctrl.radar import RadarParams
+from acc_ctrl.radar import RadarParams, tracker_gains
 from acc_ctrl.smc import SmcController, SmcParams
 from analysis.string_freq import (
     DEFAULT_OMEGA_RAD_S,
@@ -167,19 +167,43 @@ def _sampled_loop_reference(
         num = [0.0] * n_rep + [1.0 / n_upd] * n_upd  # descending powers of z
         report = control.tf(num, [1.0] + [0.0] * (n_rep + n_upd - 1), dt)
         t_a = float(sensor.accel_filter_s)
-        blocks += [blk(report, "g", "g_hat", "gap_report"),
-                   blk(report, "dv", "rr", "rate_report"),
-                   control.summing_junction(["v", "rr"], "v_hat", name="speed_report")]
-        if radar_accel:
-            blocks.append(blk(control.tf([1.0, -1.0], [t_a + dt, -t_a], dt), "v_hat", "a_l",
-                              "accel_filter"))
+        if sensor.estimator == "tracker":
+            # The tracker in the ego's odometer frame (SUMO's Euler position of its own
+            # speed): it measures r + d_e and (v_p - v) + v, both reported; its state
+            # x = A x[-1] + K y is ss(A, K, A, K); the ACC reads x_r - d_e(report),
+            # x_v and x_a.
+            assert n_upd == 1, "the reference's tracker runs at every step"
+            g = tracker_gains(sensor, dt)
+            blocks += [
+                blk(control.tf([dt, 0.0], [1.0, -1.0], dt), "v", "d_e", "odometer"),
+                control.summing_junction(["g", "d_e"], "p_m", name="position_meas"),
+                control.summing_junction(["dv", "v"], "vp_m", name="speed_meas"),
+                blk(report, "p_m", "y_p", "position_report"),
+                blk(report, "vp_m", "y_v", "speed_report_raw"),
+                blk(report, "d_e", "d_rep", "odometer_report"),
+                control.ss(g.closed, g.gain, g.closed, g.gain, dt, inputs=["y_p", "y_v"],
+                           outputs=["x_r", "x_v", "x_a"], name="tracker"),
+                control.summing_junction(["x_r", "-d_rep"], "g_hat", name="gap_estimate"),
+                gain([1.0], ["x_v"], "v_hat", "speed_estimate"),
+            ]
+            if radar_accel:
+                blocks.append(gain([1.0], ["x_a"], "a_l", "accel_estimate"))
+        else:
+            blocks += [blk(report, "g", "g_hat", "gap_report"),
+                       blk(report, "dv", "rr", "rate_report"),
+                       control.summing_junction(["v", "rr"], "v_hat", name="speed_report")]
+            if radar_accel:
+                blocks.append(blk(control.tf([1.0, -1.0], [t_a + dt, -t_a], dt), "v_hat",
+                                  "a_l", "accel_filter"))
     if not radar_accel:
         blocks.append(blk(z_minus(n_lat), "a_p", "a_l", "v2v"))
     ignore = ["F"]
+    if sensor is not None and sensor.estimator == "tracker" and not radar_accel:
+        ignore.append("x_a")
     if isinstance(ctl, SmcParams):
         blocks.append(gain(_smc_jacobian(ctl, vehicle, v0_mps), ["v", "F", "v_r", "a_r"], "u",
                            "smc"))
-        ignore = []
+        ignore = [x for x in ignore if x != "F"]
     else:
         kp, ki, kd, tf_s = (float(x) for x in (ctl.kp, ctl.ki, ctl.kd, ctl.derivative_filter_s))
         pi = control.tf([kp, ki * dt - kp], [1.0, -1.0], dt)
@@ -191,7 +215,7 @@ def _sampled_loop_reference(
             blocks.append(blk(deriv, "e", "u_d", "d"))
         else:
             blocks += [gain([-1.0], ["v"], "nv", "neg"), blk(deriv, "nv", "u_d", "d")]
-        ignore = ["F", "a_r"]
+        ignore += ["a_r"]
     sys = control.interconnect(blocks, inputs=["v_p"], outputs=["v"], ignore_outputs=ignore)
     assert sys.dt == dt
     return sys
@@ -207,7 +231,10 @@ SMC_BOUNDARY = SmcParams(k1_per_s=0.8, k2_per_s=2.0, eta_n_per_s=100.0)
 
 
 RADARS = {"lrr3": RadarParams(), "slow": RadarParams(update_period_s=0.3, latency_s=0.2,
-                                                   accel_filter_s=0.5)}
+                                                   accel_filter_s=0.5),
+          "tracker": RadarParams(estimator="tracker"),
+          "tracker-fast": RadarParams(estimator="tracker", latency_s=0.2,
+                                      tracker_jerk_psd_m2ps5=5.0, range_noise_m=0.3)}
 
 
 @pytest.mark.parametrize("dt", [0.1])
@@ -249,6 +276,22 @@ def test_radar_moves_the_boundary_as_measured() -> None:
     np.testing.assert_allclose(
         gamma_frequency_response("pid", W, time_gap_s=1.5, sample_time_s=0.1, sensor=no_latency),
         gamma_frequency_response("pid", W, time_gap_s=1.5, sample_time_s=0.1), rtol=1e-12)
+
+
+def test_tracker_boundaries_as_measured() -> None:
+    """The object tracker (q = 0.3 m^2/s^5) behind the LRR3 at dt = 0.1 s: the PID 1.723
+    s (1.667 with the derivative filter: its gap and leader speed now lag by the
+    tracker's filter), the SMC 2.192 s (2.210).  A fast tracker (q = 30) brings the SMC
+    to 1.400 s, below even the ideal sensor's 1.468 s (whose acceleration is SUMO's
+    backward difference, half a step late)."""
+    trk = RadarParams(estimator="tracker")
+    fast = RadarParams(estimator="tracker", tracker_jerk_psd_m2ps5=30.0)
+    # the boundary brackets (min_stable_time_gap gives 1.7226, 2.1916, 1.4004): the peak
+    # is above 1 just below it and at most 1 just above (two peaks, not a bisection)
+    for ctl, sensor, h_min in (("pid", trk, 1.723), ("smc", trk, 2.192), ("smc", fast, 1.400)):
+        below = gamma_peak(ctl, time_gap_s=h_min - 3e-3, sample_time_s=0.1, sensor=sensor)[0]
+        above = gamma_peak(ctl, time_gap_s=h_min + 3e-3, sample_time_s=0.1, sensor=sensor)[0]
+        assert below > 1.0 + 1e-9 and above <= 1.0 + 1e-9, (ctl, h_min, below, above)
 
 
 @pytest.mark.parametrize("dt", [0.1, 0.05])
