@@ -105,9 +105,10 @@ def test_empirical_gain_matches_analysis(controller: str, sensor: str, h: float,
     (pairs 1.090-1.102: the noise; without it 1.0967-1.0969); ideal PID 0.997 / 0.991,
     SMC 0.910 / 0.909; 0.3 s cycle and 0.2 s latency, SMC at h = 2.5 s: 0.958 / 0.952
     (pairs 0.946-0.971).  The object tracker (``estimator = "tracker"``): SMC at 2.5 s
-    and PID at 1.5 s pass at 3 %; with the 0.3 s cycle the median is 0.9092 / 0.9090
-    but the pairs scatter 0.887-0.946 (the slow tracker's noise lies near w0; the same
-    run without noise: pairs 0.684-0.692 / 0.692), so there the pairs get 6 %.
+    0.818 / 0.820 (pairs 0.801-0.840), PID at 1.5 s 1.030 / 1.023 (1.023-1.040); with
+    the 0.3 s cycle and 0.2 s latency, SMC at 2.5 s, 0.853 / 0.844 but the pairs
+    scatter 0.833-0.886 (the slow tracker's noise lies nearer w0), so there the pairs
+    get 6 %.
     """
     f_hz = 0.08
     sc = apply_overrides(_scenario(controller, h, f_hz), SENSORS[sensor])
