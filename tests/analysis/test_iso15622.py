@@ -9,7 +9,9 @@ import pytest
 from acc_ctrl.spacing import IsoEnvelope
 from analysis.iso15622 import (
     REVERSAL_DEAD_BAND_PER_S,
+    REVERSAL_SWING_U,
     control_reversals_per_s,
+    control_swing_reversals_per_s,
     iso15622_blocks,
     jerk_1s_mps3,
     overall_block,
@@ -116,6 +118,58 @@ def test_control_reversal_rate() -> None:
     mask = np.zeros_like(u, bool)
     mask[:301] = True  # the first 30 s only
     assert control_reversals_per_s(T, u, mask)[0] == pytest.approx(2.0, abs=0.05)
+
+
+def _swing_reference(u: np.ndarray, swing: float) -> int:
+    """Reversals of one signal by more than ``swing``, by a different route: the turning
+    points of the zig-zag that keeps only moves larger than ``swing`` (alternate
+    searches for the next sample ``swing`` beyond the running extremum)."""
+    x = list(u)
+    i0 = next((i for i in range(1, len(x)) if abs(x[i] - x[0]) > swing
+               or max(x[:i + 1]) - min(x[:i + 1]) > swing), None)
+    if i0 is None:
+        return 0
+    seg = x[:i0 + 1]
+    up = x[i0] - min(seg) > swing
+    ext, n = x[i0], 0
+    for v in x[i0 + 1:]:
+        if (v > ext) if up else (v < ext):
+            ext = v
+        elif abs(v - ext) > swing:
+            n, up, ext = n + 1, not up, v
+    return n
+
+
+def test_swing_reversals_count_only_swings_beyond_the_hysteresis() -> None:
+    """A 0.5 Hz sine of amplitude 0.2 with noise of 0.03: 1 reversal a second by the
+    swing count (the noise never moves u back by 0.1), several by the sign count; a
+    wiggle of 0.09 peak to peak never counts, one of 0.11 twice per period; columns
+    are independent and agree with a one-signal reference; a break in the mask starts
+    afresh (no swing across it)."""
+    rng = np.random.default_rng(1)
+    noise = 0.03 * rng.standard_normal(T.size)
+    u = np.column_stack([
+        0.2 * np.sin(2 * np.pi * 0.5 * T) + np.clip(noise, -0.045, 0.045),
+        0.045 * np.sin(2 * np.pi * 1.0 * T),                      # 0.09 peak to peak
+        0.055 * np.sin(2 * np.pi * 1.0 * T),                      # 0.11 peak to peak
+        np.cumsum(0.02 * rng.standard_normal(T.size)),           # a random walk
+    ])
+    sw = control_swing_reversals_per_s(T, u)
+    covered = (T.size - 1) * DT
+    assert sw[0] == pytest.approx(1.0, abs=0.03)
+    assert control_reversals_per_s(T, u[:, :1])[0] > 2.0  # the noise's sign changes
+    assert sw[1] == 0.0
+    assert sw[2] == pytest.approx(2.0, abs=0.05)
+    for j in range(u.shape[1]):
+        assert sw[j] * covered == pytest.approx(_swing_reference(u[:, j], REVERSAL_SWING_U))
+    # a break: u rises by 0.08 before and falls by 0.08 after it: no reversal across it
+    step = np.where(T < 30.0, 0.08 * np.minimum(T / 10.0, 1.0),
+                    0.08 - 0.08 * np.minimum((T - 30.0) / 10.0, 1.0))[:, None]
+    assert control_swing_reversals_per_s(T, step)[0] == 0.0
+    vee = np.where(T < 30.0, 0.3 * T / 30.0, 0.3 - 0.3 * (T - 30.0) / 30.0)[:, None]
+    assert control_swing_reversals_per_s(T, vee)[0] * covered == pytest.approx(1.0)
+    mask = np.abs(T - 30.0) > 1.0  # the turn at 30 s masked out: two stretches
+    assert control_swing_reversals_per_s(T, vee, mask[:, None])[0] == 0.0
 
 
 def test_vehicles_are_independent_columns_and_overall_is_the_worst() -> None:
