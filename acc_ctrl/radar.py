@@ -15,7 +15,8 @@ last report is held.  A leader is detected when it is within the detection range
 (on a curve a far leader leaves the beam: no leader, speed mode).
 
 What the ACC law gets at step ``k``, from the report of the cycle
-``m = N floor((k - L) / N)``::
+``m = N floor((k - L) / N)``, with ``estimator = "derivative"`` (the tracker below
+replaces the three lines)::
 
     gap_hat    = r_m[m]
     v_l_hat    = v[k] + rr_m[m]                    (own speed from the wheels, exact)
@@ -26,10 +27,10 @@ The leader's acceleration is *estimated*, never measured: ``a_l_hat`` is the lea
 speed estimate differentiated through a first-order low-pass of time constant
 ``T_a = accel_filter_s``, i.e. ``s / (T_a s + 1)`` discretised by backward Euler,
 ``(1 - z^-1) / (T_a + dt - T_a z^-1)`` (the PID's filtered derivative has the same
-form).  Why this filter and not an alpha-beta or Kalman tracker: it is linear and
-time-invariant, so the string-stability analysis (`analysis.string_freq`) contains it
-exactly; it has one parameter whose trade-off is explicit; and for white range-rate
-noise of standard deviation ``sigma_rr`` its output noise is, exactly,
+form).  It is linear and time-invariant, so the string-stability analysis
+(`analysis.string_freq`) contains it exactly; it has one parameter whose trade-off is
+explicit; and for white range-rate noise of standard deviation ``sigma_rr`` its
+output noise is, exactly,
 
     std(a_l_hat) = sigma_rr sqrt(2 / (1 + c)) / (T_a + dt)
 
@@ -41,10 +42,56 @@ string-stable time gap with the default radar at dt = 0.1 s is 2.44 / 2.27 / 2.2
 (a shorter filter passes more of the differentiator's high-frequency gain into the
 loop, a longer one more lag): flat near its minimum, where 0.8 s costs 0.4 % of time gap
 against the best and gives 0.14 m/s^2 of noise (0.18 at 0.6 s) for the LRR3's
-0.12 m/s at dt = 0.1 s; its lag at the bundled 0.08 Hz excitation is 22 degrees.  A
-steady-state alpha-beta tracker is the same kind of linear filter with two tuned
-gains instead of one; a Kalman filter needs a model of the leader's manoeuvres that
-the ACC does not have.
+0.12 m/s at dt = 0.1 s; its lag at the bundled 0.08 Hz excitation is 22 degrees.  This
+is ``estimator = "derivative"``, the default.
+
+The object tracker (``estimator = "tracker"``)
+---------------------------------------------
+The usual alternative in radar target tracking: one Kalman filter per object
+over both measurements.  Its model is the textbook constant-acceleration (continuous
+Wiener-process acceleration) model of Bar-Shalom, Li & Kirubarajan (2001),
+*Estimation with Applications to Tracking and Navigation*, Wiley, ch. 6: the state
+``x = (p_l, v_l, a_l)`` of the *leader* (position, speed, acceleration) moves with
+constant acceleration over a cycle ``T_u`` and its jerk is white with spectral density
+``q``, so the transition and the process-noise covariance over one cycle are::
+
+    Phi = [[1, T, T^2/2], [0, 1, T], [0, 0, 1]]
+    Q   = q [[T^5/20, T^4/8, T^3/6], [T^4/8, T^3/3, T^2/2], [T^3/6, T^2/2, T]]
+
+It is tracked in the frame of the ego's own odometer ``d_e`` (the integral of the
+wheel speed, SUMO's Euler position ``d_e[k] = d_e[k-1] + dt v[k]``), in which the
+radar measures ``y = (r + d_e, rr + v_e)`` (the ego's values at the measurement's
+time) with the noise covariance ``R = diag(sigma_r^2, sigma_rr^2)``: the ego's own
+motion is known exactly and leaves the filter, what is left to estimate is only the
+leader's manoeuvre.  The gain is the steady-state one (``tracker_gains``: the
+discrete algebraic Riccati equation for the predicted covariance, ``K = P H' (H P H' +
+R)^-1``), so the tracker is the fixed-gain alpha-beta-gamma filter of that model
+generalised to two measurements, ``x[m] = A x[m-1] + K y[m]`` with ``A = (I - K H)
+Phi``, once per new measurement; linear and time-invariant, so `analysis.string_freq`
+contains it exactly (``S Phi_i`` of the leader speed, module docstring there).  The ACC
+reads ``gap_hat = x_p - d_e``, ``v_l_hat = x_v`` and ``a_l_hat = x_a`` (all of the
+measurement's time, like the derivative estimate; ``x_v`` and not ``v + x_v - v_e``:
+adding the ego's own speed change over the latency feeds it back, measured: SMC
+boundary 2.48 s instead of 2.19 s).  A new track starts at ``(r + d_e, rr + v_e, 0)``.
+The design uses the radar's stated accuracies (floored at 1 mm and 1 mm/s: a noise-free
+radar would make the design singular).
+
+The process noise ``q`` *(ours)*: Bar-Shalom et al.'s rule for this model is that the
+acceleration changes over a cycle by about ``sqrt(q T)``, which should be half to all
+of the largest change the target makes, ``j_max T`` for a jerk ``j_max``; with the
+2.5 m/s^3 that ISO 15622 lets an ACC car's own jerk reach above 20 m/s (the leader of
+an ACC string is itself one; a human's steady driving jerks less) and ``T = 0.1 s``,
+``q`` lies in 0.16-0.63 m^2/s^5: ``TRACKER_JERK_PSD = 0.3``.  Its estimates' noise for
+the LRR3 (`tracker_noise_std`): 0.033 m, 0.068 m/s and 0.16 m/s^2 (the derivative:
+0.1 m raw, 0.12 m/s raw and 0.14 m/s^2, but white up to the Nyquist frequency, where
+the tracker's rolls off).  Measured on the bundled ``highway`` (400 s, envelope off)
+and in the analysis (README, "The sensor"): the SMC's string-stable boundary 2.19 s
+(derivative: 2.21 s), its force noise 6 % lower, its steady reversals 4.9 /s (6.6),
+its rms gap error 0.86 m (1.16 m); the PID's boundary 1.72 s (1.67 s: its gap and
+leader speed lag now) and its force noise halved.  ``q`` trades noise for lag: 0.03
+gives the SMC 0.33 of ``u`` noise (0.83 at 0.3) and a 2.60 s boundary, 3 gives 1.92 and
+1.73 s.  Not the default: the PID's boundary moves and the bundled measurements behind
+the radar (the string verdicts' spread, the sweeps) were made with the derivative.
 
 A new track starts (estimate reset: ``a_l_hat = 0``, no derivative across it) when the
 report goes from "no target" to "target", or when the range jumps by more than
@@ -55,7 +102,9 @@ In the linear analysis the sensor is three operators: the report
 periodic operation and this is its component at the input frequency, exact for the
 sensor alone, an approximation in the loop that leaves out the aliased components
 near ``2 pi / T_u``, filtered by the car), ``gap_hat = S G``, ``v_l_hat = v + S (v_l -
-v)`` and ``a_l_hat = F v_l_hat``.  Noise and a constant bias do not enter a linear
+v)`` and ``a_l_hat = F v_l_hat``; with the tracker, ``gap_hat = S Phi_p v_l - S Int
+v``, ``v_l_hat = S Phi_v v_l``, ``a_l_hat = S Phi_a v_l`` (``Phi_i`` the tracker's
+responses at its cycle, `analysis.string_freq`).  Noise and a constant bias do not enter a linear
 gain (the bias moves the equilibrium gap, the noise adds a response at every
 frequency that a fit at one frequency averages out).
 
@@ -70,7 +119,7 @@ one cycle (a cycle's object list leaves the sensor when the cycle ends).  The
 co-simulation rounds the 80 ms up to a whole number of steps
 (`scenarios.config.resolve`).
 
-Pure numpy, vectorised over the string; no SUMO.
+Numpy (scipy for the tracker's Riccati equation), vectorised over the string; no SUMO.
 """
 
 from __future__ import annotations

@@ -73,8 +73,18 @@ of time constant ``T_a``::
                 F = (1 - z^{-1}) / (T_a + dt - T_a z^{-1})
     continuous: S = e^{-L s} (1 - e^{-N dt s}) / (N dt s),   F = s / (T_a s + 1)
 
-and each input of the ACC law is written as (coefficient of ``V_p``, coefficient of
-``V``) before the scalar equation above is solved (`_gamma`).  The hold is a periodic
+With the object tracker (``estimator = "tracker"``, `acc_ctrl.radar.tracker_gains`:
+``x[m] = A x[m-1] + K y[m]`` at its cycle ``T_u = N dt``) the radar's measurements in
+the ego's odometer frame are ``S Int V_p`` and ``S V_p`` (the ego's own position and
+speed cancel), so with ``M(z_u) = (I - A z_u^-1)^-1 K`` and ``Phi_i = M_i0 Int +
+M_i1``::
+
+    G_hat = S Phi_p V_p - S Int V,   V_p_hat = S Phi_v V_p,   A_l = S Phi_a V_p
+
+(``z_u = z^N``; the tracker updates on each new measurement and is held in between,
+so ``S`` is again the hold's component at the input frequency).  Each input of the ACC
+law is written as (coefficient of ``V_p``, coefficient of ``V``) before the scalar
+equation above is solved (`_gamma`).  The hold is a periodic
 operation; ``S`` is its component at the input frequency (what a sine fit at ``w0``
 measures), exact at ``N = 1`` (the default at dt = 0.1 s).  The radar's noise and bias
 do not enter: a linear gain has no place for a constant offset (it moves the
