@@ -438,14 +438,29 @@ def test_json_schema_refuses_what_the_tool_refuses(data: dict) -> None:
                                        "[0.0, 100.0]"),
         ({"kind": "lidar"}, {},
          "ego.sensor.kind: 'lidar': must be one of radar, ideal (did you mean radar?)"),
+        ({"estimator": "kalman"}, {},
+         "ego.sensor.estimator: 'kalman': must be one of tracker, derivative"),
+        ({"tracker_jerk_psd_m2ps5": 0.0}, {},
+         "ego.sensor.tracker_jerk_psd_m2ps5: 0.0: must be in [1e-06, 10000.0]"),
     ],
     ids=["range-noise", "rate-noise", "fov-zero", "fov-wide", "cycle", "cycle-vs-step",
-         "latency", "latency-negative", "filter", "kind"],
+         "latency", "latency-negative", "filter", "kind", "estimator", "tracker-q"],
 )
 def test_bad_sensor_values_are_one_line_each(sensor: dict, simulation: dict, line: str) -> None:
     with pytest.raises(ConfigError) as exc:
         scenario_from_dict({"ego": {"sensor": sensor}, "simulation": simulation})
     assert str(exc.value).splitlines() == [line]
+
+
+def test_the_estimator_reaches_the_radar() -> None:
+    """``[ego.sensor] estimator`` and the tracker's q go into the run's `RadarParams`;
+    left out, the derivative filter (the numbers measured before the tracker)."""
+    from scenarios.config.resolve import radar_params
+
+    assert radar_params(scenario_from_dict({})).estimator == "derivative"
+    rp = radar_params(scenario_from_dict({"ego": {"sensor": {
+        "estimator": "tracker", "tracker_jerk_psd_m2ps5": 2.0}}}))
+    assert rp.estimator == "tracker" and rp.tracker_jerk_psd_m2ps5 == 2.0
 
 
 def test_the_ideal_sensor_reads_no_radar_field() -> None:
