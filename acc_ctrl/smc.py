@@ -43,6 +43,14 @@ test_smc.py`); what is left is the answer to the grade the plant really feels
 between vertices and to the leader's motion.  A longer filter removes more
 (1.0 s: 0.77 /s) but lets the grade error move the speed (SUMO set-speed overshoot
 above 1 %).  A boundary layer would not help: the reversals are not switching.
+
+Behind the radar the reversals are its noise: linearised, ``u`` holds the desired
+acceleration with the gain ``T M_eq (k1 + k2) / C1`` (4.0 per m/s^2 for the paper's
+car) and the desired speed with ``T M_eq k1 k2 / C1`` (1.5 per m/s), so the estimated
+leader acceleration and speed carry their noise into the demanded force (measured on
+``highway``, derivative estimate: 0.58 and 0.31 of ``u``, 0.88 together).  A quieter
+estimate lags more and costs the SMC string stability (`acc_ctrl.radar`, the tracker;
+the README's table "Chattering behind the radar").
 """
 
 from __future__ import annotations

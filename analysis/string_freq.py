@@ -190,8 +190,9 @@ class AccLoop:
         None: continuous time.  dt in s: the sampled co-simulation (see the module
         docstring).
     sensor : RadarParams or None
-        The egos' radar (its latency, cycle and acceleration filter enter; noise and
-        bias do not); None: the ideal sensor (true gap, leader speed and acceleration).
+        The egos' radar (its latency, cycle and acceleration filter or tracker enter;
+        noise and bias do not, but the radar's accuracies set the tracker's gain);
+        None: the ideal sensor (true gap, leader speed and acceleration).
     v2v_accel : bool or None
         The leader's acceleration comes from V2V (delayed by ``v2v_latency_s``), not
         from the sensor: the cooperative mode, whatever ``v2v_accel_gain_s``.  None:
@@ -414,8 +415,9 @@ def gamma_frequency_response(
         None: continuous time with the exact delay ``e^{-j w tau}``; dt in s: the
         sampled co-simulation.
     sensor : RadarParams or None
-        The egos' radar (`acc_ctrl.radar`: latency, cycle and acceleration filter;
-        noise and bias do not enter a linear gain); None: the ideal sensor.  In the
+        The egos' radar (`acc_ctrl.radar`: latency, cycle and the acceleration filter
+        or the tracker; noise and bias do not enter a linear gain); None: the ideal
+        sensor.  In the
         cooperative mode the leader's acceleration is V2V's, the gap and the leader
         speed still the radar's.
     v2v_accel : bool or None
