@@ -18,7 +18,8 @@ entry is multiplied by); ``raw max`` is the largest undivided.  Also the sine's
 amplitude (0.5, 1, 2 m/s) at 150 s: the road's grade is a disturbance of fixed size,
 so its share of a gain falls with the amplitude.
 
-Per sensor (``ego.sensor.kind``, ``--sensor ideal radar``): the analytic gain is that
+Per sensor (``ego.sensor.kind``, ``--sensor ideal radar``; ``tracker``: the radar with
+``estimator = "tracker"``, its spread read from the radar's entries): the analytic gain is that
 of the run's sensor (`analytic_gamma`: the radar's cycle and latency are in Gamma), so
 what the radar adds to the spread is its noise (range rate 0.12 m/s, seeded by the
 scenario: the seeds now differ).  ``--gaps``, ``--seeds`` and ``--no-amplitudes``
@@ -55,6 +56,8 @@ def _one(base: str, ctrl: str, h: float, seed: int, amplitude: float | None,
     ov = {"simulation.duration_s": max(ends_s), "ego.count": N_EGOS, "background.count": 4,
           "background.vehicles_per_hour": 60.0, "ego.controller": ctrl, "ego.time_gap_s": h,
           "simulation.seed": seed, "ego.sensor.kind": sensor}
+    if sensor == "tracker":  # the radar with its object tracker (``estimator``)
+        ov["ego.sensor.kind"], ov["ego.sensor.estimator"] = "radar", "tracker"
     if amplitude is not None:
         ov["lead.profile.amplitude_mps"] = amplitude
     res = run(base, overrides=ov)
@@ -92,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="seed 0 only, three time gaps")
     ap.add_argument("--sensor", nargs="+", default=["ideal", "radar"],
-                    choices=["ideal", "radar"], help="ego.sensor.kind values")
+                    choices=["ideal", "radar", "tracker"],
+                    help="ego.sensor.kind values (tracker: the radar with its object tracker)")
     ap.add_argument("--gaps", nargs="+", type=float, default=None, help="time gaps, s")
     ap.add_argument("--seeds", nargs="+", type=int, default=None, help="SUMO seeds")
     ap.add_argument("--no-amplitudes", action="store_true",
