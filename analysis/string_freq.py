@@ -73,8 +73,18 @@ of time constant ``T_a``::
                 F = (1 - z^{-1}) / (T_a + dt - T_a z^{-1})
     continuous: S = e^{-L s} (1 - e^{-N dt s}) / (N dt s),   F = s / (T_a s + 1)
 
-and each input of the ACC law is written as (coefficient of ``V_p``, coefficient of
-``V``) before the scalar equation above is solved (`_gamma`).  The hold is a periodic
+With the object tracker (``estimator = "tracker"``, `acc_ctrl.radar.tracker_gains`:
+``x[m] = A x[m-1] + K y[m]`` at its cycle ``T_u = N dt``) the radar's measurements in
+the ego's odometer frame are ``S Int V_p`` and ``S V_p`` (the ego's own position and
+speed cancel), so with ``M(z_u) = (I - A z_u^-1)^-1 K`` and ``Phi_i = M_i0 Int +
+M_i1``::
+
+    G_hat = S Phi_p V_p - S Int V,   V_p_hat = S Phi_v V_p,   A_l = S Phi_a V_p
+
+(``z_u = z^N``; the tracker updates on each new measurement and is held in between,
+so ``S`` is again the hold's component at the input frequency).  Each input of the ACC
+law is written as (coefficient of ``V_p``, coefficient of ``V``) before the scalar
+equation above is solved (`_gamma`).  The hold is a periodic
 operation; ``S`` is its component at the input frequency (what a sine fit at ``w0``
 measures), exact at ``N = 1`` (the default at dt = 0.1 s).  The radar's noise and bias
 do not enter: a linear gain has no place for a constant offset (it moves the
@@ -108,6 +118,7 @@ Imports numpy, scipy, python-control and ``acc_ctrl`` only (no SUMO).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal, Union
@@ -120,7 +131,7 @@ from acc_ctrl.errors import ConfigError
 from acc_ctrl.linear import _scalar, drag_slope_n_per_mps, pade_unit_constant
 from acc_ctrl.params import PAPER_VEHICLE, VehicleParams
 from acc_ctrl.pid import PidParams
-from acc_ctrl.radar import RadarParams, whole_steps
+from acc_ctrl.radar import RadarParams, tracker_gains, whole_steps
 from acc_ctrl.smc import SmcParams
 
 if TYPE_CHECKING:
@@ -179,8 +190,9 @@ class AccLoop:
         None: continuous time.  dt in s: the sampled co-simulation (see the module
         docstring).
     sensor : RadarParams or None
-        The egos' radar (its latency, cycle and acceleration filter enter; noise and
-        bias do not); None: the ideal sensor (true gap, leader speed and acceleration).
+        The egos' radar (its latency, cycle and acceleration filter or tracker enter;
+        noise and bias do not, but the radar's accuracies set the tracker's gain);
+        None: the ideal sensor (true gap, leader speed and acceleration).
     v2v_accel : bool or None
         The leader's acceleration comes from V2V (delayed by ``v2v_latency_s``), not
         from the sensor: the cooperative mode, whatever ``v2v_accel_gain_s``.  None:
@@ -403,8 +415,9 @@ def gamma_frequency_response(
         None: continuous time with the exact delay ``e^{-j w tau}``; dt in s: the
         sampled co-simulation.
     sensor : RadarParams or None
-        The egos' radar (`acc_ctrl.radar`: latency, cycle and acceleration filter;
-        noise and bias do not enter a linear gain); None: the ideal sensor.  In the
+        The egos' radar (`acc_ctrl.radar`: latency, cycle and the acceleration filter
+        or the tracker; noise and bias do not enter a linear gain); None: the ideal
+        sensor.  In the
         cooperative mode the leader's acceleration is V2V's, the gap and the leader
         speed still the radar's.
     v2v_accel : bool or None
@@ -441,6 +454,46 @@ def _sensor_ops(loop: AccLoop, ops: _Ops) -> tuple[np.ndarray | float, np.ndarra
     return zi**n_lat * hold, (1.0 - zi) / (t_a + dt - t_a * zi)
 
 
+def _tracker_ops(sp: RadarParams, loop: AccLoop, ops: _Ops
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The tracker's leader position, speed and acceleration estimates per unit of
+    ``V_p`` after the report ``S``: ``Phi_i = M_i0 Int + M_i1`` with ``M(z_u) = (I -
+    A z_u^-1)^-1 K``, ``A = (I - K H) Phi``, the tracker running at its cycle ``T_u = N
+    dt`` (``z_u = z^N``; continuous form: ``e^{s T_u}``, the sampled tracker seen as an
+    operator on the continuous signal)."""
+    dt = loop.sample_time_s
+    if dt is None:
+        t_u = float(sp.update_period_s)
+        zu = np.exp(ops.s * t_u)
+    else:
+        n_upd = whole_steps("sensor.update_period_s", float(sp.update_period_s), dt, 1)
+        t_u = n_upd * dt
+        assert ops.z is not None
+        zu = ops.z**n_upd
+    a, k = _tracker_matrices(sp, t_u)
+    # (I - A/z)^-1 = z (zI - A)^-1 = z adj(zI - A) / det(zI - A), by Cayley-Hamilton:
+    # adj(zI - A) = z^2 I + z (A - c1 I) + (A^2 - c1 A + c2 I), det = z^3 - c1 z^2 + c2 z
+    # - c3 (c1 the trace, c2 the sum of the principal 2x2 minors, c3 the determinant).
+    c1 = float(np.trace(a))
+    c2 = 0.5 * (c1 * c1 - float(np.trace(a @ a)))
+    c3 = float(np.linalg.det(a))
+    b1 = (a - c1 * np.eye(3)) @ k
+    b2 = (a @ a - c1 * a + c2 * np.eye(3)) @ k
+    det = ((zu - c1) * zu + c2) * zu - c3
+    m = (zu[:, None, None] * (zu[:, None, None] ** 2 * k + zu[:, None, None] * b1 + b2)
+         / det[:, None, None])
+    out = [m[:, i, 0] * ops.integ + m[:, i, 1] for i in range(3)]
+    return out[0], out[1], out[2]
+
+
+@functools.lru_cache(maxsize=64)
+def _tracker_matrices(sp: RadarParams, cycle_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``A = (I - K H) Phi`` and ``K`` of `acc_ctrl.radar.tracker_gains` (cached: the
+    time-gap searches evaluate the same tracker many times)."""
+    g = tracker_gains(sp, cycle_s)
+    return g.closed, g.gain
+
+
 def _gamma(
     ctl: PidParams | SmcParams, w: np.ndarray, vehicle: VehicleParams, v0_mps: float, loop: AccLoop
 ) -> np.ndarray:
@@ -452,14 +505,27 @@ def _gamma(
     # from V2V (or the oracle) D_l V_p, or from the radar's filter F of its speed.
     report, filt = _sensor_ops(loop, ops)
     v2v = loop.v2v_accel if loop.v2v_accel is not None else ka > 0.0
-    if filt is None or v2v:
-        a_p, a_v = ops.diff * ops.latency, 0.0
-    else:
-        a_p, a_v = filt * report, filt * (1.0 - report)
     vl_p, vl_v = report, 1.0 - report
     g_p = report * ops.integ
+    g_v = -g_p
+    tracker = loop.sensor is not None and loop.sensor.estimator == "tracker"
+    if tracker:
+        # The tracker in the ego's odometer frame sees S Int V_p and S V_p only: its
+        # estimates are S Phi_i V_p (`_tracker_ops`); the ego's own position at the
+        # measurement (S Int V) is taken off the range; the leader's speed and
+        # acceleration are the tracker's own (no V).
+        phi_r, phi_v, phi_a = _tracker_ops(loop.sensor, loop, ops)
+        g_p, g_v = report * phi_r, -report * ops.integ
+        vl_p, vl_v = report * phi_v, 0.0
+        filt = report * phi_a
+    if filt is None or v2v:
+        a_p, a_v = ops.diff * ops.latency, 0.0
+    elif tracker:
+        a_p, a_v = filt, 0.0
+    else:
+        a_p, a_v = filt * report, filt * (1.0 - report)
     r_p = vl_p + kg * g_p + ka * a_p  # V_r
-    r_v = vl_v - kg * g_p - kg * h + ka * a_v
+    r_v = vl_v + kg * g_v - kg * h + ka * a_v
     q_p = a_p + kg * vl_p  # A_r
     q_v = a_v + kg * (vl_v - 1.0 - h * ops.diff)
     lhs = 1.0 - k_v * ops.p_v - k_f * ops.p_f - (k_r * r_v + k_a * q_v) * ops.p_v
