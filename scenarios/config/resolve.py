@@ -63,6 +63,22 @@ def departure_gap_m(sc: Scenario, speed_mps: float | None = None) -> float:
     return gap
 
 
+def departure_gaps_m(sc: Scenario, speed_mps: float | None = None) -> np.ndarray:
+    """The gap (m) each ego departs at, ``ego0`` first: ``ego.initial_gaps_m`` as given
+    (a replayed platoon's measured gaps, no slack), else `departure_gap_m` for all."""
+    if sc.ego.initial_gaps_m:
+        return np.asarray(sc.ego.initial_gaps_m, float)
+    return np.full(sc.ego.count, departure_gap_m(sc, speed_mps))
+
+
+def ego_speeds0_mps(sc: Scenario) -> np.ndarray:
+    """Each ego's speed at t = 0 (m/s), ``ego0`` first: ``ego.initial_speeds_mps``, else
+    the lead's initial speed."""
+    if sc.ego.initial_speeds_mps:
+        return np.asarray(sc.ego.initial_speeds_mps, float)
+    return np.full(sc.ego.count, initial_lead_speed_mps(sc))
+
+
 def ego_length_m(sc: Scenario) -> float:
     """The egos' (mean) vehicle length in m."""
     return float(np.mean(vehicle_params(sc).length_m))
@@ -78,7 +94,12 @@ def lead_start_pos_m(sc: Scenario, speed_mps: float | None = None,
     if sc.lead.start_pos_m is not None:
         return float(sc.lead.start_pos_m)
     length = ego_length_m(sc) if ego_length is None else ego_length
-    string_m = sc.ego.count * (departure_gap_m(sc, speed_mps) + length)
+    if sc.ego.initial_gaps_m or sc.ego.lengths_per_ego_m:
+        each = sc.ego.lengths_per_ego_m
+        lengths = np.asarray(each, float) if each else length
+        string_m = float(np.sum(departure_gaps_m(sc, speed_mps) + lengths))
+    else:
+        string_m = sc.ego.count * (departure_gap_m(sc, speed_mps) + length)
     return max(LEAD_START_MIN_M, string_m + LEAD_START_MARGIN_M)
 
 

@@ -662,6 +662,15 @@ class EgoConfig:
         sensor.
     iso15622 : table
         The ACC law's ISO 15622 envelope ``[ego.iso15622]``.
+    initial_speeds_mps : list of float
+        Speed of each ego at t = 0, m/s, ``ego0`` first (one entry per ego; a replayed
+        measured platoon).  Left out: the lead's initial speed.
+    initial_gaps_m : list of float
+        Bumper-to-bumper gap of each ego to the car ahead at t = 0, m, ``ego0`` first
+        (one entry per ego).  Left out: ``initial_gap_m`` for every ego.
+    lengths_per_ego_m : list of float
+        Length of each ego, m, ``ego0`` first (one entry per ego).  Left out:
+        ``[ego.vehicle]``'s ``length_m`` for every ego.
     """
 
     count: int = _within(1, 0, 1000)
@@ -681,6 +690,24 @@ class EgoConfig:
     smc: SmcConfig = field(default_factory=SmcConfig)
     sensor: SensorConfig = field(default_factory=SensorConfig)
     iso15622: Iso15622Config = field(default_factory=Iso15622Config)
+    # Per-ego values (left out of files and hashes while empty, so that every scenario
+    # without them keeps its hash).
+    initial_speeds_mps: tuple[float, ...] = field(
+        default=(), metadata={"bounds": ("ge", 0.0, 70.0), "omit_empty": True})
+    initial_gaps_m: tuple[float, ...] = field(
+        default=(), metadata={"bounds": ("gt", 0.0, None), "omit_empty": True})
+    lengths_per_ego_m: tuple[float, ...] = field(
+        default=(), metadata={"bounds": ("gt", 0.0, None), "omit_empty": True})
+
+    def validate(self, p: str, col: Collector) -> None:
+        if not col.ok(f"{p}.count"):
+            return
+        for name in ("initial_speeds_mps", "initial_gaps_m", "lengths_per_ego_m"):
+            values = getattr(self, name)
+            where = f"{p}.{name}"
+            if values and col.ok(where) and len(values) != self.count:
+                col.add(where, list(values),
+                        f"needs one entry per ego ({self.count}), has {len(values)}")
 
 
 @dataclass(frozen=True)

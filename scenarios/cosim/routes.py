@@ -17,7 +17,12 @@ import numpy as np
 from acc_ctrl.errors import ConfigError
 from acc_ctrl.params import VehicleParams
 from scenarios.config.controllers import CONTROLLERS, controller_kind
-from scenarios.config.resolve import delay_bounds_s, departure_gap_m, lead_start_pos_m
+from scenarios.config.resolve import (
+    delay_bounds_s,
+    departure_gaps_m,
+    ego_speeds0_mps,
+    lead_start_pos_m,
+)
 from scenarios.config.schema import Scenario, vehicle_params
 
 #: The one route of a run (the network is a single edge).
@@ -83,6 +88,8 @@ def ego_vehicle_params(sc: Scenario, rng: np.random.Generator) -> VehicleParams:
         delay = rng.integers(lo, hi + 1, size=n) * h
     meq_ratio = float(base.equivalent_mass_kg) / float(base.mass_kg)
     out = base.broadcast(n)
+    if sc.ego.lengths_per_ego_m:  # per-ego lengths (a replayed measured platoon)
+        out = dataclasses.replace(out, length_m=np.asarray(sc.ego.lengths_per_ego_m, float))
     return dataclasses.replace(
         out, mass_kg=mass, equivalent_mass_kg=mass * meq_ratio, actuator_lag_s=lag,
         actuator_delay_s=delay,
@@ -120,6 +127,14 @@ def check_against_road(
         )
 
 
+def ego_type_ids(sc: Scenario) -> list[str]:
+    """The vType of each ego: ``ego`` for all, or ``ego0`` ... (one each, their own
+    length) where ``ego.lengths_per_ego_m`` gives per-ego lengths."""
+    if sc.ego.lengths_per_ego_m:
+        return [f"ego{i}" for i in range(sc.ego.count)]
+    return ["ego"] * sc.ego.count
+
+
 def _vtypes(sc: Scenario, root: ET.Element, ego_params: VehicleParams) -> None:
     lead = sc.lead
     vclass = PLATOON_VCLASS if sc.road.reserved_lane else "passenger"
@@ -138,11 +153,11 @@ def _vtypes(sc: Scenario, root: ET.Element, ego_params: VehicleParams) -> None:
         # SUMO only moves these: the plant owns speed, SUMO's safety model is disabled;
         # tau = one step lets SUMO insert them at the small gaps of a tight string.
         limit = f"{PLANT_EGO_ACCEL_LIMIT_MPS2:g}"
-        ET.SubElement(root, "vType", attrib=dict(
+        ego_attrs = dict(
             id="ego", sigma="0", accel=limit, decel=limit, emergencyDecel=limit,
             minGap=f"{EGO_MIN_GAP_M}", color=EGO_COLOURS[kind.name],
             tau=f"{sc.simulation.step_length_s}", **common,
-        ))
+        )
     else:
         attrs: dict[str, str] = dict(
             carFollowModel=str(kind.sumo_model), tau=f"{ego.time_gap_s}",
@@ -151,7 +166,13 @@ def _vtypes(sc: Scenario, root: ET.Element, ego_params: VehicleParams) -> None:
         )
         if kind.sumo_model == "CACC":
             attrs["tauCACCToACC"] = f"{ego.time_gap_s}"
-        ET.SubElement(root, "vType", attrib={"id": "ego", **attrs})
+        ego_attrs = {"id": "ego", **attrs}
+    if ego.lengths_per_ego_m:
+        for tid, length in zip(ego_type_ids(sc), ego.lengths_per_ego_m, strict=True):
+            ET.SubElement(root, "vType", attrib={**ego_attrs, "id": tid,
+                                                 "length": f"{length:g}"})
+    else:
+        ET.SubElement(root, "vType", attrib=ego_attrs)
     bg = sc.background
     lo, hi = BG_SPEED_FACTOR_CLIP
     ET.SubElement(
@@ -179,10 +200,16 @@ def write_routes(
     v0 = lead_speed0_mps
     ids, pos = departure_positions_m(sc, ego_params, v0)
     lane_s = str(sc.lead.lane)
-    for vid, p in zip(ids, pos, strict=True):
+    types = ["lead", *ego_type_ids(sc)]
+    speeds = [v0, *ego_speeds0_mps(sc)] if sc.ego.initial_speeds_mps else [v0] * len(ids)
+    # Measured positions and speeds (a replayed platoon) are inserted as measured: SUMO's
+    # own models would refuse a follower closer than their equilibrium at that speed.
+    extra = {"insertionChecks": "none"} if sc.ego.initial_gaps_m else {}
+    for vid, p, vtype, v in zip(ids, pos, types, speeds, strict=True):
         ET.SubElement(
-            root, "vehicle", id=vid, type="lead" if vid == "lead" else "ego", route=ROUTE_ID,
-            depart="0", departPos=f"{p:.3f}", departSpeed=f"{v0:.4f}", departLane=lane_s,
+            root, "vehicle", id=vid, type=vtype, route=ROUTE_ID,
+            depart="0", departPos=f"{p:.3f}", departSpeed=f"{v:.4f}", departLane=lane_s,
+            attrib=extra if vid != "lead" else {},
         )
     _background(sc, root, rng, road_length_m, pos, v0)
     ET.indent(root)
@@ -197,13 +224,13 @@ def departure_positions_m(sc: Scenario, ego_params: VehicleParams,
     lead, ego = sc.lead, sc.ego
     v0 = lead_speed0_mps
     ids = ["lead"]
-    gap0 = departure_gap_m(sc, v0)
+    gaps = departure_gaps_m(sc, v0)
     start = lead_start_pos_m(sc, v0, float(np.mean(ego_params.length_m)))
     pos = [start]
     front = start
     prev_len = lead.length_m
     for i in range(ego.count):
-        front = front - prev_len - gap0
+        front = front - prev_len - float(gaps[i])
         ids.append(f"ego{i}")
         pos.append(front)
         prev_len = float(np.asarray(ego_params.length_m).reshape(-1)[i % max(ego.count, 1)])

@@ -22,7 +22,12 @@ from acc_ctrl.errors import ConfigError, check_nonnegative
 from acc_ctrl.params import VehicleParams
 from scenarios.config.controllers import controller_kind
 from scenarios.config.profiles import SampledProfile, sample_profile
-from scenarios.config.resolve import grade_smoothing_m, initial_lead_speed_mps, lead_start_pos_m
+from scenarios.config.resolve import (
+    ego_speeds0_mps,
+    grade_smoothing_m,
+    initial_lead_speed_mps,
+    lead_start_pos_m,
+)
 from scenarios.config.schema import Scenario
 from scenarios.cosim import sumo_io
 from scenarios.cosim.roads import ScenarioNetwork, load_road, network_for
@@ -72,6 +77,8 @@ class RunSetup:
     plant_driven: bool
     command: list[str]
     rng: np.random.Generator
+    #: Each ego's speed at t = 0 (m/s): the lead's, or ``ego.initial_speeds_mps``.
+    ego_speeds0_mps: np.ndarray | None = None
 
     @property
     def n_steps(self) -> int:
@@ -136,7 +143,7 @@ def prepare_run(sc: Scenario, work_dir: Path, *, gui: bool = False,
         sc=sc, net=net, time_s=time_s, lead_profile=prof, set_speed=set_speed, ids=ids,
         ego_params=ego_params, lengths_m=lengths, grade_smoothing_m=grade_smoothing_m(sc),
         lead_speed0_mps=v_lead0, plant_driven=controller_kind(sc.ego.controller).plant_driven,
-        command=cmd, rng=rng,
+        command=cmd, rng=rng, ego_speeds0_mps=ego_speeds0_mps(sc),
     )
 
 
