@@ -212,6 +212,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_run)
 
+    p = command("replay", "replay a measured OpenACC platoon in SUMO against the data",
+                "Replay a measured platoon of the OpenACC database (the processed layout "
+                "Time, X1..N, SpeedDoppler1..N, Accel1..N, Spacing2..N or the raw layout "
+                "Time, Speed1..N, IVS1..N-1): SUMO's lead drives vehicle 1's measured "
+                "speed on a straight flat road, followers 2..N start at their measured "
+                "speeds and spacings with their lengths (Labels.csv) under --controller. "
+                "Writes validation.json (per follower speed and spacing RMSE, smallest "
+                "spacings; the largest disturbance's speed amplification, measured and "
+                "simulated), replay_overlay.png and the run's usual outputs in run/ "
+                "(link_vK/ with --link).")
+    p.add_argument("data", type=Path, metavar="DATA.csv", help="an OpenACC platoon file")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    _add_overwrite(p)
+    from scenarios.config.controllers import CONTROLLERS
+
+    p.add_argument("--controller", choices=list(CONTROLLERS), default="smc", metavar="KIND",
+                   help="the followers' model: " + ", ".join(CONTROLLERS))
+    p.add_argument("--link", action="store_true",
+                   help="each follower follows its measured leader (one run per follower) "
+                        "instead of its simulated predecessor")
+    p.add_argument("--labels", type=Path, metavar="CSV",
+                   help="the campaign's Labels.csv (default: the one next to DATA.csv; "
+                        "without one every car is 4.54 m)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="replay the record's first S s (default: all of it)")
+    p.add_argument("--time-gap", type=float, metavar="S",
+                   help="the followers' time gap, s (default: the scenario default, 1.5)")
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seed of SUMO and of the radar's noise")
+    p.add_argument("--no-recording", action="store_true", help="skip the Rerun recording")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_replay)
+
     p = command("paper", "reproduce the paper's experiments (no SUMO)",
                 "Reproduce the paper's experiments without SUMO (Eq. 18, Figs. 6-9) and "
                 "the paper-vs-hev-acc table.")
@@ -544,6 +577,32 @@ def summary_table(metrics: dict[str, Any]) -> str:
             line += ")"
         lines.append(line)
     return "\n".join(lines)
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from scenarios.config import settings
+    from scenarios.replay.run import replay
+
+    rep = replay(args.data, args.out, controller=args.controller, link=args.link,
+                 duration_s=args.duration, labels=args.labels, time_gap_s=args.time_gap,
+                 seed=args.seed, overwrite=args.overwrite, recording=not args.no_recording,
+                 progress=settings.show_progress() and not args.no_progress,
+                 command_line=args.command_line)
+    d = rep["disturbance"]
+    lines = [f"{'vehicle':>7} {'type':>4} {'rmse_v m/s':>10} {'rmse_s m':>8} "
+             f"{'min_s sim':>9} {'min_s meas':>10}"]
+    for f in rep["followers"]:
+        lines.append(f"{f['vehicle']:>7} {f['type_id'] if f['type_id'] is not None else '-':>4} "
+                     f"{f['rmse_speed_mps']:>10.3f} {f['rmse_spacing_m']:>8.2f} "
+                     f"{f['min_spacing_simulated_m']:>9.2f} {f['min_spacing_measured_m']:>10.2f}")
+    lines.append(f"largest disturbance {d['start_s']:.1f}-{d['end_s']:.1f} s: overall "
+                 f"amplification measured {d['measured']['overall']:.3f}, simulated "
+                 f"{d['simulated']['overall']:.3f}")
+    _say(*lines, f"outputs: {args.out}")
+    if not rep["complete"]:
+        _warn("replay incomplete: a run ended early (see its metrics.json)")
+        return EXIT_FAILED
+    return 0
 
 
 def _cmd_net(args: argparse.Namespace) -> int:

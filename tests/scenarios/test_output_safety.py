@@ -84,6 +84,9 @@ COMMANDS = {
     "string-stability": ["string-stability", "scen/my.toml", "--no-sumo"],
     "sweep": ["sweep", "scen/my_sweep.toml", "--workers", "1", "--no-progress"],
     "net": ["net", "scen/road.csv"],
+    "replay": ["replay", str(Path(__file__).resolve().parents[2] / "scenarios" / "data" / "openacc"
+                             / "ASta_040719_platoon8_excerpt.csv"), "--duration", "5",
+               "--no-recording", "--no-progress"],
 }
 #: Targets every command must refuse; None: the home directory (known only at run time).
 REFUSED = [".", "..", None, "/", "scen", "data", "file.txt", "file.txt/below"]
