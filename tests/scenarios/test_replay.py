@@ -324,4 +324,17 @@ def test_plant_replay_behind_the_radar_and_the_link_mode(tmp_path: Path) -> None
     assert np.max(np.abs(lead3["speed_mps"].to_numpy() - v_meas[:, 2])) < 0.01  # car 3
     ego = ts3[ts3["vehicle"] == "ego0"]
     assert ego["gap_m"].iloc[0] == pytest.approx(p.spacing_m[0, 2], abs=1e-3)  # Spacing4
-    assert rep["followers"][2]["vehicle"] == 4 and rep["followers"][2]["run"] == "link_v4"
+    f4 = rep["followers"][2]
+    assert f4["vehicle"] == 4 and f4["run"] == "link_v4" and f4["ego"] == "ego0"
+    rmse_v = np.sqrt(np.mean((ego["speed_mps"].to_numpy() - v_meas[:, 3]) ** 2))
+    rmse_s = np.sqrt(np.mean((ego["gap_m"].to_numpy() - s_meas[:, 2]) ** 2))
+    assert f4["rmse_speed_mps"] == pytest.approx(rmse_v, rel=1e-9)
+    assert f4["rmse_spacing_m"] == pytest.approx(rmse_s, rel=1e-9)
+    # Per link: the simulated car 4 over its measured leader, car 3, in the window.
+    d = rep["disturbance"]
+    inside = (lead3["time_s"] >= d["start_s"] - 1e-9).to_numpy() & \
+        (lead3["time_s"] <= d["end_s"] + 1e-9).to_numpy()
+    v4 = ego["speed_mps"].to_numpy()[inside]
+    v3 = v_meas[inside, 2]
+    assert d["simulated"]["per_link"][2] == pytest.approx(np.ptp(v4) / np.ptp(v3), rel=1e-9)
+    assert d["simulated"]["overall"] == pytest.approx(np.prod(d["simulated"]["per_link"]))
