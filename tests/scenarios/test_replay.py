@@ -193,7 +193,7 @@ def test_measured_amplification_of_the_excerpt() -> None:
     v, _ = on_grid(p, p.time_s)
     d = largest_disturbance(p.time_s, v[:, 0])
     a = amplification(p.time_s, v, d["start_s"], d["end_s"])
-    # The 27.7 -> 13.3 m/s drop at ~355-375 s of run 8; the string amplifies it
+    # The lead's drop by 14.4 m/s at Time 354-369 s of run 8; the string amplifies it
     # (the issue: 1.07-1.30 per link, up to 1.5-1.8 over the four followers).
     assert 13.5 < d["drop_mps"] < 15.0 and 70.0 < d["peak_s"] < 80.0
     assert all(1.0 < g < 1.3 for g in a["per_link"])
