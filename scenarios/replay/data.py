@@ -266,7 +266,7 @@ def _labels(p: Path, n: int, labels: str | Path | None) -> tuple[np.ndarray, tup
             continue
         row = dict(zip(header, cells, strict=False))
         where = f"{lp} row {line}"
-        given = [k for k in _columns([h for h in header if row.get(h, "") != ""]).get("length", [])]
+        given = _columns([h for h in header if row.get(h, "") != ""]).get("length", [])
         if len(given) != n:
             raise ConfigError(where, f"{len(given)} lengths",
                               f"the labels name {len(given)} vehicles, the data file "

@@ -294,6 +294,12 @@ def test_string_replay_starts_as_measured_and_reports_its_errors(tmp_path: Path)
         assert f["rmse_spacing_m"] == pytest.approx(rmse_s, rel=1e-9)
         assert f["rmse_speed_mps"] == pytest.approx(rmse_v, rel=1e-9)
         assert f["min_spacing_measured_m"] == pytest.approx(s_meas[:, j].min())
+    # The run's scenario.toml reloads to the same replay (its inputs live in the cache).
+    from scenarios.config.schema import load_scenario
+
+    again = load_scenario(out / "run" / "scenario.toml")
+    assert again.ego.initial_gaps_m == tuple(round(float(x), 6) for x in p.spacing_m[0])
+    assert again.lead.profile.kind == "trace" and Path(again.lead.profile.csv).is_file()
     # SUMO holds each car's own length (per-ego vTypes).
     routes = (out / "run" / "routes.rou.xml").read_text()
     for i, length in enumerate(LENGTHS_RUN8[1:]):
