@@ -588,6 +588,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                  seed=args.seed, overwrite=args.overwrite, recording=not args.no_recording,
                  progress=settings.show_progress() and not args.no_progress,
                  command_line=args.command_line)
+    if not rep["complete"]:
+        _warn("replay incomplete: " + "; ".join(rep["errors"]))
+        return EXIT_FAILED
     d = rep["disturbance"]
     lines = [f"{'vehicle':>7} {'type':>4} {'rmse_v m/s':>10} {'rmse_s m':>8} "
              f"{'min_s sim':>9} {'min_s meas':>10}"]
@@ -599,9 +602,6 @@ def _cmd_replay(args: argparse.Namespace) -> int:
                  f"amplification measured {d['measured']['overall']:.3f}, simulated "
                  f"{d['simulated']['overall']:.3f}")
     _say(*lines, f"outputs: {args.out}")
-    if not rep["complete"]:
-        _warn("replay incomplete: a run ended early (see its metrics.json)")
-        return EXIT_FAILED
     return 0
 
 

@@ -95,7 +95,8 @@ def replay(data: str | Path, out: str | Path, *, controller: str = "smc", link: 
             shutil.copyfile(sc.road.csv, inputs / f"road_{name}.csv")
             shutil.copyfile(sc.lead.profile.csv, inputs / f"lead_{name}.csv")
         report = _validation(platoon, controller, link, runs, results)
-        _figure(platoon, report, results, link, stage.path / "replay_overlay.png")
+        if report["disturbance"] is not None:
+            _figure(platoon, report, results, link, stage.path / "replay_overlay.png")
         report["command_line"] = command_line
         (stage.path / "validation.json").write_text(json.dumps(jsonable(report), indent=2))
         stage.commit()
@@ -105,16 +106,18 @@ def replay(data: str | Path, out: str | Path, *, controller: str = "smc", link: 
 def _simulated(results: list[tuple[str, Any]], link: bool,
                n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Time grid, simulated speeds (lead first) and spacings of the replay's runs."""
-    if not link:
-        ts = results[0][1].timeseries
-        ids = ["lead"] + [f"ego{i}" for i in range(n - 1)]
-        t = ts.loc[ts["vehicle"] == "lead", "time_s"].to_numpy(float)
-        return t, _pivot(ts, ids, "speed_mps"), _pivot(ts, ids[1:], "gap_m")
     tables = [r.timeseries for _, r in results]
-    t = tables[0].loc[tables[0]["vehicle"] == "lead", "time_s"].to_numpy(float)
-    speed = [_pivot(tables[0], ["lead"], "speed_mps")]
-    speed += [_pivot(ts, ["ego0"], "speed_mps") for ts in tables]
-    gaps = [_pivot(ts, ["ego0"], "gap_m") for ts in tables]
+    # A run that ended early (a SUMO fault) has fewer rows: the rows all runs have.
+    rows = min(int((ts["vehicle"] == "lead").sum()) for ts in tables)
+    if not link:
+        ts = tables[0]
+        ids = ["lead"] + [f"ego{i}" for i in range(n - 1)]
+        t = ts.loc[ts["vehicle"] == "lead", "time_s"].to_numpy(float)[:rows]
+        return (t, _pivot(ts, ids, "speed_mps")[:rows], _pivot(ts, ids[1:], "gap_m")[:rows])
+    t = tables[0].loc[tables[0]["vehicle"] == "lead", "time_s"].to_numpy(float)[:rows]
+    speed = [_pivot(tables[0], ["lead"], "speed_mps")[:rows]]
+    speed += [_pivot(ts, ["ego0"], "speed_mps")[:rows] for ts in tables]
+    gaps = [_pivot(ts, ["ego0"], "gap_m")[:rows] for ts in tables]
     return t, np.hstack(speed), np.hstack(gaps)
 
 
@@ -124,8 +127,12 @@ def _validation(platoon: Platoon, controller: str, link: bool,
 
     n = platoon.n_vehicles
     t, v_sim, s_sim = _simulated(results, link, n)
-    v_meas, s_meas = on_grid(platoon, t)
-    cmp = compare(t, v_meas, s_meas, v_sim, s_sim, link=link)
+    errors = [f"{name}: {r.metrics.get('error')}" for name, r in results if not r.complete]
+    if t.size < 2:  # nothing to compare: a run failed at its start
+        cmp: dict[str, Any] = {"followers": [], "overall": None, "disturbance": None}
+    else:
+        v_meas, s_meas = on_grid(platoon, t)
+        cmp = compare(t, v_meas, s_meas, v_sim, s_sim, link=link)
     for j, f in enumerate(cmp["followers"]):
         f["vehicle"] = j + 2
         f["ego"] = "ego0" if link else f"ego{j}"
@@ -144,6 +151,7 @@ def _validation(platoon: Platoon, controller: str, link: bool,
         "replayed_s": float(t[-1]) if t.size else 0.0,
         "runs": [name for name, _ in runs],
         "complete": all(complete),
+        "errors": errors,
         "collisions": int(sum(int(r.metrics.get("overall", {}).get("collisions") or 0)
                               for _, r in results)),
         **cmp,

@@ -344,3 +344,25 @@ def test_plant_replay_behind_the_radar_and_the_link_mode(tmp_path: Path) -> None
     v3 = v_meas[inside, 2]
     assert d["simulated"]["per_link"][2] == pytest.approx(np.ptp(v4) / np.ptp(v3), rel=1e-9)
     assert d["simulated"]["overall"] == pytest.approx(np.prod(d["simulated"]["per_link"]))
+
+
+@pytest.mark.sumo
+def test_a_run_that_ends_early_is_one_line_exit_1_and_kept(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import scenarios.outputs.writer as writer
+
+    def remove_ego2(k: int, conn: object) -> None:
+        if k == 99:
+            conn.vehicle.remove("ego2")  # type: ignore[attr-defined]
+
+    orig = writer.run_cosim
+    monkeypatch.setattr(writer, "run_cosim",
+                        lambda *a, **kw: orig(*a, **{**kw, "step_hook": remove_ego2}))
+    code, out, err, out_dir = _replay_cli(tmp_path, EXCERPT, "--controller", "idm",
+                                          "--duration", "30")
+    assert code == cli.EXIT_FAILED and out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hev-acc: replay incomplete: run: "), err
+    rep = json.loads((out_dir / "validation.json").read_text())
+    assert rep["complete"] is False and rep["errors"] and len(rep["followers"]) == 4
+    assert rep["replayed_s"] < 30.0  # compared over the rows the run has
