@@ -186,6 +186,9 @@ def test_validation_numbers_on_known_signals() -> None:
     stop = np.interp(t2, [0, 30, 40, 150, 155], [20, 20, 10, 10, 0])
     d2 = largest_disturbance(t2, stop)
     assert d2["peak_s"] == pytest.approx(30.5) and d2["drop_mps"] == pytest.approx(10.0)
+    # ... nor the braking into it, from 20 m/s: its troughs above 5 m/s are too close.
+    stop20 = np.interp(t2, [0, 30, 40, 100, 140, 150], [20, 20, 10, 20, 20, 0])
+    assert largest_disturbance(t2, stop20)["peak_s"] == pytest.approx(30.5)
 
 
 def test_measured_amplification_of_the_excerpt() -> None:
