@@ -10,8 +10,9 @@ model errors and time in traffic flow models validation and calibration*,
 Transportation Research Part B 91, 21-33).
 
 The largest disturbance (`largest_disturbance`): the lead's largest speed drop within
-`DROP_WINDOW_S` whose lowest speed stays above `MIN_TROUGH_MPS` (a stop is the end of
-a run, not a disturbance), from the highest speed before it to the lowest (reached: the first
+`DROP_WINDOW_S` whose lowest speed stays above `MIN_TROUGH_MPS` and, where the record
+ends at a stop, comes more than `STOP_MARGIN_S` before it (the stop ends the run: it is
+not a disturbance), from the highest speed before it to the lowest (reached: the first
 sample within `TROUGH_SHARE` of the drop of it; the peak likewise the last sample so
 close to the highest); its window runs from
 `PRE_S` before the lead's peak to `POST_S` after the lead's trough, so that the
@@ -36,6 +37,8 @@ POST_S = 30.0
 #: A drop counts as a disturbance only if its trough stays at or above this speed
 #: (m/s): braking to a stop (the end of a run) is not one (unless the lead never moves).
 MIN_TROUGH_MPS = 5.0
+#: Where the record ends at a stop, troughs this close before it are not counted, s.
+STOP_MARGIN_S = 30.0
 #: The trough is the first sample within this share of the drop of the lowest speed.
 TROUGH_SHARE = 0.05
 
@@ -56,6 +59,10 @@ def largest_disturbance(time_s: np.ndarray, lead_speed_mps: np.ndarray,
     w = max(1, int(round(window_s / dt)))
     best, k_peak, k_trough = -np.inf, 0, 0
     moving = v >= MIN_TROUGH_MPS
+    if moving.any() and not moving[-1]:
+        # The record ends at a stop: the braking into it is no disturbance either.
+        last = int(np.flatnonzero(moving)[-1])
+        moving[max(0, last - int(round(STOP_MARGIN_S / dt))):] = False
     for k in range(v.size):  # one pass of a running maximum over the last w samples
         if moving.any() and not moving[k]:
             continue  # a stop ends the run: not a disturbance passed down the string
