@@ -240,14 +240,17 @@ class StringControl:
         #: grade-filter preview, else one step (the grade rate by a forward difference).
         self.grade_ahead_s = smc_filter_s if smc_filter_s > 0.0 else self.dt_s
 
-    def start(self, state: StringState, speed0_mps: float, rng: np.random.Generator) -> None:
-        """After insertion: the plant in equilibrium at ``speed0_mps`` on the grade under
-        each ego, the controller, and the V2V link (seeded after the route file's draws)."""
+    def start(self, state: StringState, speed0_mps: float | np.ndarray,
+              rng: np.random.Generator) -> None:
+        """After insertion: the plant in equilibrium at ``speed0_mps`` (one speed for
+        every ego, or one per ego) on the grade under each ego, the controller, and the
+        V2V link (seeded after the route file's draws)."""
         n_ego = self.n_egos
         if self.plant_driven:
             sim = self._sc.simulation
             self.plant = HevPlant(self._ego_params, n_ego, substep_s=sim.plant_substep_s)
-            self.plant.reset(np.full(n_ego, speed0_mps), state.grade_rad[1:])
+            speed0 = np.broadcast_to(np.asarray(speed0_mps, float), (n_ego,)).copy()
+            self.plant.reset(speed0, state.grade_rad[1:])
             self._controller = make_controller(self._sc, self._ego_params, n_ego)
         if self._sc.ego.cooperative:
             self._v2v = make_v2v(self._sc, n_ego + 1, rng)

@@ -252,11 +252,10 @@ def _insert(p: _Pipeline) -> None:
     p.actuator.take_control(p.run.plant_driven)
     p.state.pos_m[:] = p.sensor.lane_positions_m()
     p.road.sense(p.state)
-    # Each ego's own initial speed (``ego.initial_speeds_mps``; else all the lead's):
-    # the plant's reset broadcasts an array as it does a number.
+    # Each ego's own initial speed (``ego.initial_speeds_mps``; else all the lead's).
     speed0 = (p.run.ego_speeds0_mps if p.run.sc.ego.initial_speeds_mps
               else p.run.lead_speed0_mps)
-    p.control.start(p.state, speed0, p.run.rng)  # type: ignore[arg-type]
+    p.control.start(p.state, speed0, p.run.rng)
 
 
 def _progress_bar(run: RunSetup, progress: bool) -> Any:
