@@ -72,3 +72,23 @@ def check_range(field: str, value: float, lo: float, hi: float) -> float:
     if not lo <= x <= hi:
         raise ConfigError(field, value, f"must be in [{lo}, {hi}]")
     return x
+
+
+class NumericalError(FloatingPointError):
+    """A non-finite input or state reached the plant.
+
+    Parameters
+    ----------
+    signal : str
+        Name of the offending signal (``u``, ``grade_rad``, ``speed_mps``...).
+    vehicle : int
+        Index of the first offending vehicle.
+    value : float
+        The offending value.
+    """
+
+    def __init__(self, signal: str, vehicle: int, value: float) -> None:
+        self.signal = signal
+        self.vehicle = vehicle
+        self.value = value
+        super().__init__(f"{signal}[{vehicle}]: {value!r}: must be finite")

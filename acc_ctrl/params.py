@@ -259,7 +259,7 @@ class PowertrainParams:
         Fuel energy per unit of (internal) battery energy, to charge-correct the totals:
         what it costs to put that energy back with the engine at its best point,
         ``1 / (eta_e,best eta_m(P_best) eta_b) = 1 / (0.38 x 0.9275 x 0.985) = 2.88``
-        (`charge_equivalence_of` computes it from the other fields).
+        (`acc_ctrl.powertrain.charge_equivalence_of` computes it from the other fields).
     """
 
     wheel_radius_m: float = positive(0.317)
@@ -327,19 +327,6 @@ def _check_map(name: str, table: Any) -> None:
         raise ConfigError(name, fracs, "fractions must increase from 0 to 1")
     if any(not (0.0 < e <= 1.0) for e in effs):
         raise ConfigError(name, effs, "efficiencies must be in (0, 1]")
-
-
-def charge_equivalence_of(pt: PowertrainParams) -> float:
-    """Fuel energy per unit of battery energy put back by the engine at its best point.
-
-    ``1 / (eta_e(P_best) eta_m(P_best) eta_b)``, ``P_best`` the engine's most efficient
-    power (the first maximum of its map; the Willans line's is full power).
-    """
-    from acc_ctrl.powertrain import engine_best_power_w, engine_efficiency, motor_efficiency
-
-    p_best = engine_best_power_w(pt)
-    return float(1.0 / (engine_efficiency(p_best, pt) * motor_efficiency(p_best, pt)
-                        * pt.battery_efficiency))
 
 
 #: The paper's vehicle (Ganji et al. 2013; MODEL.md Sec. 3) with our Prius-class limits.

@@ -53,7 +53,7 @@ if TYPE_CHECKING:
     import control
 from numpy.typing import ArrayLike
 
-from acc_ctrl.errors import ConfigError, check_positive
+from acc_ctrl.errors import ConfigError, NumericalError, check_positive
 from acc_ctrl.params import VehicleParams
 
 #: Speed floor in m/s under which the power limit P / v is not evaluated (avoids 1/0).
@@ -61,26 +61,6 @@ POWER_LIMIT_SPEED_FLOOR_MPS = 0.1
 
 #: Relative tolerance for "a whole number of sub-steps" (delays and step lengths).
 _INTEGER_RTOL = 1e-9
-
-
-class NumericalError(FloatingPointError):
-    """A non-finite input or state reached the plant.
-
-    Parameters
-    ----------
-    signal : str
-        Name of the offending signal (``u``, ``grade_rad``, ``speed_mps``...).
-    vehicle : int
-        Index of the first offending vehicle.
-    value : float
-        The offending value.
-    """
-
-    def __init__(self, signal: str, vehicle: int, value: float) -> None:
-        self.signal = signal
-        self.vehicle = vehicle
-        self.value = value
-        super().__init__(f"{signal}[{vehicle}]: {value!r}: must be finite")
 
 
 class State(IntEnum):

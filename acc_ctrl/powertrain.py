@@ -64,9 +64,8 @@ from enum import IntEnum
 import numpy as np
 from numpy.typing import ArrayLike
 
-from acc_ctrl.errors import ConfigError, check_positive
+from acc_ctrl.errors import ConfigError, NumericalError, check_positive
 from acc_ctrl.params import PowertrainParams
-from acc_ctrl.plant import NumericalError
 
 _J_PER_KWH = 3.6e6
 
@@ -400,3 +399,14 @@ class Powertrain:
             "friction_brake_kwh": self.friction_brake_j / _J_PER_KWH,
             "unmet_kwh": self.unmet_j / _J_PER_KWH,
         }
+
+
+def charge_equivalence_of(pt: PowertrainParams) -> float:
+    """Fuel energy per unit of battery energy put back by the engine at its best point.
+
+    ``1 / (eta_e(P_best) eta_m(P_best) eta_b)``, ``P_best`` the engine's most efficient
+    power (the first maximum of its map; the Willans line's is full power).
+    """
+    p_best = engine_best_power_w(pt)
+    return float(1.0 / (engine_efficiency(p_best, pt) * motor_efficiency(p_best, pt)
+                        * pt.battery_efficiency))

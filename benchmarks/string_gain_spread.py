@@ -44,7 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from scenarios import run  # noqa: E402
-from scenarios.experiments.string_study import analytic_gamma, run_verdict  # noqa: E402
+from scenarios.experiments.string_model import analytic_gamma, run_verdict  # noqa: E402
 
 GAPS_S = (1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0)
 ENDS_S = (90.0, 120.0, 150.0, 200.0, 300.0)

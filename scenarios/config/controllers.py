@@ -174,9 +174,9 @@ def controller_params(sc: Scenario) -> PidParams | SmcParams:
 
 def loop_kwargs(sc: Scenario) -> dict[str, Any]:
     """Keyword arguments of `analysis.string_freq` for a scenario's egos (no time gap):
-    vehicle, operating speed, ACC gain, V2V and the sensor (`resolve.radar_params`)."""
-    from scenarios.config.resolve import radar_params
+    vehicle, operating speed, ACC gain, V2V and the sensor (`sensors.radar_params`)."""
     from scenarios.config.schema import vehicle_params
+    from scenarios.config.sensors import radar_params
 
     e = sc.ego
     return {

@@ -9,17 +9,19 @@ uses.  They are pure (no SUMO, no road): the co-simulation and the written
 from __future__ import annotations
 
 import dataclasses
-import math
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from scenarios.config.controllers import controller_kind
 from scenarios.config.schema import Scenario, vehicle_params
 
-if TYPE_CHECKING:
-    from acc_ctrl.radar import RadarParams
+# the sensor's values, re-exported (`scenarios.config.sensors` holds them)
+from scenarios.config.sensors import (  # noqa: F401
+    radar_params,
+    sensor_latency_s,
+    sensor_update_period_s,
+)
 
 #: Space left ahead of the whole string when the lead's start is chosen, m.
 LEAD_START_MARGIN_M = 100.0
@@ -115,38 +117,6 @@ def delay_bounds_s(sc: Scenario) -> tuple[float, float] | None:
     if het.delay_min_s is None or het.delay_max_s is None:
         return None
     return float(het.delay_min_s), float(het.delay_max_s)
-
-
-def sensor_update_period_s(sc: Scenario) -> float:
-    """The radar's cycle (s): as set, or the LRR3's 80 ms rounded up to whole steps."""
-    from acc_ctrl.radar import LRR3_CYCLE_S
-
-    if sc.ego.sensor.update_period_s is not None:
-        return float(sc.ego.sensor.update_period_s)
-    dt = sc.simulation.step_length_s
-    return max(1, math.ceil(LRR3_CYCLE_S / dt - 1e-9)) * dt
-
-
-def sensor_latency_s(sc: Scenario) -> float:
-    """The radar's latency (s): as set, or one update period."""
-    if sc.ego.sensor.latency_s is not None:
-        return float(sc.ego.sensor.latency_s)
-    return sensor_update_period_s(sc)
-
-
-def radar_params(sc: Scenario) -> RadarParams | None:
-    """The egos' `RadarParams` (automatic values filled in); None for the ideal sensor."""
-    from acc_ctrl.radar import RadarParams
-
-    s = sc.ego.sensor
-    if s.kind != "radar":
-        return None
-    return RadarParams(
-        range_noise_m=s.range_noise_m, range_rate_noise_mps=s.range_rate_noise_mps,
-        range_bias_m=s.range_bias_m, range_rate_bias_mps=s.range_rate_bias_mps,
-        update_period_s=sensor_update_period_s(sc), latency_s=sensor_latency_s(sc),
-        field_of_view_deg=s.field_of_view_deg, accel_filter_s=s.accel_filter_s,
-        estimator=s.estimator, tracker_jerk_psd_m2ps5=s.tracker_jerk_psd_m2ps5)
 
 
 def resolved(sc: Scenario) -> Scenario:

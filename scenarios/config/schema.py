@@ -344,7 +344,7 @@ class ProfileConfig:
             self._validate_multisine(p, col)
 
     def _validate_multisine(self, p: str, col: Collector) -> None:
-        from scenarios.config.profiles import multisine_peak_mps
+        from scenarios.config.multisine import multisine_peak_mps
 
         freqs = list(self.frequencies_hz)
         fp = f"{p}.frequencies_hz"

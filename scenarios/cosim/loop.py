@@ -39,8 +39,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from scenarios.config.resolve import radar_params
 from scenarios.config.schema import Scenario
+from scenarios.config.sensors import radar_params
 from scenarios.cosim import sumo_io
 from scenarios.cosim.actuator import SumoActuator
 from scenarios.cosim.clock import StageClock

@@ -9,7 +9,7 @@
   signals have few repeats, and trying a dictionary for each of them cost more than
   half of the write.
 * `verdict_job` / `string_verdict`: metrics.json's ``string_stability`` (the run's
-  string-stability verdict, `scenarios.experiments.string_study.run_verdict`) from the
+  string-stability verdict, `scenarios.experiments.string_model.run_verdict`) from the
   speeds and spacing errors, in an output worker that imported the study (with
   python-control and scipy) while the loop ran, or in this process.
 * `outputs_job` / `write_worker_outputs`: the recording and the figures from the
@@ -193,7 +193,7 @@ def string_verdict(*, scenario: Any, time_s: np.ndarray, speed_mps: np.ndarray,
 
     t0 = time.perf_counter()
     try:
-        from scenarios.experiments.string_study import run_verdict
+        from scenarios.experiments.string_model import run_verdict
 
         ss: dict[str, Any] = dict(jsonable(run_verdict(scenario, time_s, speed_mps,
                                                        spacing_error_m, vehicle_ids)))

@@ -84,7 +84,7 @@ MAX_LISTED_COLLISIONS = 1000
 FILES_PRELOAD: tuple[str, ...] = ("pyarrow.parquet", "scenarios.outputs.array_outputs")
 RECORDING_PRELOAD: tuple[str, ...] = ("analysis.recording",)
 #: The string-stability verdict (strings of two or more egos): python-control, scipy.
-STUDY_PRELOAD: tuple[str, ...] = ("scenarios.experiments.string_study",)
+STUDY_PRELOAD: tuple[str, ...] = ("scenarios.experiments.string_model",)
 FIGURES_PRELOAD: tuple[str, ...] = ("analysis.plots", *FILES_PRELOAD)
 #: Above this many string values per signal (samples x vehicles) the figures' worker
 #: writes the Parquet table, the other one the recording alone.  Measured (2026-12-16,

@@ -108,7 +108,7 @@ def test_engine_map_interpolates_linearly():
     assert float(motor_efficiency(-3e3, PT)) == pytest.approx(
         _lin(3e3 / 53e3, 0.04, 0.06, 0.87, 0.89), rel=1e-12)
     assert engine_best_power_w(PT) == pytest.approx(0.14 * 71e3)  # first of the 0.38s
-    from acc_ctrl.params import charge_equivalence_of
+    from acc_ctrl.powertrain import charge_equivalence_of
 
     assert charge_equivalence_of(PT) == pytest.approx(PT.charge_equivalence, abs=0.005)
 

@@ -362,7 +362,7 @@ def test_a_run_with_workers_imports_no_heavy_library(tmp_path: Path) -> None:
         os.sched_getaffinity = lambda _pid: {{0, 1}}
         from scenarios.cli import main
         rc = main({[*SHORT, "--out", str(out), "-q"]!r})
-        print(rc, sorted(m for m in ("scenarios.experiments.string_study", "control",
+        print(rc, sorted(m for m in ("scenarios.experiments.string_model", "control",
                                      "scipy", "matplotlib", "rerun", "pyarrow", "pandas")
                          if m in sys.modules))
     """)

@@ -1,7 +1,7 @@
 """One string-stability criterion: run, sweep and study verdicts against the analysis.
 
 The verdicts come from `analysis.string_stability.string_verdict` (through
-`scenarios.experiments.string_study.run_verdict`, which metrics.json's
+`scenarios.experiments.string_model.run_verdict`, which metrics.json's
 ``string_stability`` is); these tests run real SUMO strings.
 """
 
