@@ -96,7 +96,10 @@ def _verbosity_flags(p: argparse.ArgumentParser, default: Any) -> None:
 
 
 def _add_scenario_overrides(p: argparse.ArgumentParser) -> None:
+    from typing import get_args
+
     from scenarios.config.controllers import CONTROLLERS
+    from scenarios.config.schema import SensorKind
 
     g = p.add_argument_group("scenario overrides (default: the scenario file's values)")
     g.add_argument("--controller", choices=list(CONTROLLERS), metavar="KIND",
@@ -111,6 +114,10 @@ def _add_scenario_overrides(p: argparse.ArgumentParser) -> None:
                    help="simulated time, s (simulation.duration_s)")
     g.add_argument("--seed", type=int, metavar="N",
                    help="seed of SUMO and of every random draw (simulation.seed)")
+    g.add_argument("--sensor", choices=list(get_args(SensorKind)), metavar="KIND",
+                   help="what the egos know of their leader: radar (a modelled automotive "
+                        "radar: noise, latency, field of view) or ideal (SUMO's true "
+                        "values) (ego.sensor.kind)")
     g.add_argument("--cooperative", action="store_true",
                    help="V2V feed-forward of the predecessor's acceleration (ego.cooperative)")
     g.add_argument("--frequency", type=float, metavar="HZ",
@@ -145,6 +152,8 @@ def scenario_overrides(args: argparse.Namespace) -> dict[str, Any]:
         o["simulation.duration_s"] = args.duration
     if getattr(args, "seed", None) is not None:
         o["simulation.seed"] = args.seed
+    if getattr(args, "sensor", None):
+        o["ego.sensor.kind"] = args.sensor
     if getattr(args, "cooperative", False):
         o["ego.cooperative"] = True
     if getattr(args, "frequency", None) is not None:

@@ -256,11 +256,12 @@ def test_dry_run_prints_the_resolved_scenario_and_writes_nothing(
 ) -> None:
     monkeypatch.chdir(tmp_path)
     code, out, err = call("run", "--dry-run", "--out", "never", "--time-gap", "2.0",
-                          "--vehicles", "3")
+                          "--vehicles", "3", "--sensor", "ideal")
     assert code == 0 and err == ""
     assert list(tmp_path.iterdir()) == []
     d = tomllib.loads(out)
     assert d["ego"]["time_gap_s"] == 2.0 and d["ego"]["count"] == 3
+    assert d["ego"]["sensor"]["kind"] == "ideal"  # the default is the radar
     assert d["ego"]["initial_gap_m"] == pytest.approx(5.0 + 2.0 * 20.0)  # follows the flag
     assert d["lead"]["start_pos_m"] == 300.0 and d["lead"]["initial_speed_mps"] == 20.0
     assert "-1.0" not in out
