@@ -29,12 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-# the multisine's components, re-exported (`scenarios.config.multisine` holds them)
-from scenarios.config.multisine import (  # noqa: F401
-    MULTISINE_ROLLOFF_HZ,
-    multisine_components,
-    multisine_peak_mps,
-)
+from scenarios.config.multisine import multisine_components
 from scenarios.config.schema import ProfileConfig
 
 #: (time_s, speed_mps, kind) breakpoints of the paper profile; "ramp" ramps linearly

@@ -15,13 +15,7 @@ import numpy as np
 
 from scenarios.config.controllers import controller_kind
 from scenarios.config.schema import Scenario, vehicle_params
-
-# the sensor's values, re-exported (`scenarios.config.sensors` holds them)
-from scenarios.config.sensors import (  # noqa: F401
-    radar_params,
-    sensor_latency_s,
-    sensor_update_period_s,
-)
+from scenarios.config.sensors import sensor_latency_s, sensor_update_period_s
 
 #: Space left ahead of the whole string when the lead's start is chosen, m.
 LEAD_START_MARGIN_M = 100.0

@@ -14,9 +14,10 @@ from typing import Any
 import numpy as np
 
 from acc_ctrl.controller import Observation
+from acc_ctrl.errors import NumericalError
 from acc_ctrl.params import VehicleParams
 from acc_ctrl.pid import PidController
-from acc_ctrl.plant import HevPlant, NumericalError
+from acc_ctrl.plant import HevPlant
 from acc_ctrl.smc import SmcController, SmcParams
 from acc_ctrl.spacing import AccParams, DemandShaper, IsoEnvelope, SpacingPolicy, acc_reference
 from acc_ctrl.v2v import V2VLink

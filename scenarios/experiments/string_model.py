@@ -22,14 +22,14 @@ from scenarios.config.controllers import CONTROLLERS, ControllerKind, controller
 from scenarios.config.schema import Scenario
 
 __all__ = ["SETTLE_MIN_S", "SETTLE_PERIODS", "analytic_gamma", "excitation_hz",
-           "excitation_of", "gamma_curve", "run_verdict"]
+           "excitation_of", "gamma_curve", "modelled_kind", "peak_of", "run_verdict"]
 
 #: Settled part of a sine run for the amplitude fit: from ``start_s`` plus this many
 #: excitation periods (and at least `SETTLE_MIN_S`), to the end of the record.
 SETTLE_PERIODS = 3.0
 SETTLE_MIN_S = 30.0
 
-def _modelled(name: str) -> ControllerKind:
+def modelled_kind(name: str) -> ControllerKind:
     """The registry entry of a controller with a string-stability model, else ConfigError."""
     kind = controller_kind(name)
     if not kind.has_gamma:
@@ -89,7 +89,7 @@ def analytic_gamma(sc: Scenario) -> tuple[Any, tuple[float, float]] | None:
     def gamma(omega_rad_s: np.ndarray) -> np.ndarray:
         return kind.gamma(sc, h, np.atleast_1d(omega_rad_s))
 
-    pk, wpk = _peak(np.abs(gamma(w)), w)
+    pk, wpk = peak_of(np.abs(gamma(w)), w)
     return gamma, (pk, wpk)
 
 
@@ -116,10 +116,11 @@ def gamma_curve(sc: Scenario, time_gap_s: float, omega_rad_s: np.ndarray,
     continuous time (`ConfigError` for SUMO's CACC, a per-step law).  ``regime``: of a
     switching SUMO law, default its first (`ControllerKind.regimes`).
     """
-    return _modelled(sc.ego.controller).gamma(sc, time_gap_s, omega_rad_s, sampled=sampled,
+    return modelled_kind(sc.ego.controller).gamma(sc, time_gap_s, omega_rad_s, sampled=sampled,
                                              regime=regime)
 
 
-def _peak(mag: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+def peak_of(mag: np.ndarray, w: np.ndarray) -> tuple[float, float]:
+    """The largest ``|Gamma|`` of ``mag`` and its frequency ``w`` (rad/s)."""
     i = int(np.argmax(mag))
     return float(mag[i]), float(w[i])

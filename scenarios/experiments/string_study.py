@@ -47,16 +47,13 @@ from scenarios.config.controllers import (
     loop_kwargs,
 )
 from scenarios.config.schema import Scenario
-from scenarios.experiments.string_model import (  # noqa: F401 - re-exported
+from scenarios.experiments.string_model import (
     SETTLE_MIN_S,
     SETTLE_PERIODS,
-    _modelled,
-    _peak,
-    analytic_gamma,
     excitation_hz,
-    excitation_of,
     gamma_curve,
-    run_verdict,
+    modelled_kind,
+    peak_of,
 )
 from scenarios.outputs.files import StagedOutput
 from scenarios.outputs.jsonable import jsonable
@@ -71,7 +68,7 @@ TIME_GAP_RANGE_S = (1e-3, 10.0)
 def analytic_report(sc: Scenario, time_gaps_s: list[float]) -> dict[str, Any]:
     """Peak ``|Gamma|``, verdict, ``|Gamma(j w0)|`` per time gap, and the minimum gap."""
     ctrl = sc.ego.controller
-    kind = _modelled(ctrl)
+    kind = modelled_kind(ctrl)
     dt = sc.simulation.step_length_s
     f0 = excitation_hz(sc)
     out: dict[str, Any] = {"controller": ctrl, "sample_time_s": dt, "excitation_hz": f0,
@@ -110,7 +107,7 @@ def analytic_report(sc: Scenario, time_gaps_s: list[float]) -> dict[str, Any]:
         row = {}
         for r in regimes:
             mag = np.abs(gamma_curve(sc, h, w, regime=r))
-            pk, wpk = _peak(mag, w)
+            pk, wpk = peak_of(mag, w)
             entry = {"peak": pk, "omega_peak_rad_s": wpk, "stable": pk <= 1.0 + PEAK_TOL}
             if f0 is not None:
                 entry["gain_at_excitation"] = float(np.abs(gamma_curve(
@@ -182,7 +179,7 @@ def run_sumo(sc: Scenario, h: float, out_dir: Path) -> dict[str, Any]:
     }
     ss = metrics.get("string_stability")
     if isinstance(ss, dict) and "verdict" in ss:
-        # the run's own verdict (metrics.json): the one criterion of `run_verdict`
+        # the run's own verdict (metrics.json): the one criterion of `string_model.run_verdict`
         res["verdict"] = {k: ss.get(k) for k in (
             "verdict", "string_stable", "method", "gain_max", "spread", "window_s",
             "agrees_with_analysis", "analytic", "l2_gain_max", "sensor")}
@@ -207,7 +204,7 @@ def plot_gammas(sc: Scenario, time_gaps_s: list[float], out_png: Path) -> None:
     dt = sc.simulation.step_length_s
     w = DEFAULT_OMEGA_RAD_S[DEFAULT_OMEGA_RAD_S < 0.999 * math.pi / dt][::8]
     ctrl = sc.ego.controller
-    regimes: Sequence[str | None] = _modelled(ctrl).regimes or (None,)
+    regimes: Sequence[str | None] = modelled_kind(ctrl).regimes or (None,)
     curves = [(h, r, np.abs(gamma_curve(sc, h, w, regime=r))) for h in time_gaps_s for r in regimes]
     fig = plot_gamma(w, curves[0][2], out_png)
     ax = fig.axes[0]
@@ -247,7 +244,7 @@ def check_study(sc: Scenario, time_gaps_s: Sequence[float] | None = None, *,
     Raises `ConfigError` for a controller without a string-stability model, a time gap
     out of range, or (with ``sumo``) fewer than two egos.
     """
-    _modelled(sc.ego.controller)
+    modelled_kind(sc.ego.controller)
     gaps = check_time_gaps(time_gaps_s, sc)
     if sumo and sc.ego.count < 2:
         raise ConfigError("ego.count", sc.ego.count, "needs at least 2 egos for a string")

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from acc_ctrl.errors import ConfigError
+from acc_ctrl.errors import ConfigError, NumericalError
 from acc_ctrl.params import PAPER_VEHICLE, PRIUS_POWERTRAIN
-from acc_ctrl.plant import NumericalError, resistive_force_n
+from acc_ctrl.plant import resistive_force_n
 from acc_ctrl.powertrain import Mode, Powertrain, coupling_torque_speed, gear_ratio
 
 PT = PRIUS_POWERTRAIN

@@ -309,10 +309,8 @@ def _call(*argv: str) -> tuple[int, str]:
     return code, se.getvalue()
 
 
-@pytest.mark.sumo
-def test_workers_write_the_same_files_as_the_process(tmp_path: Path,
-                                                     monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+def _count_workers(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """The pids of the output workers started from now on (in this process)."""
     started: list[int] = []
     real_init = OutputWorker.__init__
 
@@ -321,6 +319,14 @@ def test_workers_write_the_same_files_as_the_process(tmp_path: Path,
         started.append(self.pid or 0)
 
     monkeypatch.setattr(OutputWorker, "__init__", counting)
+    return started
+
+
+@pytest.mark.sumo
+def test_workers_write_the_same_files_as_the_process(tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    started = _count_workers(monkeypatch)
     # the table with the figures, as for a large string (the default split: the other
     # tests of a run with workers)
     monkeypatch.setattr(writer, "PARQUET_WITH_FIGURES_VALUES", 0)
@@ -544,14 +550,7 @@ def test_tune_draws_the_same_figure_in_a_worker(tmp_path: Path,
 
     monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
     monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "1")  # a worker whatever the load
-    started: list[int] = []
-    real_init = OutputWorker.__init__
-
-    def counting(self: OutputWorker, *a: object, **kw: object) -> None:
-        real_init(self, *a, **kw)  # type: ignore[arg-type]
-        started.append(self.pid or 0)
-
-    monkeypatch.setattr(OutputWorker, "__init__", counting)
+    started = _count_workers(monkeypatch)
     a = run_tune(tmp_path / "w", seed=3, particles=6, iterations=8)
     assert len(started) == 1
     monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "0")

@@ -456,7 +456,7 @@ def test_bad_sensor_values_are_one_line_each(sensor: dict, simulation: dict, lin
 def test_the_estimator_reaches_the_radar() -> None:
     """``[ego.sensor] estimator`` and the tracker's q go into the run's `RadarParams`;
     left out, the derivative filter (the numbers measured before the tracker)."""
-    from scenarios.config.resolve import radar_params
+    from scenarios.config.sensors import radar_params
 
     assert radar_params(scenario_from_dict({})).estimator == "derivative"
     rp = radar_params(scenario_from_dict({"ego": {"sensor": {
@@ -467,7 +467,7 @@ def test_the_estimator_reaches_the_radar() -> None:
 def test_the_ideal_sensor_reads_no_radar_field() -> None:
     """kind = ideal: the cycle is not checked against the step (it is not used)."""
     sc = scenario_from_dict({"ego": {"sensor": {"kind": "ideal", "update_period_s": 0.15}}})
-    from scenarios.config.resolve import radar_params
+    from scenarios.config.sensors import radar_params
 
     assert radar_params(sc) is None
 
@@ -479,15 +479,16 @@ def test_automatic_radar_cycle_is_the_lrr3_cycle_in_whole_steps(step_s: float,
     """Left out: the LRR3's 80 ms rounded up to whole steps, latency one cycle; written
     into the resolved scenario, which reloads to the same radar."""
     from scenarios.config import resolve
+    from scenarios.config.sensors import radar_params
 
     sc = scenario_from_dict({"simulation": {"step_length_s": step_s,
                                             "plant_substep_s": step_s}})
-    p = resolve.radar_params(sc)
+    p = radar_params(sc)
     assert p is not None
     assert p.update_period_s == pytest.approx(cycle_s) and p.latency_s == pytest.approx(cycle_s)
     d = resolve.resolved(sc).to_dict()
     assert d["ego"]["sensor"]["update_period_s"] == pytest.approx(cycle_s)
-    assert resolve.radar_params(scenario_from_dict(d)) == p
+    assert radar_params(scenario_from_dict(d)) == p
 
 
 def test_iso15622_accel_fraction_reaches_the_shaper_and_is_checked() -> None:

@@ -173,11 +173,8 @@ def test_bad_multisine_is_one_line(tmp_path: Path, override: str, field: str,
 
 
 def test_multisine_starts_smoothly_and_stays_within_its_peak() -> None:
-    from scenarios.config.profiles import (
-        multisine_components,
-        multisine_peak_mps,
-        sample_profile,
-    )
+    from scenarios.config.multisine import multisine_components, multisine_peak_mps
+    from scenarios.config.profiles import sample_profile
 
     sc = load_scenario(bundled_scenario_path("platoon_multisine"))
     p = sc.lead.profile
