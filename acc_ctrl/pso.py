@@ -37,7 +37,9 @@ finite ``FitnessConfig.penalty_cost``.
 
 from __future__ import annotations
 
+import dataclasses
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -637,65 +639,141 @@ def tune_pid(config: PsoConfig | None = None, fitness: FitnessConfig | None = No
     fit = FitnessConfig() if fitness is None else fitness
     t0 = time.perf_counter()
     polys = _cached_polys(fit)
+    res = swarm_minimise(lambda g: _batch_cost_polys(g, fit, polys), cfg.lower, cfg.upper,
+                         cfg, chaos_z0=cfg.chaos_z0)
+    return dataclasses.replace(res, elapsed_s=time.perf_counter() - t0)
+
+
+def chaos_start(n_dims: int) -> np.ndarray:
+    """Initial logistic-map values for ``n_dims`` coordinates: spread over (0, 1) by the
+    golden ratio from 0.1234, nudged off the map's bad points (0, 0.25, 0.5, 0.75, 1)."""
+    z = np.mod(0.1234 + 0.6180339887 * np.arange(n_dims), 1.0)
+    bad = np.isclose(z[:, None], np.array(_BAD_Z0)[None, :], atol=1e-3).any(axis=1)
+    return np.where(bad, z + 0.0137, z)
+
+
+def swarm_minimise(
+    batch_cost_fn: Callable[[np.ndarray], np.ndarray],
+    lower: Sequence[float],
+    upper: Sequence[float],
+    config: PsoConfig | None = None,
+    chaos_z0: Sequence[float] | None = None,
+) -> PsoResult:
+    """Minimise ``batch_cost_fn`` (``(m, d) -> (m,)``) over the box ``[lower, upper]``:
+    `swarms_minimise` with one swarm (the hybrid chaotic PSO of `tune_pid`)."""
+    lo = np.asarray(lower, float)[None, :]
+    hi = np.asarray(upper, float)[None, :]
+    z0 = None if chaos_z0 is None else np.asarray(chaos_z0, float)[None, :]
+    return swarms_minimise(lambda x: np.asarray(batch_cost_fn(x[0]), float)[None, :],
+                           lo, hi, config, chaos_z0=z0)[0]
+
+
+def swarms_minimise(
+    batch_cost_fn: Callable[[np.ndarray], np.ndarray],
+    lower: np.ndarray,
+    upper: np.ndarray,
+    config: PsoConfig | None = None,
+    chaos_z0: np.ndarray | None = None,
+) -> list[PsoResult]:
+    """Independent swarms, one per problem, moved in lock step by hybrid chaotic PSO.
+
+    Each swarm minimises its own cost over its own box; all candidates of all swarms
+    go to ``batch_cost_fn`` in one call (the calibration simulates every follower's
+    particles in one vectorised run).  Per swarm and iteration: inertia ``w_k``
+    (linear from ``w_start`` to ``w_end``); velocity update Eq. 19 clipped to
+    ``v_max``; re-initialisation of stalled velocities (Eq. 25-27); position update
+    Eq. 20 clipped to the box (the velocity component that hits a wall is zeroed);
+    ``n_chaos`` chaotic local-search candidates ``x' = (1 - lambda_k) g + lambda_k z``
+    around the swarm's global best ``g`` (box mapped to [0, 1], logistic map per
+    coordinate, Eq. 22-24); a better chaotic candidate replaces the global best.
+
+    Parameters
+    ----------
+    batch_cost_fn : callable
+        ``(S, m, d) array -> (S, m) costs``: candidate ``j`` of swarm ``i`` is
+        ``x[i, j]``.
+    lower, upper : ndarray (S, d)
+        Each swarm's box (lower < upper, finite).
+    config : PsoConfig, optional
+        Swarm settings (its ``lower``/``upper`` are not used here).
+    chaos_z0 : ndarray (S, d), optional
+        Initial logistic-map values; default `chaos_start` for every swarm.
+
+    Returns
+    -------
+    list of PsoResult
+        One per swarm; ``gains`` holds its best point.
+    """
+    cfg = PsoConfig() if config is None else config
+    t0 = time.perf_counter()
+    lo = np.atleast_2d(np.asarray(lower, float))
+    hi = np.atleast_2d(np.asarray(upper, float))
+    n_s, d = lo.shape
+    if hi.shape != lo.shape or d == 0 or not np.all(np.isfinite(lo) & np.isfinite(hi)):
+        raise ConfigError("upper", hi.tolist(), "the box needs finite lower and upper bounds")
+    if not np.all(lo < hi):
+        raise ConfigError("upper", hi.tolist(), "must be above lower in every coordinate")
     rng = np.random.default_rng(cfg.seed)
-    lo = np.asarray(cfg.lower, float)
-    hi = np.asarray(cfg.upper, float)
-    width = hi - lo
+    lo3, width = lo[:, None, :], (hi - lo)[:, None, :]
+    hi3 = hi[:, None, :]
     v_max = cfg.v_max_frac * width
     n_p = cfg.n_particles
+    swarms = np.arange(n_s)
 
-    x = lo + rng.random((n_p, 3)) * width
-    v = (2.0 * rng.random((n_p, 3)) - 1.0) * v_max
-    cost = _batch_cost_polys(x, fit, polys)
+    x = lo3 + rng.random((n_s, n_p, d)) * width
+    v = (2.0 * rng.random((n_s, n_p, d)) - 1.0) * v_max
+    cost = np.asarray(batch_cost_fn(x), float)
     n_eval = n_p
     p_best, p_cost = x.copy(), cost.copy()
-    ib = int(np.argmin(cost))
-    g_best, g_cost = x[ib].copy(), float(cost[ib])
-    history = [g_cost]
-    z = np.asarray(cfg.chaos_z0, float)
+    ib = np.argmin(cost, axis=1)
+    g_best, g_cost = x[swarms, ib].copy(), cost[swarms, ib].copy()
+    history = [g_cost.copy()]
+    z = (np.tile(chaos_start(d), (n_s, 1)) if chaos_z0 is None
+         else np.array(np.broadcast_to(np.asarray(chaos_z0, float), (n_s, d))))
     k_total = cfg.n_iterations
+    v_max_b = np.broadcast_to(v_max, (n_s, n_p, d))
 
     for k in range(1, k_total + 1):
         w = cfg.w_start - (cfg.w_start - cfg.w_end) * (k - 1) / max(k_total - 1, 1)
-        r1 = rng.random((n_p, 3))
-        r2 = rng.random((n_p, 3))
-        v = w * v + cfg.c1 * r1 * (p_best - x) + cfg.c2 * r2 * (g_best - x)
+        r1 = rng.random((n_s, n_p, d))
+        r2 = rng.random((n_s, n_p, d))
+        v = w * v + cfg.c1 * r1 * (p_best - x) + cfg.c2 * r2 * (g_best[:, None, :] - x)
         v = np.clip(v, -v_max, v_max)
-        stalled = np.all(np.abs(v) < cfg.reinit_frac * v_max, axis=1)
+        stalled = np.all(np.abs(v) < cfg.reinit_frac * v_max, axis=2)
         if np.any(stalled):
-            v[stalled] = (2.0 * rng.random((int(stalled.sum()), 3)) - 1.0) * v_max
+            v[stalled] = ((2.0 * rng.random((int(stalled.sum()), d)) - 1.0)
+                          * v_max_b[stalled])
         x = x + v
-        hit = (x < lo) | (x > hi)
-        x = np.clip(x, lo, hi)
+        hit = (x < lo3) | (x > hi3)
+        x = np.clip(x, lo3, hi3)
         v[hit] = 0.0
 
-        # Chaotic local search around the global best (Eq. 22-24).
+        # Chaotic local search around each global best (Eq. 22-24).
         lam = 1.0 - ((k - 1) / k) ** cfg.chaos_n
-        g01 = (g_best - lo) / width
-        cand = np.empty((cfg.n_chaos, 3))
+        g01 = (g_best - lo) / (hi - lo)
+        cand = np.empty((n_s, cfg.n_chaos, d))
         for j in range(cfg.n_chaos):
             z = _logistic(z, cfg.chaos_mu)
-            cand[j] = lo + ((1.0 - lam) * g01 + lam * z) * width
+            cand[:, j] = lo + ((1.0 - lam) * g01 + lam * z) * (hi - lo)
 
-        all_x = np.vstack([x, cand])
-        all_cost = _batch_cost_polys(all_x, fit, polys)
-        n_eval += all_x.shape[0]
-        cost = all_cost[:n_p]
+        all_x = np.concatenate([x, cand], axis=1)
+        all_cost = np.asarray(batch_cost_fn(all_x), float)
+        n_eval += all_x.shape[1]
+        cost = all_cost[:, :n_p]
         better = cost < p_cost
         p_best[better] = x[better]
         p_cost[better] = cost[better]
-        ib = int(np.argmin(all_cost))
-        if all_cost[ib] < g_cost:
-            g_best, g_cost = all_x[ib].copy(), float(all_cost[ib])
-        history.append(g_cost)
+        ib = np.argmin(all_cost, axis=1)
+        best = all_cost[swarms, ib]
+        improved = best < g_cost
+        g_best[improved] = all_x[swarms, ib][improved]
+        g_cost[improved] = best[improved]
+        history.append(g_cost.copy())
 
-    return PsoResult(
-        gains=g_best,
-        cost=g_cost,
-        history=np.asarray(history),
-        n_evaluations=n_eval,
-        elapsed_s=time.perf_counter() - t0,
-    )
+    hist = np.asarray(history)
+    elapsed = time.perf_counter() - t0
+    return [PsoResult(gains=g_best[i].copy(), cost=float(g_cost[i]), history=hist[:, i].copy(),
+                      n_evaluations=n_eval, elapsed_s=elapsed) for i in range(n_s)]
 
 
 def random_search(

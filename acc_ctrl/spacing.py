@@ -260,7 +260,7 @@ class DemandShaper:
         None: ``fraction``, the same share as the deceleration).
     return_time_s : float
         Time constant of the return to the law's demand after a limit bound, s (> 0).
-    band_mps : float
+    band_mps : float or ndarray
         Largest departure of ``v_raw`` from its own rate in one step that is taken as
         the law's (the sensor noise's share of the demand), m/s (>= 0; 0 for a
         noise-free sensor).
@@ -276,14 +276,16 @@ class DemandShaper:
 
     def __init__(self, envelope: IsoEnvelope, fraction: float = 1.0,
                  jerk_fraction: float = 1.0, return_time_s: float = 2.0,
-                 accel_fraction: float | None = None, band_mps: float = 0.0,
+                 accel_fraction: float | None = None,
+                 band_mps: float | np.ndarray = 0.0,
                  catch_up_gain_per_s: float | None = None) -> None:
         if not return_time_s > 0.0:
             raise ConfigError("return_time_s", return_time_s, "must be > 0")
-        if not band_mps >= 0.0:
+        band = np.asarray(band_mps, float)
+        if not np.all(band >= 0.0):
             raise ConfigError("band_mps", band_mps, "must be >= 0")
         self.return_time_s = float(return_time_s)
-        self.band_mps = float(band_mps)
+        self.band_mps = float(band) if band.ndim == 0 else band
         if catch_up_gain_per_s is not None and not catch_up_gain_per_s > 0.0:
             raise ConfigError("catch_up_gain_per_s", catch_up_gain_per_s, "must be > 0")
         self.catch_up_gain_per_s = catch_up_gain_per_s

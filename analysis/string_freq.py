@@ -197,6 +197,9 @@ class AccLoop:
         The leader's acceleration comes from V2V (delayed by ``v2v_latency_s``), not
         from the sensor: the cooperative mode, whatever ``v2v_accel_gain_s``.  None:
         when ``v2v_accel_gain_s > 0``.
+    speed_gain : float
+        k_v: weight of the relative speed in ``v_ref`` (dimensionless; 1 tracks the
+        leader's speed, the default of `acc_ctrl.spacing.AccParams`).
     """
 
     time_gap_s: float = 1.5
@@ -206,9 +209,11 @@ class AccLoop:
     sample_time_s: float | None = None
     sensor: RadarParams | None = None
     v2v_accel: bool | None = None
+    speed_gain: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("time_gap_s", "gap_gain_per_s", "v2v_accel_gain_s", "v2v_latency_s"):
+        for name in ("time_gap_s", "gap_gain_per_s", "v2v_accel_gain_s", "v2v_latency_s",
+                     "speed_gain"):
             v = getattr(self, name)
             if not np.isfinite(v) or v < 0.0:
                 raise ConfigError(name, v, "must be finite and >= 0")
@@ -389,6 +394,7 @@ def gamma_frequency_response(
     sample_time_s: float | None = None,
     sensor: RadarParams | None = None,
     v2v_accel: bool | None = None,
+    speed_gain: float = 1.0,
 ) -> np.ndarray:
     """``Gamma(jw) = V_i / V_{i-1}`` of one HEV follower (see the module docstring).
 
@@ -423,6 +429,8 @@ def gamma_frequency_response(
     v2v_accel : bool or None
         The leader's acceleration from V2V (the cooperative mode); None: when
         ``v2v_accel_gain_s > 0``.
+    speed_gain : float
+        k_v, the weight of the relative speed in the desired speed (1: the default law).
 
     Returns
     -------
@@ -430,7 +438,7 @@ def gamma_frequency_response(
         ``Gamma`` at each frequency (dimensionless), shape of ``omega_rad_s`` (1-D).
     """
     loop = AccLoop(time_gap_s, gap_gain_per_s, v2v_accel_gain_s, v2v_latency_s, sample_time_s,
-                   sensor, v2v_accel)
+                   sensor, v2v_accel, speed_gain)
     return _gamma(_controller(controller), _omega(omega_rad_s), vehicle, v0_mps, loop)
 
 
@@ -524,10 +532,12 @@ def _gamma(
         a_p, a_v = filt, 0.0
     else:
         a_p, a_v = filt * report, filt * (1.0 - report)
-    r_p = vl_p + kg * g_p + ka * a_p  # V_r
-    r_v = vl_v + kg * g_v - kg * h + ka * a_v
-    q_p = a_p + kg * vl_p  # A_r
-    q_v = a_v + kg * (vl_v - 1.0 - h * ops.diff)
+    kv = loop.speed_gain
+    # V_r = V + k_v (V_l - V) + k_g (G - h V) + k_a A_l, A_r its rate
+    r_p = kv * vl_p + kg * g_p + ka * a_p
+    r_v = (1.0 - kv) + kv * vl_v + kg * g_v - kg * h + ka * a_v
+    q_p = kv * a_p + kg * vl_p
+    q_v = (1.0 - kv) * ops.diff + kv * a_v + kg * (vl_v - 1.0 - h * ops.diff)
     lhs = 1.0 - k_v * ops.p_v - k_f * ops.p_f - (k_r * r_v + k_a * q_v) * ops.p_v
     rhs = k_r * r_p + k_a * q_p
     return ops.p_v * rhs / lhs
@@ -562,6 +572,7 @@ def gamma_peak(
     sample_time_s: float | None = None,
     sensor: RadarParams | None = None,
     v2v_accel: bool | None = None,
+    speed_gain: float = 1.0,
 ) -> tuple[float, float]:
     """Peak ``max_w |Gamma(jw)|`` and where it is.
 
@@ -576,7 +587,7 @@ def gamma_peak(
         Dimensionless peak and its frequency in rad/s.
     """
     loop = AccLoop(time_gap_s, gap_gain_per_s, v2v_accel_gain_s, v2v_latency_s, sample_time_s,
-                   sensor, v2v_accel)
+                   sensor, v2v_accel, speed_gain)
     ctl = _controller(controller)
     w = _grid(omega_rad_s, sample_time_s)
     return _peak_of(lambda x: _gamma(ctl, x, vehicle, v0_mps, loop), w)
@@ -633,6 +644,7 @@ def min_stable_time_gap(
     sample_time_s: float | None = None,
     sensor: RadarParams | None = None,
     v2v_accel: bool | None = None,
+    speed_gain: float = 1.0,
 ) -> float:
     """Smallest time gap (s) with ``max_w |Gamma(jw)| <= 1``.
 
@@ -669,7 +681,7 @@ def min_stable_time_gap(
 
     def peak(h: float) -> float:
         loop = AccLoop(h, gap_gain_per_s, v2v_accel_gain_s, v2v_latency_s, sample_time_s,
-                       sensor, v2v_accel)
+                       sensor, v2v_accel, speed_gain)
         return _peak_of(lambda x: _gamma(ctl, x, vehicle, v0_mps, loop), w)[0]
 
     return _bisect_time_gap(peak, h_range_s, h_tol_s)
@@ -800,6 +812,7 @@ def gamma_interconnect(
     v2v_accel_gain_s: float = 0.0,
     v2v_latency_s: float = 0.0,
     pade_order: int = 8,
+    speed_gain: float = 1.0,
 ) -> Callable[[np.ndarray], np.ndarray]:
     """The same continuous loop built block by block with `control.interconnect`.
 
@@ -837,10 +850,11 @@ def gamma_interconnect(
     # own acceleration from the plant's state equation (exactly s V)
     a_self = control.ss([], [], [], [[1.0 / m, -b / m]], inputs=["F", "v"], outputs=["a"],
                         name="accel")
-    vref = control.ss([], [], [], [[1.0, kg, -kg * h, ka]], inputs=["v_p", "g", "v", "a_l"],
-                      outputs=["v_r"], name="vref")
-    aref = control.ss([], [], [], [[1.0, kg, -kg, -kg * h]], inputs=["a_l", "v_p", "v", "a"],
-                      outputs=["a_r"], name="aref")
+    kv = float(speed_gain)
+    vref = control.ss([], [], [], [[kv, kg, 1.0 - kv - kg * h, ka]],
+                      inputs=["v_p", "g", "v", "a_l"], outputs=["v_r"], name="vref")
+    aref = control.ss([], [], [], [[kv, kg, -kg, 1.0 - kv - kg * h]],
+                      inputs=["a_l", "v_p", "v", "a"], outputs=["a_r"], name="aref")
     blocks += [a_self, vref, aref]
     if isinstance(ctl, SmcParams):
         k_v, k_f, k_r, k_a = smc_linear_gains(ctl, vehicle, v0_mps)

@@ -246,8 +246,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_overwrite(p)
     from scenarios.config.controllers import CONTROLLERS
 
-    p.add_argument("--controller", choices=list(CONTROLLERS), default="smc", metavar="KIND",
-                   help="the followers' model: " + ", ".join(CONTROLLERS))
+    p.add_argument("--controller", choices=list(CONTROLLERS), default=None, metavar="KIND",
+                   help="the followers' model: " + ", ".join(CONTROLLERS)
+                        + " (default: the calibration's, else smc)")
+    p.add_argument("--calibration", type=Path, metavar="CAL.json",
+                   help="calibrated parameters (hev-acc calibrate): each follower gets "
+                        "those of the car of its type id (Labels.csv), else of its position")
     p.add_argument("--link", action="store_true",
                    help="each follower follows its measured leader (one run per follower) "
                         "instead of its simulated predecessor")
@@ -263,6 +267,34 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-recording", action="store_true", help="skip the Rerun recording")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_replay)
+
+    p = command("calibrate", "fit each follower of a measured OpenACC platoon",
+                "Fit each follower's parameters (data vehicles 2..N) so that it follows "
+                "its measured leader as the measured car did: hybrid chaotic PSO on the "
+                "spacing RMSE, the candidates simulated in numpy (all followers at once), "
+                "the result checked in SUMO (a link-mode replay in check/). Writes "
+                "calibration.json (per follower: parameters, spacing and speed RMSE in "
+                "SUMO and in numpy, the analytic string-stability verdict) for "
+                "hev-acc replay --calibration.")
+    p.add_argument("data", type=Path, metavar="DATA.csv", help="an OpenACC platoon file")
+    p.add_argument("--model", choices=list(CONTROLLERS), required=True, metavar="KIND",
+                   help="the model to fit: " + ", ".join(CONTROLLERS))
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
+    _add_overwrite(p)
+    p.add_argument("--labels", type=Path, metavar="CSV",
+                   help="the campaign's Labels.csv (default: the one next to DATA.csv)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="fit on the record's first S s (default: all of it)")
+    p.add_argument("--particles", type=int, default=20, metavar="N",
+                   help="particles per follower's swarm (default 20)")
+    p.add_argument("--iterations", type=int, default=30, metavar="N",
+                   help="swarm iterations (default 30)")
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="seed of the swarm, of SUMO and of the radar's noise")
+    p.add_argument("--no-check", action="store_true",
+                   help="skip the check in SUMO (numpy RMSE only)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_calibrate)
 
     p = command("paper", "reproduce the paper's experiments (no SUMO)",
                 "Reproduce the paper's experiments without SUMO (Eq. 18, Figs. 6-9) and "
@@ -602,13 +634,47 @@ def summary_table(metrics: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from scenarios.config import settings
+    from scenarios.replay.calibrate import calibrate
+
+    cal = calibrate(args.data, args.model, args.out, labels=args.labels,
+                    duration_s=args.duration, particles=args.particles,
+                    iterations=args.iterations, seed=args.seed, check=not args.no_check,
+                    overwrite=args.overwrite,
+                    progress=settings.show_progress() and not args.no_progress,
+                    command_line=args.command_line)
+
+    def f(v: Any, spec: str) -> str:
+        return "-" if v is None else spec.format(v)
+
+    names = list(cal["followers"][0]["params"])
+    lines = [f"{'vehicle':>7} {'type':>4} {'rmse_s m':>8} {'numpy m':>8} {'rmse_v':>7} "
+             f"{'|G|max':>7} " + " ".join(f"{n:>16}" for n in names)]
+    for fl in cal["followers"]:
+        ss = fl["string_stability"] or {}
+        lines.append(
+            f"{fl['vehicle']:>7} {f(fl['type_id'], '{}'):>4} "
+            f"{f(fl['rmse_spacing_m'], '{:.2f}'):>8} "
+            f"{fl['rmse_spacing_numpy_m']:>8.2f} {f(fl['rmse_speed_mps'], '{:.3f}'):>7} "
+            f"{f(ss.get('peak_gain'), '{:.3f}'):>7} "
+            + " ".join(f"{fl['params'][n]:>16.3f}" for n in names))
+    _say("\n".join(lines), f"outputs: {args.out}")
+    check = cal.get("check")
+    if check is not None and not check["complete"]:
+        _warn("the check in SUMO is incomplete: " + "; ".join(check["errors"]))
+        return EXIT_FAILED
+    return 0
+
+
 def _cmd_replay(args: argparse.Namespace) -> int:
     from scenarios.config import settings
     from scenarios.replay.run import replay
 
     rep = replay(args.data, args.out, controller=args.controller, link=args.link,
                  duration_s=args.duration, labels=args.labels, time_gap_s=args.time_gap,
-                 seed=args.seed, overwrite=args.overwrite, recording=not args.no_recording,
+                 seed=args.seed, calibration=args.calibration, overwrite=args.overwrite,
+                 recording=not args.no_recording,
                  progress=settings.show_progress() and not args.no_progress,
                  command_line=args.command_line)
     if not rep["complete"]:

@@ -174,16 +174,31 @@ def controller_params(sc: Scenario) -> PidParams | SmcParams:
 
 def loop_kwargs(sc: Scenario) -> dict[str, Any]:
     """Keyword arguments of `analysis.string_freq` for a scenario's egos (no time gap):
-    vehicle, operating speed, ACC gain, V2V and the sensor (`sensors.radar_params`)."""
+    vehicle, operating speed, ACC gains, V2V and the sensor (`sensors.radar_params`).
+    With ``[ego.per_ego]`` every ego must have the same law (`resolve.uniform_law`; the
+    lag and delay of the first ego); `ConfigError` otherwise."""
+    import dataclasses
+
+    from scenarios.config.resolve import uniform_law
     from scenarios.config.schema import vehicle_params
     from scenarios.config.sensors import radar_params
 
     e = sc.ego
+    law = uniform_law(sc)
+    if law is None:
+        raise ConfigError("ego.per_ego", "...", "the egos' laws differ: no single Gamma "
+                          "(take one ego's values)")
+    vehicle = vehicle_params(sc)
+    own = {name: values[0] for name, values in e.per_ego.given().items()
+           if name in ("actuator_lag_s", "actuator_delay_s")}
+    if own:
+        vehicle = dataclasses.replace(vehicle, **own)
     return {
         "sensor": radar_params(sc),
-        "vehicle": vehicle_params(sc),
+        "vehicle": vehicle,
         "v0_mps": float(sc.lead.profile.speed_mps),
-        "gap_gain_per_s": float(e.gap_gain_per_s),
+        "gap_gain_per_s": law["gap_gain_per_s"],
+        "speed_gain": law["speed_gain"],
         "v2v_accel_gain_s": float(e.feedforward_gain_s) if e.cooperative else 0.0,
         "v2v_latency_s": float(sc.v2v.latency_s) if e.cooperative else 0.0,
         "v2v_accel": bool(e.cooperative),

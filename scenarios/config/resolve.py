@@ -61,10 +61,53 @@ def departure_gap_m(sc: Scenario, speed_mps: float | None = None) -> float:
 
 def departure_gaps_m(sc: Scenario, speed_mps: float | None = None) -> np.ndarray:
     """The gap (m) each ego departs at, ``ego0`` first: ``ego.initial_gaps_m`` as given
-    (a replayed platoon's measured gaps, no slack), else `departure_gap_m` for all."""
+    (a replayed platoon's measured gaps, no slack), else `departure_gap_m` for all (with
+    per-ego time or standstill gaps ``[ego.per_ego]`` and no ``ego.initial_gap_m``: each
+    ego's own desired gap at the speed)."""
     if sc.ego.initial_gaps_m:
         return np.asarray(sc.ego.initial_gaps_m, float)
+    law = ego_law(sc)
+    if sc.ego.initial_gap_m is None and np.ndim(law["time_gap_s"]) + np.ndim(
+            law["standstill_gap_m"]) > 0:
+        v = initial_lead_speed_mps(sc) if speed_mps is None else speed_mps
+        gaps = law["standstill_gap_m"] + law["time_gap_s"] * max(float(v), 0.0)
+        return np.broadcast_to(np.asarray(gaps, float), (sc.ego.count,)).copy()
     return np.full(sc.ego.count, departure_gap_m(sc, speed_mps))
+
+
+#: The ACC law's parameters an ego may have of its own, and the scalar each defaults to.
+LAW_FIELDS = ("time_gap_s", "standstill_gap_m", "gap_gain_per_s", "speed_gain")
+#: ``speed_gain``'s value without ``ego.per_ego.speed_gain``: the law tracks the
+#: leader's speed (`acc_ctrl.spacing.AccParams`).
+DEFAULT_SPEED_GAIN = 1.0
+
+
+def ego_law(sc: Scenario) -> dict[str, float | np.ndarray]:
+    """The egos' ACC-law parameters: a float where every ego has the scalar setting,
+    an array ``(count,)`` where ``[ego.per_ego]`` gives each its own."""
+    e = sc.ego
+    scalars = {"time_gap_s": e.time_gap_s, "standstill_gap_m": e.standstill_gap_m,
+               "gap_gain_per_s": e.gap_gain_per_s, "speed_gain": DEFAULT_SPEED_GAIN}
+    given = e.per_ego.given()
+    return {name: (np.asarray(given[name], float) if name in given else float(scalars[name]))
+            for name in LAW_FIELDS}
+
+
+def uniform_law(sc: Scenario) -> dict[str, float] | None:
+    """`ego_law` as floats when every ego has the same values, and the same actuator
+    lag and delay where ``[ego.per_ego]`` gives them (one linear model for the string:
+    its ``Gamma``), else None."""
+    out: dict[str, float] = {}
+    for name in ("actuator_lag_s", "actuator_delay_s"):
+        a = np.asarray(getattr(sc.ego.per_ego, name), float)
+        if a.size and np.ptp(a) > 0.0:
+            return None
+    for name, v in ego_law(sc).items():
+        a = np.atleast_1d(np.asarray(v, float))
+        if a.size and np.ptp(a) > 0.0:
+            return None
+        out[name] = float(a[0])
+    return out
 
 
 def ego_speeds0_mps(sc: Scenario) -> np.ndarray:
@@ -90,7 +133,7 @@ def lead_start_pos_m(sc: Scenario, speed_mps: float | None = None,
     if sc.lead.start_pos_m is not None:
         return float(sc.lead.start_pos_m)
     length = ego_length_m(sc) if ego_length is None else ego_length
-    if sc.ego.initial_gaps_m or sc.ego.lengths_per_ego_m:
+    if sc.ego.initial_gaps_m or sc.ego.lengths_per_ego_m or sc.ego.per_ego.given():
         each = sc.ego.lengths_per_ego_m
         lengths = np.asarray(each, float) if each else length
         string_m = float(np.sum(departure_gaps_m(sc, speed_mps) + lengths))

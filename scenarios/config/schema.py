@@ -630,6 +630,63 @@ class SensorConfig:
             col.add(fov, self.field_of_view_deg, "must be in (0, 180]")
 
 
+#: The ACC-law and actuator parameters an ego of the HEV plant may have of its own
+#: (``[ego.per_ego]``), with their bounds: the same as the scalar fields' where one
+#: exists; the speed gain and the actuator's lag and delay have none.
+PER_EGO_BOUNDS: dict[str, tuple[float, float]] = {
+    "time_gap_s": (1e-3, 10.0),
+    "standstill_gap_m": (0.0, 50.0),
+    "gap_gain_per_s": (1e-3, 10.0),
+    "speed_gain": (0.0, 2.0),
+    "actuator_lag_s": (1e-3, 10.0),
+    "actuator_delay_s": (0.0, 5.0),
+}
+
+
+def _per_ego(name: str) -> Any:
+    lo, hi = PER_EGO_BOUNDS[name]
+    return field(default=(), metadata={"bounds": ("ge", lo, hi), "omit_empty": True})
+
+
+@dataclass(frozen=True)
+class PerEgoConfig:
+    """Parameters of each ego of its own ``[ego.per_ego]``: a string of different cars
+    (a calibrated measured platoon, `scenarios.replay`).  Each field is a list with one
+    entry per ego, ``ego0`` first; a field left out keeps the scalar setting for every
+    ego.  For the HEV plant's egos (``pid``, ``smc``) only.
+
+    Attributes
+    ----------
+    time_gap_s : list of float
+        Time gap of each ego's spacing policy, s (replaces ``ego.time_gap_s``).
+    standstill_gap_m : list of float
+        Standstill gap, m (replaces ``ego.standstill_gap_m``).
+    gap_gain_per_s : list of float
+        Gain from the gap error to the desired speed, 1/s (``ego.gap_gain_per_s``).
+    speed_gain : list of float
+        Weight k_v of the relative speed in the desired speed (dimensionless; 1, the
+        default for every ego, tracks the leader's speed).
+    actuator_lag_s : list of float
+        The powertrain's first-order lag, s (``[ego.vehicle]``'s ``actuator_lag_s``;
+        replaces any ``[ego.heterogeneity]`` spread of it).
+    actuator_delay_s : list of float
+        The powertrain's pure delay, s, each a whole number of plant sub-steps
+        (replaces ``[ego.vehicle]``'s ``actuator_delay_s`` and any spread).
+    """
+
+    time_gap_s: tuple[float, ...] = _per_ego("time_gap_s")
+    standstill_gap_m: tuple[float, ...] = _per_ego("standstill_gap_m")
+    gap_gain_per_s: tuple[float, ...] = _per_ego("gap_gain_per_s")
+    speed_gain: tuple[float, ...] = _per_ego("speed_gain")
+    actuator_lag_s: tuple[float, ...] = _per_ego("actuator_lag_s")
+    actuator_delay_s: tuple[float, ...] = _per_ego("actuator_delay_s")
+
+    def given(self) -> dict[str, tuple[float, ...]]:
+        """The fields set, by name."""
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+                if getattr(self, f.name)}
+
+
 @dataclass(frozen=True)
 class EgoConfig:
     """The controlled vehicles: a string of ``count`` egos behind the lead.
@@ -684,6 +741,9 @@ class EgoConfig:
     lengths_per_ego_m : list of float
         Length of each ego, m, ``ego0`` first (one entry per ego).  Left out:
         ``[ego.vehicle]``'s ``length_m`` for every ego.
+    per_ego : table
+        The ACC-law and actuator parameters of each ego ``[ego.per_ego]``
+        (`PerEgoConfig`): a string of different cars.
     """
 
     count: int = _within(1, 0, 1000)
@@ -711,16 +771,24 @@ class EgoConfig:
         default=(), metadata={"bounds": ("gt", 0.0, None), "omit_empty": True})
     lengths_per_ego_m: tuple[float, ...] = field(
         default=(), metadata={"bounds": ("gt", 0.0, None), "omit_empty": True})
+    per_ego: PerEgoConfig = field(default_factory=PerEgoConfig,
+                                  metadata={"omit_empty": True})
 
     def validate(self, p: str, col: Collector) -> None:
         if not col.ok(f"{p}.count"):
             return
-        for name in ("initial_speeds_mps", "initial_gaps_m", "lengths_per_ego_m"):
-            values = getattr(self, name)
-            where = f"{p}.{name}"
+        lists = [(f"{p}.{name}", getattr(self, name))
+                 for name in ("initial_speeds_mps", "initial_gaps_m", "lengths_per_ego_m")]
+        lists += [(f"{p}.per_ego.{name}", v) for name, v in self.per_ego.given().items()]
+        for where, values in lists:
             if values and col.ok(where) and len(values) != self.count:
                 col.add(where, list(values),
                         f"needs one entry per ego ({self.count}), has {len(values)}")
+        given = self.per_ego.given()
+        if given and self.controller not in ("pid", "smc") and col.ok(f"{p}.controller"):
+            name = next(iter(given))
+            col.add(f"{p}.per_ego.{name}", list(given[name]),
+                    f"is a parameter of the HEV plant's egos (pid, smc), not of {self.controller}")
 
 
 @dataclass(frozen=True)
@@ -918,6 +986,7 @@ class Scenario:
             for exc in trace_errors(self.lead.profile.csv, self.base_dir, dur):
                 col.add_error(exc)
         _check_sensor_steps(self, col)
+        _check_per_ego_delays(self, col)
 
     # ------------------------------------------------------------------ helpers
     def replace(self, **changes: Any) -> Scenario:
@@ -1079,6 +1148,20 @@ def _check_vehicle(sc: Scenario, col: Collector) -> None:
             VehicleParams(**{k: v})
         except ConfigError as exc:
             col.add(f"ego.vehicle.{exc.field}", exc.value, exc.reason)
+
+
+def _check_per_ego_delays(sc: Scenario, col: Collector) -> None:
+    """``ego.per_ego.actuator_delay_s``: whole multiples of the plant's sub-step (the
+    delay line is exact)."""
+    h = sc.simulation.plant_substep_s
+    if not col.ok("simulation.plant_substep_s"):
+        return
+    for i, d in enumerate(sc.ego.per_ego.actuator_delay_s):
+        where = f"ego.per_ego.actuator_delay_s[{i}]"
+        ratio = d / h
+        if col.ok(where) and abs(ratio - round(ratio)) > 1e-6:
+            col.add(where, d,
+                    f"must be a whole multiple of simulation.plant_substep_s ({h:g} s)")
 
 
 def _check_sensor_steps(sc: Scenario, col: Collector) -> None:
@@ -1268,7 +1351,7 @@ def bundled_scenario_path(name: str) -> Path:
 
 __all__ = [
     "PROFILE_FIELDS", "BackgroundConfig", "ConfigError", "ConfigErrors", "Controller",
-    "CutInConfig", "EgoConfig", "EnergyConfig", "HeterogeneityConfig", "LeadConfig",
+    "CutInConfig", "EgoConfig", "PerEgoConfig", "EnergyConfig", "HeterogeneityConfig", "LeadConfig",
     "OutputConfig", "PidConfig", "ProfileConfig", "ProfileKind", "RoadConfig", "Scenario",
     "SensorConfig", "SensorKind", "SimulationConfig",
     "SmcConfig", "SumoOutput", "V2VConfig", "VehicleOverrides", "apply_overrides",

@@ -94,12 +94,17 @@ def make_controller(sc: Scenario, vehicle: VehicleParams, n: int) -> PlantContro
 
 
 def make_acc(sc: Scenario) -> tuple[SpacingPolicy, AccParams]:
-    """Spacing policy and ACC gains of the scenario (set speed applied per step)."""
+    """Spacing policy and ACC gains of the scenario (set speed applied per step); each
+    ego's own where ``[ego.per_ego]`` gives them."""
+    from scenarios.config.resolve import ego_law
+
     e = sc.ego
-    policy = SpacingPolicy(standstill_gap_m=e.standstill_gap_m, time_gap_s=e.time_gap_s)
+    law = ego_law(sc)  # floats, or one value per ego (``[ego.per_ego]``)
+    policy = SpacingPolicy(standstill_gap_m=law["standstill_gap_m"],
+                           time_gap_s=law["time_gap_s"])
     acc = AccParams(
         set_speed_mps=_NO_SET_SPEED_MPS, radar_range_m=e.radar_range_m,
-        gap_gain_per_s=e.gap_gain_per_s,
+        gap_gain_per_s=law["gap_gain_per_s"], speed_gain=law["speed_gain"],
         v2v_accel_gain_s=e.feedforward_gain_s if e.cooperative else 0.0,
     )
     return policy, acc
@@ -174,18 +179,21 @@ def catch_up_gain_per_s(sc: Scenario) -> float | None:
 NOISE_BAND_SIGMAS = 3.0
 
 
-def sensor_band_mps(sc: Scenario) -> float:
+def sensor_band_mps(sc: Scenario) -> float | np.ndarray:
     """How far the sensor's noise alone moves the ACC law's desired speed from one
     report to the next, m/s: ``NOISE_BAND_SIGMAS`` standard deviations of the change of
     ``k_v v_l + k_g gap`` between two independent reports, ``sqrt(2 ((k_v s_rr)^2 +
-    (k_g s_r)^2))`` (0 for the ideal sensor)."""
+    (k_g s_r)^2))`` (0 for the ideal sensor); one per ego (an array) where
+    ``[ego.per_ego]`` gives each its own gains."""
     sensor = sc.ego.sensor
     if sensor.kind == "ideal":
         return 0.0
     params = make_acc(sc)[1]
-    kv, kg = float(np.max(params.speed_gain)), float(np.max(params.gap_gain_per_s))
+    kv = np.asarray(params.speed_gain, float)
+    kg = np.asarray(params.gap_gain_per_s, float)
     sigma = np.hypot(kv * sensor.range_rate_noise_mps, kg * sensor.range_noise_m)
-    return float(NOISE_BAND_SIGMAS * np.sqrt(2.0) * sigma)
+    band = NOISE_BAND_SIGMAS * np.sqrt(2.0) * sigma
+    return float(band) if band.ndim == 0 else band
 
 
 def make_v2v(sc: Scenario, n: int, rng: np.random.Generator) -> V2VLink:

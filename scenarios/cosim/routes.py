@@ -63,7 +63,8 @@ assert set(EGO_COLOURS) == set(CONTROLLERS), "a colour for every controller kind
 
 
 def ego_vehicle_params(sc: Scenario, rng: np.random.Generator) -> VehicleParams:
-    """Per-ego parameters: the nominal vehicle, spread by ``[ego.heterogeneity]`` (seeded)."""
+    """Per-ego parameters: the nominal vehicle, spread by ``[ego.heterogeneity]`` (seeded),
+    with ``[ego.per_ego]``'s actuator lags and delays where given."""
     base = vehicle_params(sc)
     n = max(sc.ego.count, 1)
     het = sc.ego.heterogeneity
@@ -86,6 +87,13 @@ def ego_vehicle_params(sc: Scenario, rng: np.random.Generator) -> VehicleParams:
                 f"no multiple of plant_substep_s ({h} s) in [delay_min_s, delay_max_s]",
             )
         delay = rng.integers(lo, hi + 1, size=n) * h
+    # Each ego's own lag and delay (``[ego.per_ego]``, e.g. a calibrated platoon), after
+    # the draws so that the generator's stream stays as it was.
+    own = sc.ego.per_ego
+    if own.actuator_lag_s:
+        lag = np.asarray(own.actuator_lag_s, float)
+    if own.actuator_delay_s:
+        delay = np.asarray(own.actuator_delay_s, float)
     meq_ratio = float(base.equivalent_mass_kg) / float(base.mass_kg)
     out = base.broadcast(n)
     if sc.ego.lengths_per_ego_m:  # per-ego lengths (a replayed measured platoon)

@@ -77,12 +77,15 @@ def analytic_gamma(sc: Scenario) -> tuple[Any, tuple[float, float]] | None:
     Through `ControllerKind.gamma` with the scenario's parameters (its time gap, step
     length, vehicle, gains, V2V); the peak on `DEFAULT_OMEGA_RAD_S` below Nyquist.
     None for controllers without a single linear model (SUMO's switching laws, IDM,
-    Krauss).
+    Krauss) and for a string whose egos have laws of their own (``[ego.per_ego]``).
     """
+    from scenarios.config.resolve import uniform_law
+
     kind = controller_kind(sc.ego.controller)
-    if not (kind.has_gamma and kind.plant_driven):
+    law = uniform_law(sc)
+    if not (kind.has_gamma and kind.plant_driven) or law is None:
         return None
-    h = float(sc.ego.time_gap_s)
+    h = law["time_gap_s"]
     dt = sc.simulation.step_length_s
     w = DEFAULT_OMEGA_RAD_S[DEFAULT_OMEGA_RAD_S < 0.999 * math.pi / dt]
 

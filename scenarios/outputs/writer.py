@@ -54,7 +54,7 @@ from analysis.signals import (
     is_flag,
     signal_names,
 )
-from scenarios.config.resolve import resolved
+from scenarios.config.resolve import ego_law, resolved
 from scenarios.config.schema import Scenario
 from scenarios.cosim.clock import StageClock
 from scenarios.cosim.loop import RunData, run_cosim
@@ -206,13 +206,16 @@ def run_metrics_of(run: RunData, df: pd.DataFrame | None, *,
     sc = run.scenario
     prof = sample_profile(sc.lead.profile, run.time_s, sc.base_dir) if run.time_s.size else None
     steps = prof.step_windows() if prof is not None else []
+    # ISO 15622's check of the setting: the string's shortest time gap (each ego's own
+    # with ``[ego.per_ego]``).
+    h_set = float(np.min(ego_law(sc)["time_gap_s"])) if sc.ego.count else sc.ego.time_gap_s
     if df is None:  # the table's times: rounded as written
         metrics = run_metrics_arrays(np.round(run.time_s, TIME_DECIMALS), run.signals,
                                      run.vehicle_ids, steps, run.collisions,
-                                     run.energy or None, time_gap_setting_s=sc.ego.time_gap_s)
+                                     run.energy or None, time_gap_setting_s=h_set)
     else:
         metrics = run_metrics(df, run.ego_ids, steps, run.collisions, run.energy or None,
-                              time_gap_setting_s=sc.ego.time_gap_s)
+                              time_gap_setting_s=h_set)
     status = {
         "scenario": sc.name,
         "controller": sc.ego.controller,

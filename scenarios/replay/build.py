@@ -90,7 +90,8 @@ def road_csv(length_m: float) -> str:
 def replay_scenario(platoon: Platoon, controller: str, *, duration_s: float | None = None,
                     leader: int = 0, followers: list[int] | None = None,
                     time_gap_s: float | None = None, seed: int = 0,
-                    recording: bool = True, name: str | None = None) -> Scenario:
+                    recording: bool = True, name: str | None = None,
+                    per_ego: dict[str, list] | None = None) -> Scenario:
     """The scenario replaying ``platoon`` (or a part of it).
 
     Parameters
@@ -109,6 +110,9 @@ def replay_scenario(platoon: Platoon, controller: str, *, duration_s: float | No
         ``ego.time_gap_s`` (default: the scenario default).
     seed, recording, name
         ``simulation.seed``, ``output.recording``, the scenario's name.
+    per_ego : dict, optional
+        ``[ego.per_ego]``: each follower's own parameters (lists, one entry per
+        follower; a calibration's, `scenarios.replay.calibrate`).
     """
     follow = list(range(leader + 1, platoon.n_vehicles)) if followers is None else followers
     if follow != list(range(leader + 1, leader + 1 + len(follow))):
@@ -134,6 +138,8 @@ def replay_scenario(platoon: Platoon, controller: str, *, duration_s: float | No
     }
     if time_gap_s is not None:
         ego["time_gap_s"] = float(time_gap_s)
+    if per_ego:
+        ego["per_ego"] = per_ego
     data = {
         "name": name or f"replay_{Path(platoon.path).stem}",
         "description": f"replay of {Path(platoon.path).name} (vehicle {leader + 1} leads, "

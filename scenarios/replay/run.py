@@ -39,17 +39,36 @@ from scenarios.replay.data import Platoon, on_grid, read_platoon
 KIND = "replay"
 
 
+def per_ego_table(controller: str, params: list[dict[str, float]]) -> dict[str, list] | None:
+    """``[ego.per_ego]`` of followers with calibrated ``params`` (one dict each)."""
+    if not params:
+        return None
+    from scenarios.replay.calibrate import HEV_MODELS
+
+    if controller in HEV_MODELS:
+        return {name: [float(p[name]) for p in params] for name in params[0]}
+    from acc_ctrl.car_following import FOLLOWER_MODELS
+
+    model = FOLLOWER_MODELS[controller]
+    return {"vtype": [model.vtype_table(p) for p in params]}
+
+
 def _scenarios(platoon: Platoon, controller: str, link: bool, duration_s: float | None,
-               time_gap_s: float | None, seed: int, recording: bool) -> list[tuple[str, Scenario]]:
-    """The runs of a replay: ``[(subdirectory, scenario), ...]``."""
+               time_gap_s: float | None, seed: int, recording: bool,
+               params: list[dict[str, float]] | None = None) -> list[tuple[str, Scenario]]:
+    """The runs of a replay: ``[(subdirectory, scenario), ...]``; ``params``: each
+    follower's calibrated parameters (data vehicles 2..N), or None."""
     if not link:
         return [("run", replay_scenario(platoon, controller, duration_s=duration_s,
-                                        time_gap_s=time_gap_s, seed=seed, recording=recording))]
+                                        time_gap_s=time_gap_s, seed=seed, recording=recording,
+                                        per_ego=per_ego_table(controller, params or [])))]
     stem = Path(platoon.path).stem
     return [(f"link_v{j + 1}", replay_scenario(
         platoon, controller, duration_s=duration_s, leader=j - 1, followers=[j],
         time_gap_s=time_gap_s, seed=seed, recording=recording,
-        name=f"replay_{stem}_link_v{j + 1}")) for j in range(1, platoon.n_vehicles)]
+        name=f"replay_{stem}_link_v{j + 1}",
+        per_ego=per_ego_table(controller, [params[j - 1]] if params else [])))
+        for j in range(1, platoon.n_vehicles)]
 
 
 def _pivot(ts: Any, vehicles: list[str], column: str) -> np.ndarray:
@@ -58,15 +77,19 @@ def _pivot(ts: Any, vehicles: list[str], column: str) -> np.ndarray:
                             for v in vehicles])
 
 
-def replay(data: str | Path, out: str | Path, *, controller: str = "smc", link: bool = False,
-           duration_s: float | None = None, labels: str | Path | None = None,
-           time_gap_s: float | None = None, seed: int = 0, overwrite: bool = False,
+def replay(data: str | Path, out: str | Path, *, controller: str | None = None,
+           link: bool = False, duration_s: float | None = None,
+           labels: str | Path | None = None, time_gap_s: float | None = None, seed: int = 0,
+           calibration: str | Path | None = None, overwrite: bool = False,
            recording: bool = True, progress: bool = False,
            command_line: str | None = None) -> dict[str, Any]:
     """Replay ``data`` into ``out``; return the content of ``validation.json``.
 
-    Every check (the data file, its labels, the scenario built from them, the output
-    path) runs before anything is written: bad input raises `ConfigError`.
+    ``controller`` defaults to the calibration's model, else ``smc``.  With
+    ``calibration`` (a ``calibration.json`` of `scenarios.replay.calibrate`) each
+    follower gets the parameters of the calibrated car of its type id.  Every check
+    (the data file, its labels, the calibration, the scenario built from them, the
+    output path) runs before anything is written: bad input raises `ConfigError`.
     """
     from scenarios.cosim.setup import check_fits_road
     from scenarios.outputs.files import StagedOutput, check_output_dir
@@ -74,6 +97,19 @@ def replay(data: str | Path, out: str | Path, *, controller: str = "smc", link: 
     from scenarios.outputs.writer import run_scenario
 
     platoon = read_platoon(data, labels)
+    cal = mapping = None
+    if calibration is not None:
+        from scenarios.replay.calibrate import load_calibration, params_for
+
+        cal = load_calibration(calibration)
+        if controller is not None and controller != cal["model"]:
+            raise ConfigError("--controller", controller,
+                              f"the calibration {calibration} is of {cal['model']}")
+        controller = cal["model"]
+        mapping = params_for(platoon, cal, calibration)
+        if time_gap_s is not None and "time_gap_s" in mapping[0]["params"]:
+            raise ConfigError("--time-gap", time_gap_s, "the calibration sets each car's")
+    controller = controller or "smc"
     if duration_s is not None:
         if not duration_s > 0:
             raise ConfigError("--duration", duration_s, "must be > 0")
@@ -81,8 +117,10 @@ def replay(data: str | Path, out: str | Path, *, controller: str = "smc", link: 
             raise ConfigError("--duration", duration_s,
                               f"longer than the record ({platoon.duration_s:g} s)")
     protect = [Path(data)] + ([Path(labels)] if labels is not None else [])
+    protect += [Path(calibration)] if calibration is not None else []
     check_output_dir(Path(out), KIND, overwrite=overwrite, protect=protect)
-    runs = _scenarios(platoon, controller, link, duration_s, time_gap_s, seed, recording)
+    runs = _scenarios(platoon, controller, link, duration_s, time_gap_s, seed, recording,
+                      params=[m["params"] for m in mapping] if mapping else None)
     for _, sc in runs:
         check_fits_road(sc)
     with StagedOutput(Path(out), KIND, overwrite=overwrite, protect=protect) as stage:
@@ -95,6 +133,12 @@ def replay(data: str | Path, out: str | Path, *, controller: str = "smc", link: 
             shutil.copyfile(sc.road.csv, inputs / f"road_{name}.csv")
             shutil.copyfile(sc.lead.profile.csv, inputs / f"lead_{name}.csv")
         report = _validation(platoon, controller, link, runs, results)
+        if cal is not None:
+            assert calibration is not None and mapping is not None
+            report["calibration"] = {"file": str(Path(calibration).resolve()),
+                                     "model": cal["model"],
+                                     "calibrated_on": cal.get("data", {}).get("file"),
+                                     "followers": mapping}
         if report["disturbance"] is not None:
             _figure(platoon, report, results, link, stage.path / "replay_overlay.png")
         report["command_line"] = command_line
