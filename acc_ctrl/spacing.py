@@ -272,13 +272,17 @@ class DemandShaper:
         and delay after a hard brake), the controller's catch-up on that speed error
         then adds at most the margin the fractions leave, instead of carrying the
         realised motion beyond the limits; the demand waits for the car.
+    accel_max_mps2 : float or ndarray, optional
+        Each vehicle's own acceleration limit ``a_lim`` (m/s^2, at most the
+        envelope's, which it replaces; a calibrated car's ACC).  None: the envelope's.
     """
 
     def __init__(self, envelope: IsoEnvelope, fraction: float = 1.0,
                  jerk_fraction: float = 1.0, return_time_s: float = 2.0,
                  accel_fraction: float | None = None,
                  band_mps: float | np.ndarray = 0.0,
-                 catch_up_gain_per_s: float | None = None) -> None:
+                 catch_up_gain_per_s: float | None = None,
+                 accel_max_mps2: float | np.ndarray | None = None) -> None:
         if not return_time_s > 0.0:
             raise ConfigError("return_time_s", return_time_s, "must be > 0")
         band = np.asarray(band_mps, float)
@@ -300,16 +304,23 @@ class DemandShaper:
         self.jerk_fraction = float(jerk_fraction)
         self.accel_fraction = float(accel_fraction)
         e, f, fj, fa = envelope, self.fraction, self.jerk_fraction, self.accel_fraction
+        if accel_max_mps2 is None:
+            a_lim: float | np.ndarray = e.accel_max_mps2
+        else:
+            a_lim = np.asarray(accel_max_mps2, float)
+            if not np.all((a_lim > 0.0) & (a_lim <= e.accel_max_mps2)):
+                raise ConfigError("accel_max_mps2", accel_max_mps2,
+                                  f"must be in (0, {e.accel_max_mps2:g}] (the envelope's)")
         # high speed, 1 / blend width, a_max, d_high, d slope, j_high, j slope
         self._const = (
             e.high_speed_mps, 1.0 / (e.high_speed_mps - e.low_speed_mps),
-            fa * e.accel_max_mps2, f * e.decel_high_speed_mps2,
+            fa * a_lim, f * e.decel_high_speed_mps2,
             f * (e.decel_low_speed_mps2 - e.decel_high_speed_mps2),
             fj * e.jerk_high_speed_mps3, fj * (e.jerk_low_speed_mps3 - e.jerk_high_speed_mps3))
         # the tube's half-widths: above (m/s), below at high speed and its slope
         k = catch_up_gain_per_s
         self._tube = None if k is None else (
-            (1.0 - fa) * e.accel_max_mps2 / k, (1.0 - f) * e.decel_high_speed_mps2 / k,
+            (1.0 - fa) * a_lim / k, (1.0 - f) * e.decel_high_speed_mps2 / k,
             (1.0 - f) * (e.decel_low_speed_mps2 - e.decel_high_speed_mps2) / k)
         self._v: np.ndarray | None = None
         self._a: np.ndarray | None = None

@@ -640,6 +640,7 @@ PER_EGO_BOUNDS: dict[str, tuple[float, float]] = {
     "speed_gain": (0.0, 2.0),
     "actuator_lag_s": (1e-3, 10.0),
     "actuator_delay_s": (0.0, 5.0),
+    "accel_max_mps2": (0.05, 20.0),
 }
 
 
@@ -672,6 +673,10 @@ class PerEgoConfig:
     actuator_delay_s : list of float
         The powertrain's pure delay, s, each a whole number of plant sub-steps
         (replaces ``[ego.vehicle]``'s ``actuator_delay_s`` and any spread).
+    accel_max_mps2 : list of float
+        The ACC's own acceleration limit, m/s^2 (a car's ACC accelerates no harder):
+        replaces ``[ego.iso15622]``'s ``accel_max_mps2`` in the demand shaper, at most
+        that (needs the envelope enabled).
     """
 
     time_gap_s: tuple[float, ...] = _per_ego("time_gap_s")
@@ -680,6 +685,7 @@ class PerEgoConfig:
     speed_gain: tuple[float, ...] = _per_ego("speed_gain")
     actuator_lag_s: tuple[float, ...] = _per_ego("actuator_lag_s")
     actuator_delay_s: tuple[float, ...] = _per_ego("actuator_delay_s")
+    accel_max_mps2: tuple[float, ...] = _per_ego("accel_max_mps2")
 
     def given(self) -> dict[str, tuple[float, ...]]:
         """The fields set, by name."""
@@ -789,6 +795,15 @@ class EgoConfig:
             name = next(iter(given))
             col.add(f"{p}.per_ego.{name}", list(given[name]),
                     f"is a parameter of the HEV plant's egos (pid, smc), not of {self.controller}")
+        own_accel = self.per_ego.accel_max_mps2
+        where = f"{p}.per_ego.accel_max_mps2"
+        if own_accel and col.ok(where, f"{p}.iso15622.accel_max_mps2", f"{p}.iso15622.enabled"):
+            limit = self.iso15622.accel_max_mps2
+            if not self.iso15622.enabled:
+                col.add(where, list(own_accel), "needs the envelope (ego.iso15622.enabled)")
+            elif max(own_accel) > limit:
+                col.add(where, list(own_accel),
+                        f"must be at most ego.iso15622.accel_max_mps2 ({limit:g} m/s^2)")
 
 
 @dataclass(frozen=True)

@@ -156,8 +156,10 @@ def make_shaper(sc: Scenario) -> DemandShaper | None:
         low_speed_mps=c.low_speed_mps, high_speed_mps=c.high_speed_mps,
         min_time_gap_s=IsoEnvelope().min_time_gap_s,
     )
+    own = sc.ego.per_ego.accel_max_mps2  # each car's ACC limit, within the envelope's
     return DemandShaper(env, c.demand_fraction, c.jerk_fraction, accel_fraction=c.accel_fraction,
-                        band_mps=sensor_band_mps(sc), catch_up_gain_per_s=catch_up_gain_per_s(sc))
+                        band_mps=sensor_band_mps(sc), catch_up_gain_per_s=catch_up_gain_per_s(sc),
+                        accel_max_mps2=np.asarray(own, float) if own else None)
 
 
 def catch_up_gain_per_s(sc: Scenario) -> float | None:

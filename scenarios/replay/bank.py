@@ -37,7 +37,7 @@ from scenarios.config.sensors import radar_params
 #: The parameters of one HEV follower the bank (and the calibration) can vary, in the
 #: order of a parameter row; each is a field of ``[ego.per_ego]``.
 HEV_PARAMS = ("time_gap_s", "standstill_gap_m", "gap_gain_per_s", "speed_gain",
-              "actuator_lag_s", "actuator_delay_s")
+              "actuator_lag_s", "actuator_delay_s", "accel_max_mps2")
 
 
 #: Decimals of the route file's ``departPos`` and the lead's ``departSpeed``

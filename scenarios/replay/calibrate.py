@@ -24,9 +24,12 @@ whose spacing RMSE is what ``calibration.json`` reports (with the numpy one besi
 it).
 
 HEV parameters and their bounds (`HEV_BOUNDS`): the ACC law's time gap, standstill
-gap, gap gain and speed gain, and the actuator's lag and delay (the delay on the
+gap, gap gain and speed gain, the actuator's lag and delay (the delay on the
 plant's sub-step grid, 0.1 s in a replay: the swarm moves it continuously and the
-model rounds it).  Each calibrated follower also gets its analytic string-stability
+model rounds it), and the ACC's acceleration limit (the demand shaper's, within ISO
+15622's 2 m/s^2: the cars accelerate more gently than their leaders, and a gap that
+opens on every acceleration is otherwise unexplained).  Each calibrated follower also
+gets its analytic string-stability
 verdict (peak ``|Gamma|`` of `analysis.string_freq` and its frequency, at the car's
 mean measured speed), as Gunter et al. (2021, *Are commercially implemented adaptive
 cruise control systems string stable?*, IEEE Transactions on Intelligent
@@ -73,6 +76,8 @@ HEV_BOUNDS: dict[str, tuple[float, float, str]] = {
     "actuator_lag_s": (0.1, 3.0, "the powertrain's first-order lag; response times of "
                                  "the OpenACC cars 1.7-2.5 s (Makridis et al. 2020)"),
     "actuator_delay_s": (0.0, 1.5, "pure delay, on the 0.1 s grid"),
+    "accel_max_mps2": (0.3, 2.0, "the ACC's own acceleration limit, up to ISO 15622's "
+                                 "2 m/s^2 (the envelope's)"),
 }
 
 #: The cost of a candidate whose simulation failed (a numerical fault), m.

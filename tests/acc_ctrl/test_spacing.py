@@ -172,6 +172,28 @@ def test_shaper_accel_fraction_caps_the_acceleration_side_only() -> None:
         assert info.value.field == "accel_fraction"
 
 
+def test_shaper_own_accel_limit_per_vehicle() -> None:
+    """Each vehicle's own acceleration limit (a calibrated car's ACC) replaces the
+    envelope's for that vehicle only: a +8 m/s step is followed at 0.75 x 0.6 m/s^2 by
+    the first vehicle and 0.75 x 2.0 m/s^2 by the second; braking is untouched, and a
+    limit above the envelope's is refused."""
+    dt = 0.1
+    env = IsoEnvelope()
+    shaper = DemandShaper(env, 0.75, 0.6, accel_max_mps2=np.array([0.6, 2.0]))
+    v_prev = np.full(2, 22.0)
+    shaper.shape(v_prev, np.zeros(2), v_prev, dt)
+    a_all = []
+    for _ in range(400):
+        v, a, _ = shaper.shape(np.full(2, 30.0), np.zeros(2), v_prev, dt)
+        v_prev = v
+        a_all.append(a)
+    up = np.max(np.array(a_all), axis=0)
+    np.testing.assert_allclose(up, [0.75 * 0.6, 0.75 * env.accel_max_mps2])
+    with pytest.raises(ConfigError) as info:
+        DemandShaper(env, 0.75, 0.6, accel_max_mps2=np.array([1.0, 2.5]))
+    assert info.value.field == "accel_max_mps2"
+
+
 def _noisy_demand(sigma_mps: float, seed: int = 3) -> tuple[np.ndarray, np.ndarray, float]:
     """The law's demand behind a noisy sensor: a slow sine (0.5 m/s^2 at most) plus
     white noise of ``sigma_mps`` on every sample; its rate is the sine's exact one."""

@@ -31,11 +31,12 @@ EXCERPT = DATA / "ASta_040719_platoon8_excerpt.csv"
 def _default_row(sc) -> list[float]:
     veh = vehicle_params(sc)
     return [sc.ego.time_gap_s, sc.ego.standstill_gap_m, sc.ego.gap_gain_per_s, 1.0,
-            float(veh.actuator_lag_s), float(veh.actuator_delay_s)]
+            float(veh.actuator_lag_s), float(veh.actuator_delay_s),
+            sc.ego.iso15622.accel_max_mps2]
 
 
 #: A follower unlike the defaults in every parameter.
-ROW = [1.1, 3.0, 0.4, 0.7, 0.6, 0.4]
+ROW = [1.1, 3.0, 0.4, 0.7, 0.6, 0.4, 1.2]
 
 
 # ------------------------------------------------------------------- per-ego parameters
@@ -70,6 +71,8 @@ def test_per_ego_values_reach_the_law_and_the_plant() -> None:
      "ego.per_ego.actuator_delay_s[1]: 0.25: must be a whole multiple of "
      "simulation.plant_substep_s"),
     ({"time_gap_s": [1.2, 1.3]}, "idm", "is a parameter of the HEV plant's egos"),
+    ({"accel_max_mps2": [1.0, 2.5]}, "pid",
+     "ego.per_ego.accel_max_mps2: [1.0, 2.5]: must be at most ego.iso15622.accel_max_mps2"),
 ])
 def test_per_ego_bad_values_name_the_field(per_ego: dict, controller: str,
                                             expected: str) -> None:
@@ -124,12 +127,11 @@ def test_bank_follows_the_sampled_gamma_with_a_speed_gain() -> None:
     f_hz, amp, v0, dt = 0.05, 0.5, 20.0, 0.1
     t = np.arange(0.0, 400.0 + dt / 2, dt)
     lead = v0 + amp * np.sin(2 * np.pi * f_hz * t)
-    row = [1.4, 5.0, 0.25, 0.6, 1.0, 0.2]
+    row = [1.4, 5.0, 0.25, 0.6, 1.0, 0.2, 2.0]
     pl = _platoon(t, lead, v0, 5.0 + 1.4 * v0)
     sc = replay_scenario(pl, "pid", leader=0, followers=[0 + 1], recording=False)
     d = sc.to_dict()
-    d["ego"]["sensor"] = {"kind": "ideal"}
-    d["ego"]["iso15622"] = {"enabled": False}
+    d["ego"]["sensor"] = {"kind": "ideal"}  # (the envelope never binds on this sine)
     d["lead"]["profile"]["csv"] = sc.lead.profile.csv
     sc = scenario_from_dict(d, base_dir=sc.base_dir)
     run = run_bank([(sc, np.array([row]))])
@@ -157,7 +159,7 @@ def test_bank_columns_are_independent_followers() -> None:
     pl = read_platoon(EXCERPT)
     scs = [replay_scenario(pl, "pid", duration_s=40.0, leader=j - 1, followers=[j],
                            recording=False) for j in (1, 3)]
-    rows = np.array([ROW, _default_row(scs[0]), [1.6, 6.0, 0.2, 1.0, 1.5, 0.0]])
+    rows = np.array([ROW, _default_row(scs[0]), [1.6, 6.0, 0.2, 1.0, 1.5, 0.0, 0.8]])
     both = run_bank([(scs[0], rows), (scs[1], rows[:2])])
     assert both.gap_m.shape == (401, 5)
     for col, (sc, row) in enumerate([(scs[0], rows[0]), (scs[0], rows[1]), (scs[0], rows[2]),
@@ -256,7 +258,7 @@ def test_calibration_recovers_planted_followers(tmp_path: Path) -> None:
     """Two followers simulated with known parameters: the calibration fits them to
     well under the measured cars' errors, checks them in SUMO, and replaying the
     calibration reproduces the data."""
-    truth = [[1.2, 4.0, 0.3, 0.8, 0.8, 0.4], [0.9, 6.0, 0.5, 1.1, 1.4, 0.2]]
+    truth = [[1.2, 4.0, 0.3, 0.8, 0.8, 0.4, 1.0], [0.9, 6.0, 0.5, 1.1, 1.4, 0.2, 1.6]]
     data = _synthetic_platoon(tmp_path, truth)
     out = tmp_path / "cal"
     code, stdout, err = _calibrate_cli(str(data), "--model", "pid", "--out", str(out),
@@ -296,7 +298,8 @@ def _replay_cli_quiet(data: Path, out: Path, *flags: str) -> tuple[int, str, str
 def _cal(model: str = "pid", type_ids: tuple = (2, 3, 4, 5)) -> dict:
     return {"model": model, "followers": [
         {"vehicle": i + 2, "type_id": t,
-         "params": dict(zip(HEV_PARAMS, [1.0 + 0.1 * i, 2.0, 0.3, 1.0, 1.0, 0.2], strict=True))}
+         "params": dict(zip(HEV_PARAMS, [1.0 + 0.1 * i, 2.0, 0.3, 1.0, 1.0, 0.2, 1.5],
+                            strict=True))}
         for i, t in enumerate(type_ids)]}
 
 
