@@ -1,0 +1,659 @@
+"""SUMO's own car-following models in numpy: one follower behind a given leader, many
+parameter sets at once (the particles of a calibration).
+
+Each model is SUMO 1.28's ``carFollowModel`` of the same name as it runs in the
+co-simulation (step 0.1 s, Euler position update, ``actionStepLength`` one step, a
+straight flat one-lane road, the leader driven by ``setSpeed``), so that a follower
+fitted here behaves the same when SUMO drives it:
+
+==============  ====================  =============================================
+``name``        ``carFollowModel``    calibrated vType attributes
+==============  ====================  =============================================
+``sumo-acc``    ``ACC``               tau, minGap, accel, decel, the gap-closing and
+                                      collision-avoidance gains
+``sumo-cacc``   ``CACC``              tau, minGap, accel, decel, the CACC gap-control,
+                                      gap-closing and collision-avoidance gains
+``idm``         ``IDM``               tau, minGap, accel, decel, delta
+``krauss``      ``Krauss``            tau, minGap, accel, decel (sigma held at 0)
+==============  ====================  =============================================
+
+One SUMO step, for every parameter set at once (``v``: the follower's speed,
+``g``: the bumper-to-bumper gap, ``v_l``: the leader's speed, all at step ``k``;
+SUMO plans every vehicle on the state of step ``k`` before any moves)::
+
+    g' = g - minGap                                   SUMO's gap to the leader
+    v_f = followSpeed(g', v, v_l)                     the model's own law
+    v_pos = min(max(v_lane, v_min_comfort), v_f)      the lane's limit is no emergency
+    v_min = min(v_min_comfort, max(v_pos, v - b_emergency dt))
+    v(k+1) = max(v_min, min(v + a dt, maxSpeed, v_pos))            (finalizeSpeed)
+    x(k+1) = x(k) + v(k+1) dt                                      (Euler update)
+
+with ``v_lane = min(speed limit, maxSpeed)`` (a speed factor of exactly 1: the vType's
+``speedFactor="1"`` *and* ``speedDev="0"``, else SUMO draws each car's factor around 1
+and the IDM's desired speed with it), ``v_min_comfort =
+max(v - decel dt, 0)`` and ``b_emergency`` the vType's ``emergencyDecel``.  The
+laws (each class's ``_follow``) follow SUMO's sources ``MSCFModel.cpp``
+(``maximumSafeFollowSpeed``, ``maximumSafeStopSpeedEuler``, ``brakeGapEuler``, the
+emergency-deceleration correction), ``MSCFModel_ACC.cpp``, ``MSCFModel_CACC.cpp``,
+``MSCFModel_IDM.cpp`` (one ``idmStepping`` iteration per 0.1 s step: SUMO rounds
+``0.1 / 0.25`` to one) and ``MSCFModel_Krauss.cpp`` (no dawdling at sigma 0); the
+driver-state perception errors SUMO can add are off (no driver-state device).
+``tests/scenarios/test_car_following_sumo.py`` holds every model against SUMO itself.
+
+Bounds of the calibrated parameters
+-----------------------------------
+They are wide enough for the measured commercial ACC cars (time gaps 1.1-1.2 s in
+the OpenACC campaign: Makridis, Mattas, Anesiadou and Ciuffo 2021, *OpenACC. An open
+database of car-following experiments to study the properties of commercial ACC
+systems*, Transportation Research Part C 125, 103047) and inside what SUMO accepts
+(``decel`` below the ``emergencyDecel`` of 9 m/s^2).  The IDM's follow the ranges of
+Treiber and Kesting (2013), *Traffic Flow Dynamics*, Springer, ch. 11 (time gap
+around 1-2 s, minimum gap of a few metres, maximum and comfortable accelerations of
+order 1-3 m/s^2, acceleration exponent 4), widened so that a fit to automated cars
+is not held at a bound.  The ACC's gains are bracketed around the values SUMO takes
+from Milanes and Shladover (2014), *Modeling cooperative and autonomous adaptive
+cruise control dynamic responses using experimental data*, Transportation Research
+Part C 48, 285-300 (gap regulation 0.23 /s^2 and 0.07 /s) and Xiao, Wang and van
+Arem (2017), *Realistic car-following models for microscopic simulation of adaptive
+and cooperative adaptive cruise control vehicles*, Transportation Research Record
+2623 (gap closing 0.04 /s^2 and 0.8 /s, collision avoidance 0.8 /s^2 and 0.23 /s),
+one to two orders of magnitude either side.  Bounds of physical meaning and a cost on
+spacing (not speed) are the practice that Punzo, Zheng and Montanino (2021), *About
+calibration of car-following dynamics of automated and human-driven vehicles:
+Methodology, guidelines and codes*, Transportation Research Part C 128, 103165,
+recommend for calibrating car-following models on platoon data.
+
+The ACC's gap-control pair (``gapControlGainSpace``, ``gapControlGainSpeed``) and
+its speed-control gain act only within 0.1 m/s of the speed limit or beyond 100 m
+of gap (SUMO's thresholds); a replayed platoon below the limit never reaches them,
+so they stay at SUMO's defaults (they are not identifiable from such data).
+
+Imports numpy only.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from acc_ctrl.errors import ConfigError
+
+__all__ = [
+    "FOLLOWER_MODELS",
+    "FollowerModel",
+    "ParamSpec",
+    "leader_positions_m",
+]
+
+#: SUMO's ``NUMERICAL_EPS`` (m, or m/s where a speed is compared).
+NUMERICAL_EPS = 1e-3
+#: SUMO's ``EMERGENCY_DECEL_AMPLIFIER`` of ``maximumSafeFollowSpeed``.
+EMERGENCY_DECEL_AMPLIFIER = 1.2
+#: The project's vType values of SUMO-driven egos that are not calibrated (m/s^2, m/s).
+EMERGENCY_DECEL_MPS2 = 9.0
+MAX_SPEED_MPS = 70.0
+#: ``decel`` of the replayed lead (its apparent deceleration, what a follower assumes
+#: its leader can brake with), m/s^2.
+LEADER_DECEL_MPS2 = 9.0
+#: Frequencies (rad/s) on which `FollowerModel.string_gain` looks for the peak.
+_OMEGA_MIN_RAD_S = 1e-3
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One calibrated parameter of a SUMO car-following model.
+
+    Attributes
+    ----------
+    name : str
+        Name with its unit (``time_gap_s``).
+    vtype_attr : str
+        SUMO's vType attribute (``tau``).
+    unit : str
+        Unit, as text (``s``, ``m``, ``m/s^2``, ``1/s``, ``1/s^2``, ``-``).
+    lower, upper : float
+        Bounds of the calibration (inclusive).
+    default : float
+        SUMO's default (or the project's scenario default where it sets one).
+    source : str
+        Where the bounds come from (see the module docstring).
+    """
+
+    name: str
+    vtype_attr: str
+    unit: str
+    lower: float
+    upper: float
+    default: float
+    source: str
+
+
+_TREIBER = "Treiber & Kesting 2013, Traffic Flow Dynamics, ch. 11 (widened)"
+_OPENACC = "Makridis et al. 2021 (OpenACC, time gaps 1.1-1.2 s), widened"
+_MILANES = "Milanes & Shladover 2014, TR-C 48 (0.23 /s^2, 0.07 /s), x/÷ 10-20"
+_XIAO = "Xiao, Wang & van Arem 2017, TRR 2623 (SUMO's defaults), x/÷ 10-20"
+_SUMO = "physical range; below SUMO's emergencyDecel (9 m/s^2)"
+
+
+def _common(tau: float = 1.5, min_gap: float = 5.0) -> tuple[ParamSpec, ...]:
+    """Time gap, standstill gap, accelerations: every SUMO model has them."""
+    return (
+        ParamSpec("time_gap_s", "tau", "s", 0.3, 3.0, tau, _OPENACC),
+        ParamSpec("min_gap_m", "minGap", "m", 0.5, 10.0, min_gap, _OPENACC),
+        ParamSpec("accel_mps2", "accel", "m/s^2", 0.3, 5.0, 2.6, _SUMO),
+        ParamSpec("decel_mps2", "decel", "m/s^2", 0.5, 8.0, 4.5, _SUMO),
+    )
+
+
+def _brake_gap_euler(speed: np.ndarray, decel: np.ndarray, dt: float) -> np.ndarray:
+    """SUMO's ``brakeGapEuler`` (headway 0): the distance covered braking with
+    ``decel`` every step to a stop, m."""
+    red = decel * dt
+    steps = np.floor(speed / red)  # int() of a non-negative value
+    return dt * (steps * speed - red * steps * (steps + 1.0) / 2.0)
+
+
+def _max_safe_stop_speed_euler(gap: np.ndarray, decel: np.ndarray, headway: np.ndarray,
+                               dt: float) -> np.ndarray:
+    """SUMO's ``maximumSafeStopSpeedEuler``: the speed from which the vehicle stops
+    within ``gap`` braking with ``decel`` after ``headway``, m/s."""
+    g = gap - NUMERICAL_EPS
+    b = decel * dt
+    t = headway
+    s = dt
+    with np.errstate(invalid="ignore"):
+        n = np.floor(0.5 - ((t + np.sqrt(s * s + 4.0 * (s * (2.0 * g / b - t) + t * t)) * -0.5)
+                            / s))
+    h = 0.5 * n * (n - 1.0) * b * s + n * b * t
+    x = n * b + (g - h) / (n * s + t)
+    return np.where(g < 0.0, 0.0, x)
+
+
+@dataclass(frozen=True, eq=False)
+class _Vt:
+    """The per-particle vType values a step needs, each ``(P,)``."""
+
+    tau: np.ndarray
+    min_gap: np.ndarray
+    accel: np.ndarray
+    decel: np.ndarray
+    extra: dict[str, np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class FollowerModel:
+    """One SUMO car-following model (see the module docstring).
+
+    Attributes
+    ----------
+    name : str
+        ``ego.controller`` (``sumo-acc``, ``idm``, ...).
+    sumo_model : str
+        SUMO's ``carFollowModel``.
+    params : tuple of ParamSpec
+        The calibrated parameters, in the column order of a parameter row.
+    fixed : mapping
+        vType attributes held fixed (written with every row).
+    """
+
+    name: str
+    sumo_model: str
+    params: tuple[ParamSpec, ...]
+    fixed: Mapping[str, str] = field(default_factory=dict)
+
+    # ------------------------------------------------------------ parameter rows
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.params)
+
+    @property
+    def lower(self) -> np.ndarray:
+        return np.array([p.lower for p in self.params])
+
+    @property
+    def upper(self) -> np.ndarray:
+        return np.array([p.upper for p in self.params])
+
+    @property
+    def default(self) -> np.ndarray:
+        """SUMO's (or the scenario's) values as one row ``(k,)``."""
+        return np.array([p.default for p in self.params])
+
+    def spec(self, vtype_attr: str) -> ParamSpec:
+        """The parameter of a vType attribute; `KeyError` if not calibrated here."""
+        for p in self.params:
+            if p.vtype_attr == vtype_attr:
+                return p
+        raise KeyError(vtype_attr)
+
+    def check_row(self, row: np.ndarray | list[float], where: str = "params") -> np.ndarray:
+        """``row`` as ``(k,)`` floats, each finite and inside its bounds (`ConfigError`)."""
+        r = np.asarray(row, dtype=float)
+        if r.shape != (len(self.params),):
+            raise ConfigError(where, list(np.ravel(r)),
+                              f"{self.name} takes {len(self.params)} values "
+                              f"({', '.join(self.names)})")
+        for p, x in zip(self.params, r, strict=True):
+            if not (math.isfinite(x) and p.lower <= x <= p.upper):
+                raise ConfigError(f"{where}.{p.name}", float(x),
+                                  f"must be in [{p.lower:g}, {p.upper:g}] {p.unit}")
+        return r
+
+    def row_from_vtype(self, attrs: Mapping[str, float]) -> np.ndarray:
+        """A parameter row from vType attributes (the rest at their defaults)."""
+        row = self.default.copy()
+        for k, v in attrs.items():
+            row[self.params.index(self.spec(k))] = float(v)
+        return row
+
+    def vtype_attributes(self, row: np.ndarray | list[float]) -> dict[str, str]:
+        """SUMO vType attributes of one parameter row (``carFollowModel`` included),
+        each value written so that SUMO reads back the same double."""
+        r = self.check_row(row)
+        out = {"carFollowModel": self.sumo_model, **self.fixed}
+        out.update({p.vtype_attr: repr(float(x)) for p, x in zip(self.params, r, strict=True)})
+        return out
+
+    def _vt(self, params: np.ndarray) -> _Vt:
+        cols = {p.vtype_attr: params[:, i] for i, p in enumerate(self.params)}
+        return _Vt(tau=cols.pop("tau"), min_gap=cols.pop("minGap"), accel=cols.pop("accel"),
+                   decel=cols.pop("decel"), extra=cols)
+
+    # ------------------------------------------------------------ simulation
+    def simulate(self, params: np.ndarray, leader_pos_m: np.ndarray,
+                 leader_speed_mps: np.ndarray, leader_length_m: float, gap0_m: float,
+                 speed0_mps: float, dt_s: float, *, speed_limit_mps: float = math.inf,
+                 max_speed_mps: float = MAX_SPEED_MPS,
+                 emergency_decel_mps2: float = EMERGENCY_DECEL_MPS2,
+                 leader_decel_mps2: float = LEADER_DECEL_MPS2) -> tuple[np.ndarray, np.ndarray]:
+        """Followers with the parameter rows ``params`` behind one leader, as SUMO runs them.
+
+        Parameters
+        ----------
+        params : ndarray (P, k)
+            One parameter row per follower (particle), columns as `params`.
+        leader_pos_m : ndarray (n_t,)
+            The leader's front position at each step, m (on SUMO's lane, or any
+            straight coordinate); its back is ``leader_pos_m - leader_length_m``.
+        leader_speed_mps : ndarray (n_t,)
+            The leader's speed at each step, m/s (what the follower reads).
+        leader_length_m : float
+            The leader's length, m.
+        gap0_m, speed0_mps : float or ndarray (P,)
+            The follower's bumper-to-bumper gap and speed at step 0, m and m/s.
+        dt_s : float
+            The step, s (SUMO's step length; the models' laws are per step).
+        speed_limit_mps : float
+            The road's speed limit, m/s (SUMO's lane speed; speed factor exactly 1).
+        max_speed_mps : float
+            The vType's ``maxSpeed``, m/s.
+        emergency_decel_mps2 : float
+            The vType's ``emergencyDecel``, m/s^2.
+        leader_decel_mps2 : float
+            The leader's apparent deceleration (its vType ``decel``), m/s^2.
+
+        Returns
+        -------
+        speed_mps, gap_m : ndarray (P, n_t)
+            The follower's speed and bumper-to-bumper gap at each step (step 0: the
+            given initial values).
+        """
+        p = np.atleast_2d(np.asarray(params, dtype=float))
+        if p.ndim != 2 or p.shape[1] != len(self.params):
+            raise ConfigError("params", p.shape, f"must be (P, {len(self.params)}) "
+                              f"({', '.join(self.names)})")
+        if not np.all(np.isfinite(p)):
+            raise ConfigError("params", "...", "must be finite")
+        xl = np.asarray(leader_pos_m, dtype=float)
+        vl = np.asarray(leader_speed_mps, dtype=float)
+        if xl.ndim != 1 or vl.shape != xl.shape or xl.size < 1:
+            raise ConfigError("leader_speed_mps", vl.shape,
+                              f"must be one value per leader position {xl.shape}")
+        if not dt_s > 0:
+            raise ConfigError("dt_s", dt_s, "must be > 0")
+        n_p, n_t = p.shape[0], xl.size
+        vt = self._vt(p)
+        dt = float(dt_s)
+        v_lane = min(float(speed_limit_mps), float(max_speed_mps))
+        speed = np.empty((n_p, n_t))
+        gap = np.empty((n_p, n_t))
+        speed[:, 0] = speed0_mps
+        back = xl - float(leader_length_m)
+        x = back[0] - np.broadcast_to(np.asarray(gap0_m, dtype=float), (n_p,))
+        state = self._start(n_p)
+        b_leader = np.maximum(vt.decel, float(leader_decel_mps2))
+        for k in range(n_t):
+            g = back[k] - x
+            gap[:, k] = g
+            if k == n_t - 1:
+                break
+            v = speed[:, k]
+            g2p = g - vt.min_gap
+            v_f = self._follow(vt, state, k, g2p, v, float(vl[k]), b_leader,
+                               float(leader_decel_mps2), emergency_decel_mps2,
+                               float(speed_limit_mps), float(max_speed_mps), v_lane, dt)
+            v_comfort = self._min_next_speed(vt, v, emergency_decel_mps2, dt)
+            v_pos = np.minimum(np.maximum(v_lane, v_comfort), v_f)
+            v_min = np.minimum(v_comfort, np.maximum(
+                v_pos, np.maximum(v - emergency_decel_mps2 * dt, 0.0)))
+            v_max = np.minimum(np.minimum(v + vt.accel * dt, max_speed_mps), v_pos)
+            v_next = np.maximum(v_min, v_max)
+            self._after_step(state, v_next, v)
+            speed[:, k + 1] = v_next
+            x = x + v_next * dt
+        return speed, gap
+
+    # Hooks of the models ------------------------------------------------------------
+    def _start(self, n_p: int) -> dict[str, np.ndarray]:
+        """Per-follower memory of the law (the ACC's control mode, the CACC's ...)."""
+        return {}
+
+    def _after_step(self, state: dict[str, np.ndarray], v_next: np.ndarray,
+                    v: np.ndarray) -> None:
+        """Update the law's memory with the speed SUMO realised."""
+
+    def _min_next_speed(self, vt: _Vt, v: np.ndarray, emergency_decel: float,
+                        dt: float) -> np.ndarray:
+        """SUMO's ``minNextSpeed`` (Euler): braking with ``decel`` for one step."""
+        return np.maximum(v - vt.decel * dt, 0.0)
+
+    def _follow(self, vt: _Vt, state: dict[str, np.ndarray], k: int, g2p: np.ndarray,
+                v: np.ndarray, vl: float, b_leader: np.ndarray, leader_decel: float,
+                emergency_decel: float, speed_limit: float, max_speed: float,
+                v_lane: float, dt: float) -> np.ndarray:
+        raise NotImplementedError
+
+    @staticmethod
+    def _safe_follow_speed(vt: _Vt, g2p: np.ndarray, v: np.ndarray, vl: float,
+                           b_leader: np.ndarray, leader_decel: float,
+                           emergency_decel: float, dt: float) -> np.ndarray:
+        """SUMO's ``maximumSafeFollowSpeed`` (Euler, while driving): the speed from
+        which the follower can still stop behind a leader braking to a stop, with
+        SUMO's correction where that would need more than ``decel``."""
+        stop = g2p + _brake_gap_euler(np.full_like(g2p, vl), b_leader, dt)
+        x = _max_safe_stop_speed_euler(stop, vt.decel, vt.tau, dt)
+        need = (v - x) / dt
+        hard = (need > vt.decel + NUMERICAL_EPS) & (vt.decel != emergency_decel)
+        if np.any(hard):
+            safe = EMERGENCY_DECEL_AMPLIFIER * _emergency_decel(g2p, v, vl, leader_decel,
+                                                                emergency_decel, dt)
+            safe = np.minimum(np.maximum(safe, vt.decel), need)
+            x = np.where(hard, np.maximum(v - safe * dt, 0.0), x)
+        return x
+
+    # ------------------------------------------------------------ string stability
+    def linear_step(self, row: np.ndarray, speed_mps: float, *, speed_limit_mps: float,
+                    dt_s: float, regime: str | None = None) -> tuple[float, float, float]:
+        """Partial derivatives ``(df/dgap, df/dv, df/dv_l)`` of one step ``v(k+1) =
+        f(gap, v, v_l)`` at the equilibrium at ``speed_mps`` (`string_gain`)."""
+        raise ConfigError("model", self.name, "has no linearised string-stability model")
+
+    def string_gain(self, row: np.ndarray | list[float], speed_mps: float, *,
+                    speed_limit_mps: float = 36.0, dt_s: float = 0.1,
+                    regime: str | None = None) -> tuple[float, float]:
+        """Peak of ``|Gamma|`` of the step linearised at ``speed_mps`` and its frequency.
+
+        ``Gamma(z) = V / V_l`` of one follower (``z = exp(j w dt)``), from the step's
+        partial derivatives ``f_g, f_v, f_l`` (`linear_step`) and SUMO's Euler gap
+        ``G = dt z / (z - 1) (V_l - V)``::
+
+            Gamma = (f_l + f_g I) / (z - f_v + f_g I),      I = dt z / (z - 1)
+
+        searched on ``0 < w < pi / dt``.  A peak above 1 is string unstable (for
+        small deviations around the equilibrium).  ``regime``: which linear regime of
+        a switching law (the ACC's).
+
+        Returns
+        -------
+        (peak, freq_hz) : tuple of float
+        """
+        r = self.check_row(row)
+        f_g, f_v, f_l = self.linear_step(r, float(speed_mps), speed_limit_mps=speed_limit_mps,
+                                         dt_s=dt_s, regime=regime)
+        return _peak(f_g, f_v, f_l, dt_s)
+
+    def gamma(self, row: np.ndarray | list[float], speed_mps: float,
+              omega_rad_s: np.ndarray, *, speed_limit_mps: float = 36.0, dt_s: float = 0.1,
+              regime: str | None = None) -> np.ndarray:
+        """``Gamma(exp(j w dt))`` (complex) of `string_gain` on ``omega_rad_s``."""
+        r = self.check_row(row)
+        f = self.linear_step(r, float(speed_mps), speed_limit_mps=speed_limit_mps, dt_s=dt_s,
+                             regime=regime)
+        return _gamma(*f, np.asarray(omega_rad_s, dtype=float), dt_s)
+
+
+def _gamma(f_g: float, f_v: float, f_l: float, w: np.ndarray, dt: float) -> np.ndarray:
+    z = np.exp(1j * w * dt)
+    integ = dt * z / (z - 1.0)
+    return (f_l + f_g * integ) / (z - f_v + f_g * integ)
+
+
+def _peak(f_g: float, f_v: float, f_l: float, dt: float) -> tuple[float, float]:
+    w = np.logspace(math.log10(_OMEGA_MIN_RAD_S), math.log10(0.999 * math.pi / dt), 4000)
+    mag = np.abs(_gamma(f_g, f_v, f_l, w, dt))
+    i = int(np.argmax(mag))
+    lo, hi = w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]
+    fine = np.linspace(lo, hi, 201)
+    mf = np.abs(_gamma(f_g, f_v, f_l, fine, dt))
+    j = int(np.argmax(mf))
+    return float(mf[j]), float(fine[j] / (2.0 * math.pi))
+
+
+def _emergency_decel(g2p: np.ndarray, v: np.ndarray, vl: float, leader_decel: float,
+                     emergency_decel: float, dt: float) -> np.ndarray:
+    """SUMO's ``calculateEmergencyDeceleration``: the deceleration that stops behind a
+    leader braking with its apparent deceleration, or, where that exceeds it, the one
+    that matches the leader's speed within the gap, m/s^2."""
+    pred_brake = 0.5 * vl * vl / leader_decel
+    with np.errstate(divide="ignore", invalid="ignore"):
+        b1 = 0.5 * v * v / (g2p + pred_brake)
+        b2 = 0.5 * (v * v - vl * vl) / g2p
+    return np.where(b1 <= leader_decel, b1,
+                    np.where(g2p <= 0.0, -emergency_decel * dt, b2))
+
+
+def leader_positions_m(speed_mps: np.ndarray, dt_s: float, pos0_m: float = 0.0) -> np.ndarray:
+    """Positions of a vehicle SUMO moves at the speeds ``speed_mps`` (Euler:
+    ``x(k+1) = x(k) + v(k+1) dt``), from ``pos0_m``, m."""
+    v = np.asarray(speed_mps, dtype=float)
+    out = np.empty_like(v)
+    out[0] = pos0_m
+    out[1:] = pos0_m + np.cumsum(v[1:] * float(dt_s))
+    return out
+
+
+# ------------------------------------------------------------------------- the models
+class _Krauss(FollowerModel):
+    """SUMO's ``Krauss``: the largest safe speed (stop behind a braking leader after
+    the reaction time ``tau``), no faster than one step of ``accel``; sigma 0."""
+
+    def _follow(self, vt, state, k, g2p, v, vl, b_leader, leader_decel, emergency_decel,
+                speed_limit, max_speed, v_lane, dt):  # type: ignore[no-untyped-def]
+        safe = self._safe_follow_speed(vt, g2p, v, vl, b_leader, leader_decel,
+                                       emergency_decel, dt)
+        return np.minimum(safe, np.minimum(v + vt.accel * dt, max_speed))
+
+    def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s, regime=None):  # type: ignore[no-untyped-def]
+        if regime is not None:
+            raise ConfigError("regime", regime, "krauss has one regime")
+        vt = self._vt(row[None, :])
+
+        def f(g: float, v: float, v_l: float) -> float:
+            return float(self._safe_follow_speed(
+                vt, np.array([g]) - vt.min_gap, np.array([v]), v_l,
+                np.maximum(vt.decel, LEADER_DECEL_MPS2), LEADER_DECEL_MPS2,
+                EMERGENCY_DECEL_MPS2, dt_s)[0])
+
+        g_eq = _solve_equilibrium(lambda g: f(g, speed_mps, speed_mps) - speed_mps,
+                                  float(vt.min_gap[0]), 1000.0)
+        h = 1e-4
+        return ((f(g_eq + h, speed_mps, speed_mps) - f(g_eq - h, speed_mps, speed_mps)) / (2 * h),
+                (f(g_eq, speed_mps + h, speed_mps) - f(g_eq, speed_mps - h, speed_mps)) / (2 * h),
+                (f(g_eq, speed_mps, speed_mps + h) - f(g_eq, speed_mps, speed_mps - h)) / (2 * h))
+
+
+def _solve_equilibrium(fun, lo: float, hi: float) -> float:  # type: ignore[no-untyped-def]
+    """The gap (m) in [lo, hi] where ``fun`` (increasing in the gap) crosses 0."""
+    f_lo, f_hi = fun(lo), fun(hi)
+    if f_lo > 0 or f_hi < 0:
+        raise ConfigError("speed_mps", "...", "no equilibrium gap at that speed")
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if fun(mid) > 0:
+            hi = mid
+        else:
+            lo = mid
+        if hi - lo < 1e-10:
+            break
+    return 0.5 * (lo + hi)
+
+
+class _Idm(FollowerModel):
+    """SUMO's ``IDM`` (Treiber, Hennecke & Helbing 2000), one Euler step per SUMO step::
+
+        s* = minGap + max(0, v tau + v (v - v_l) / (2 sqrt(a b)))
+        v' = max(0, v + dt a (1 - (v / v_0)^delta - (s* / gap)^2))
+
+    ``gap`` bumper to bumper, ``v_0`` the lane's limit (``maxSpeed`` capped).  SUMO's
+    IDM may brake harder than ``decel`` (up to 1.5 m/s^2 where ``decel`` is lower)."""
+
+    def _min_next_speed(self, vt, v, emergency_decel, dt):  # type: ignore[no-untyped-def]
+        b = np.maximum(vt.decel, min(emergency_decel, 1.5))
+        return np.maximum(v - b * dt, 0.0)
+
+    def _follow(self, vt, state, k, g2p, v, vl, b_leader, leader_decel, emergency_decel,
+                speed_limit, max_speed, v_lane, dt):  # type: ignore[no-untyped-def]
+        delta = vt.extra["delta"]
+        two_sqrt_ab = 2.0 * np.sqrt(vt.accel * vt.decel)
+        gap = np.maximum(NUMERICAL_EPS, g2p + vt.min_gap)
+        s = np.maximum(0.0, v * vt.tau + v * (v - vl) / two_sqrt_ab) + vt.min_gap
+        acc = vt.accel * (1.0 - (v / max(NUMERICAL_EPS, v_lane)) ** delta - (s * s) / (gap * gap))
+        return np.maximum(0.0, v + acc * dt)
+
+    def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s, regime=None):  # type: ignore[no-untyped-def]
+        if regime is not None:
+            raise ConfigError("regime", regime, "idm has one regime")
+        vt = self._vt(row[None, :])
+        a, b, tau, s0 = (float(vt.accel[0]), float(vt.decel[0]), float(vt.tau[0]),
+                         float(vt.min_gap[0]))
+        delta = float(vt.extra["delta"][0])
+        v, v0 = speed_mps, min(speed_limit_mps, MAX_SPEED_MPS)
+        free = 1.0 - (v / v0) ** delta
+        if not (0 < v < v0 and free > 0):
+            raise ConfigError("speed_mps", v, f"must be in (0, {v0:g}) m/s (the speed limit)")
+        s_star = s0 + v * tau
+        gap = s_star / math.sqrt(free)  # equilibrium: a (1 - (v/v0)^delta - (s*/gap)^2) = 0
+        k = 2.0 * math.sqrt(a * b)
+        ds_dv, ds_dvl = tau + v / k, -v / k
+        f_g = dt_s * 2.0 * a * s_star ** 2 / gap ** 3
+        f_v = 1.0 + dt_s * a * (-delta * v ** (delta - 1) / v0 ** delta
+                                - 2.0 * s_star * ds_dv / gap ** 2)
+        f_l = dt_s * a * (-2.0 * s_star * ds_dvl / gap ** 2)
+        return f_g, f_v, f_l
+
+
+#: MSCFModel_ACC's fixed thresholds: speed control beyond, gap control within, m.
+ACC_SPEED_CONTROL_GAP_M = 120.0
+ACC_GAP_CONTROL_GAP_M = 100.0
+ACC_EMERGENCY_OVERRIDE_MPS = 2.0  # SUMO's default ``collisionAvoidanceOverride``
+ACC_REGIMES = ("gap_closing", "collision_avoidance")
+
+
+class _Acc(FollowerModel):
+    """SUMO's ``ACC`` (Milanes & Shladover 2014; Xiao, Wang & van Arem 2017): per step
+    ``v' = max(0, v + dt a)`` with ``a`` from one of four laws::
+
+        speed control   a = k_sc (v - v_des)                     gap' > 120 m
+        gap control     a = k_s e + k_v (v_l - v)     |e| < 0.2 m and |v - v_des| < 0.1 m/s
+        collision av.   a = k_s,ca e + k_v,ca (v_l - v)           e < 0
+        gap closing     a = k_s,gc e + k_v,gc (v_l - v)           e >= 0
+
+    ``e = gap' - tau v - d0(v)`` with ``gap'`` SUMO's gap (minGap taken off),
+    ``d0 = clip(75 / v - 5, 0, 2)`` m (Xiao et al. 2018's margin at low speed) and
+    ``v_des`` the lane's limit; between 100 and 120 m the previous step's choice of
+    speed or gap control holds (SUMO keeps it from the second step on).  SUMO
+    overrides the result with the safe speed + 2 m/s where that is lower."""
+
+    def _start(self, n_p):  # type: ignore[no-untyped-def]
+        return {"mode": np.zeros(n_p, dtype=bool)}  # True: gap control (SUMO starts at 0)
+
+    def _follow(self, vt, state, k, g2p, v, vl, b_leader, leader_decel, emergency_decel,
+                speed_limit, max_speed, v_lane, dt):  # type: ignore[no-untyped-def]
+        e = vt.extra
+        v_des = min(speed_limit, max_speed)
+        v_err = v - v_des
+        with np.errstate(divide="ignore"):
+            d0 = np.maximum(0.0, np.minimum(75.0 / v - 5.0, 2.0))
+        err = g2p - vt.tau * v - d0
+        dv = vl - v
+        gap_mode = (np.abs(err) < 0.2) & (np.abs(v_err) < 0.1)
+        a_gap = np.where(
+            gap_mode, e["gapControlGainSpeed"] * dv + e["gapControlGainSpace"] * err,
+            np.where(err < 0.0,
+                     e["collisionAvoidanceGainSpeed"] * dv + e["collisionAvoidanceGainSpace"] * err,
+                     e["gapClosingControlGainSpeed"] * dv + e["gapClosingControlGainSpace"] * err))
+        a_speed = e["speedControlGainACC"] * v_err
+        far, near = g2p > ACC_SPEED_CONTROL_GAP_M, g2p < ACC_GAP_CONTROL_GAP_M
+        use_gap = np.where(far, False, np.where(near, True, state["mode"]))
+        if k > 0:  # SUMO's first step does not store the mode (its clock starts there)
+            state["mode"] = np.where(far, False, np.where(near, True, state["mode"]))
+        v_acc = np.maximum(0.0, v + dt * np.where(use_gap, a_gap, a_speed))
+        safe = self._safe_follow_speed(vt, g2p, v, vl, b_leader, leader_decel,
+                                       emergency_decel, dt)
+        return np.where(safe + ACC_EMERGENCY_OVERRIDE_MPS < v_acc,
+                        safe + ACC_EMERGENCY_OVERRIDE_MPS, v_acc)
+
+    def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s, regime=None):  # type: ignore[no-untyped-def]
+        use = regime or ACC_REGIMES[0]
+        if use not in ACC_REGIMES:
+            raise ConfigError("regime", use, "must be one of " + ", ".join(ACC_REGIMES))
+        vt = self._vt(row[None, :])
+        prefix = "gapClosingControl" if use == "gap_closing" else "collisionAvoidance"
+        ks = float(vt.extra[f"{prefix}GainSpace"][0])
+        kv = float(vt.extra[f"{prefix}GainSpeed"][0])
+        tau = float(vt.tau[0])
+        # v' = v + dt (k_s (g - minGap - tau v - d0) + k_v (v_l - v)); d0 = 0 above 15 m/s
+        if speed_mps < 15.0:
+            raise ConfigError("speed_mps", speed_mps,
+                              "the linear ACC model needs >= 15 m/s (no low-speed margin)")
+        return dt_s * ks, 1.0 - dt_s * (ks * tau + kv), dt_s * kv
+
+
+def _acc_gains() -> tuple[ParamSpec, ...]:
+    return (
+        ParamSpec("gap_closing_space_gain_per_s2", "gapClosingControlGainSpace", "1/s^2",
+                  0.002, 1.0, 0.04, _XIAO),
+        ParamSpec("gap_closing_speed_gain_per_s", "gapClosingControlGainSpeed", "1/s",
+                  0.02, 3.0, 0.8, _XIAO),
+        ParamSpec("collision_avoidance_space_gain_per_s2", "collisionAvoidanceGainSpace",
+                  "1/s^2", 0.02, 3.0, 0.8, _XIAO),
+        ParamSpec("collision_avoidance_speed_gain_per_s", "collisionAvoidanceGainSpeed",
+                  "1/s", 0.01, 3.0, 0.23, _XIAO),
+    )
+
+
+#: Gains of SUMO's ACC held at its defaults (they act only at the speed limit or beyond
+#: 100 m; see the module docstring), written into the vType so that a run says them.
+ACC_FIXED = {"speedControlGainACC": "-0.4", "gapControlGainSpace": "0.23",
+             "gapControlGainSpeed": "0.07"}
+
+
+class _AccModel(_Acc):
+    def _vt(self, params):  # type: ignore[no-untyped-def]
+        vt = super()._vt(params)
+        n = params.shape[0]
+        for k, v in ACC_FIXED.items():
+            vt.extra.setdefault(k, np.full(n, float(v)))
+        return vt
+
+
+SUMO_ACC = _AccModel("sumo-acc", "ACC", _common() + _acc_gains(), fixed=ACC_FIXED)
+IDM = _Idm("idm", "IDM", _common() + (
+    ParamSpec("delta", "delta", "-", 1.0, 10.0, 4.0, _TREIBER),), )
+KRAUSS = _Krauss("krauss", "Krauss", _common(), fixed={"sigma": "0"})
+
+#: Every SUMO model by ``ego.controller`` name.
+FOLLOWER_MODELS: dict[str, FollowerModel] = {m.name: m for m in (SUMO_ACC, IDM, KRAUSS)}
