@@ -88,6 +88,9 @@ def _type_schema(tp: Any) -> dict[str, Any]:
         return {"type": "number"}
     if tp is str:
         return {"type": "string"}
+    if tp is S.VTypeAttributes:
+        return {"type": "object", "description": "SUMO vType attributes (numbers)",
+                "additionalProperties": {"type": "number"}}
     if origin is tuple:
         return {"type": "array", "items": _type_schema(get_args(tp)[0])}
     raise TypeError(f"no JSON Schema for {tp!r}")

@@ -631,6 +631,60 @@ class SensorConfig:
 
 
 @dataclass(frozen=True)
+class VTypeAttributes:
+    """SUMO vType attributes of one ego (``{tau = 1.1, accel = 1.6}``), as numbers."""
+
+    values: tuple[tuple[str, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class PerEgoConfig:
+    """Parameters of each ego ``[ego.per_ego]`` (one list entry per ego, ``ego0`` first).
+
+    Attributes
+    ----------
+    vtype : list of table
+        SUMO-model egos (``sumo-acc``, ``idm``, ``krauss``): each ego's own vType
+        attributes, the calibrated parameters of `acc_ctrl.car_following` by their
+        SUMO names (``tau``, ``minGap``, ``accel``, ``decel``, the ACC's gains, the
+        IDM's ``delta``), each inside its bounds; an ego's table may leave any out
+        (the scenario's value).  Left out: the same vType for every ego.
+    """
+
+    vtype: tuple[VTypeAttributes, ...] = field(default=(), metadata={"omit_empty": True})
+
+    def check(self, p: str, ego: EgoConfig, col: Collector) -> None:
+        """One table per ego, known attributes of the ego's model, values in bounds."""
+        from acc_ctrl.car_following import FOLLOWER_MODELS
+
+        where = f"{p}.vtype"
+        if not self.vtype or not col.ok(where, "ego.count", "ego.controller"):
+            return
+        shown = [dict(t.values) for t in self.vtype]
+        model = FOLLOWER_MODELS.get(ego.controller)
+        if model is None:
+            col.add(where, shown, "only for SUMO-model controllers ("
+                    + ", ".join(FOLLOWER_MODELS) + f"), not {ego.controller}")
+            return
+        if len(self.vtype) != ego.count:
+            col.add(where, shown, f"needs one entry per ego ({ego.count}), has {len(self.vtype)}")
+            return
+        names = [q.vtype_attr for q in model.params]
+        for i, table in enumerate(self.vtype):
+            for key, value in table.values:
+                fp = _dotted(f"{where}[{i}]", key)
+                if key not in names:
+                    close = did_you_mean(key, names)
+                    col.add(fp, value, f"not a calibrated vType attribute of {model.name}"
+                            + (f" (did you mean {close}?)" if close else "")
+                            + f"; have {', '.join(names)}")
+                    continue
+                spec = model.spec(key)
+                if not spec.lower <= value <= spec.upper:
+                    col.add(fp, value, f"must be in [{spec.lower:g}, {spec.upper:g}] {spec.unit}")
+
+
+@dataclass(frozen=True)
 class EgoConfig:
     """The controlled vehicles: a string of ``count`` egos behind the lead.
 
@@ -684,6 +738,8 @@ class EgoConfig:
     lengths_per_ego_m : list of float
         Length of each ego, m, ``ego0`` first (one entry per ego).  Left out:
         ``[ego.vehicle]``'s ``length_m`` for every ego.
+    per_ego : table
+        Each ego's own parameters ``[ego.per_ego]`` (SUMO models: vType attributes).
     """
 
     count: int = _within(1, 0, 1000)
@@ -711,6 +767,8 @@ class EgoConfig:
         default=(), metadata={"bounds": ("gt", 0.0, None), "omit_empty": True})
     lengths_per_ego_m: tuple[float, ...] = field(
         default=(), metadata={"bounds": ("gt", 0.0, None), "omit_empty": True})
+    per_ego: PerEgoConfig = field(default_factory=PerEgoConfig,
+                                  metadata={"omit_empty": True})
 
     def validate(self, p: str, col: Collector) -> None:
         if not col.ok(f"{p}.count"):
@@ -721,6 +779,7 @@ class EgoConfig:
             if values and col.ok(where) and len(values) != self.count:
                 col.add(where, list(values),
                         f"needs one entry per ego ({self.count}), has {len(values)}")
+        self.per_ego.check(f"{p}.per_ego", self, col)
 
 
 @dataclass(frozen=True)
@@ -1112,6 +1171,22 @@ class _Bad(Exception):
 
 
 def _build(cls: type, data: Any, path: str, col: Collector) -> Any:
+    if cls is VTypeAttributes:
+        if not isinstance(data, dict):
+            col.add(path, data, "must be a table of vType attributes")
+            raise _Bad
+        attrs = []
+        for k, v in data.items():
+            fp = _dotted(path, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                col.add(fp, v, "must be a number")
+                continue
+            x = _as_float(v, fp)
+            if not math.isfinite(x):
+                col.add(fp, v, "must be finite")
+                continue
+            attrs.append((k, x))
+        return VTypeAttributes(values=tuple(attrs))
     if cls is VehicleOverrides:
         if not isinstance(data, dict):
             col.add(path, data, "must be a table")
@@ -1200,6 +1275,12 @@ def _scalar(tp: Any, origin: Any, value: Any, fp: str, col: Collector) -> Any:
         (inner, _ell) = get_args(tp)
         out, bad = [], False
         for i, v in enumerate(value):
+            if inner is VTypeAttributes:  # a list of tables ([ego.per_ego] vtype)
+                try:
+                    out.append(_build(inner, v, f"{fp}[{i}]", col))
+                except _Bad:
+                    bad = True
+                continue
             try:
                 out.append(_scalar(inner, get_origin(inner), v, f"{fp}[{i}]", col))
             except ConfigError as exc:
@@ -1239,6 +1320,8 @@ def _validate_tree(obj: Any, path: str, col: Collector) -> None:
 
 
 def _to_dict(obj: Any) -> Any:
+    if isinstance(obj, VTypeAttributes):
+        return dict(obj.values)
     if isinstance(obj, VehicleOverrides):
         return dict(obj.values)
     if dataclasses.is_dataclass(obj):
@@ -1269,8 +1352,9 @@ def bundled_scenario_path(name: str) -> Path:
 __all__ = [
     "PROFILE_FIELDS", "BackgroundConfig", "ConfigError", "ConfigErrors", "Controller",
     "CutInConfig", "EgoConfig", "EnergyConfig", "HeterogeneityConfig", "LeadConfig",
-    "OutputConfig", "PidConfig", "ProfileConfig", "ProfileKind", "RoadConfig", "Scenario",
-    "SensorConfig", "SensorKind", "SimulationConfig",
-    "SmcConfig", "SumoOutput", "V2VConfig", "VehicleOverrides", "apply_overrides",
+    "OutputConfig", "PerEgoConfig", "PidConfig", "ProfileConfig", "ProfileKind", "RoadConfig",
+    "Scenario", "SensorConfig", "SensorKind", "SimulationConfig",
+    "SmcConfig", "SumoOutput", "V2VConfig", "VTypeAttributes", "VehicleOverrides",
+    "apply_overrides",
     "bundled_scenario_path", "load_scenario", "read_toml", "scenario_from_dict", "vehicle_params",
 ]

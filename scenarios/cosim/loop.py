@@ -49,7 +49,7 @@ from scenarios.cosim.events import CollisionLog, CutIn
 from scenarios.cosim.radar import RadarStage
 from scenarios.cosim.recorder import Recorder, RunData
 from scenarios.cosim.roads import RoadSensor
-from scenarios.cosim.routes import EGO_MIN_GAP_M
+from scenarios.cosim.routes import EGO_MIN_GAP_M, ego_min_gaps_m
 from scenarios.cosim.sensor import SumoSensor
 from scenarios.cosim.setup import RunSetup, gui_view, prepare_run
 from scenarios.cosim.state import StringState
@@ -213,7 +213,7 @@ def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: 
         run=run, sumo=_Sumo(conn),
         sensor=SumoSensor(
             conn, run.ids, plant_driven=run.plant_driven,
-            ego_min_gap_m=EGO_MIN_GAP_M if run.plant_driven else sc.ego.standstill_gap_m,
+            ego_min_gap_m=EGO_MIN_GAP_M if run.plant_driven else ego_min_gaps_m(sc),
             radar_range_m=sc.ego.radar_range_m, normalise_leaders=traci,
             read_leader_accel=radar is None, step_s=dt, check_every=every),
         actuator=SumoActuator(conn, run.ids), state=state,

@@ -128,11 +128,27 @@ def check_against_road(
 
 
 def ego_type_ids(sc: Scenario) -> list[str]:
-    """The vType of each ego: ``ego`` for all, or ``ego0`` ... (one each, their own
-    length) where ``ego.lengths_per_ego_m`` gives per-ego lengths."""
-    if sc.ego.lengths_per_ego_m:
+    """The vType of each ego: ``ego`` for all, or ``ego0`` ... (one each) where
+    ``ego.lengths_per_ego_m`` gives per-ego lengths or ``ego.per_ego.vtype`` per-ego
+    vType attributes."""
+    if sc.ego.lengths_per_ego_m or sc.ego.per_ego.vtype:
         return [f"ego{i}" for i in range(sc.ego.count)]
     return ["ego"] * sc.ego.count
+
+
+def ego_vtype_attributes(sc: Scenario) -> list[dict[str, str]]:
+    """Each ego's own vType attributes (``ego.per_ego.vtype``; empty tables without),
+    written so that SUMO reads back the same doubles."""
+    tables = sc.ego.per_ego.vtype or ()
+    out = [{k: repr(float(v)) for k, v in t.values} for t in tables]
+    return out + [{} for _ in range(sc.ego.count - len(out))]
+
+
+def ego_min_gaps_m(sc: Scenario) -> np.ndarray:
+    """SUMO's minGap of each SUMO-driven ego (``(n_egos,)``, m): ``ego.standstill_gap_m``
+    unless ``ego.per_ego.vtype`` gives the ego its own."""
+    return np.array([float(a.get("minGap", sc.ego.standstill_gap_m))
+                     for a in ego_vtype_attributes(sc)])
 
 
 def _vtypes(sc: Scenario, root: ET.Element, ego_params: VehicleParams) -> None:
@@ -159,18 +175,22 @@ def _vtypes(sc: Scenario, root: ET.Element, ego_params: VehicleParams) -> None:
             tau=f"{sc.simulation.step_length_s}", **common,
         )
     else:
+        # speedDev 0: speedFactor="1" alone is only the mean of the factor SUMO draws for
+        # each car, and the models' desired speed is the limit times that factor.
         attrs: dict[str, str] = dict(
             carFollowModel=str(kind.sumo_model), tau=f"{ego.time_gap_s}",
             minGap=f"{ego.standstill_gap_m}", sigma="0", color=EGO_COLOURS[kind.name],
-            **kind.vtype, **common,
+            speedDev="0", **kind.vtype, **common,
         )
         if kind.sumo_model == "CACC":
             attrs["tauCACCToACC"] = f"{ego.time_gap_s}"
         ego_attrs = {"id": "ego", **attrs}
-    if ego.lengths_per_ego_m:
-        for tid, length in zip(ego_type_ids(sc), ego.lengths_per_ego_m, strict=True):
-            ET.SubElement(root, "vType", attrib={**ego_attrs, "id": tid,
-                                                 "length": f"{length:g}"})
+    if ego.lengths_per_ego_m or ego.per_ego.vtype:
+        lengths = [f"{x:g}" for x in ego.lengths_per_ego_m] or [ego_attrs["length"]] * ego.count
+        for tid, length, own in zip(ego_type_ids(sc), lengths, ego_vtype_attributes(sc),
+                                    strict=True):
+            ET.SubElement(root, "vType", attrib={**ego_attrs, "id": tid, "length": length,
+                                                 **own})
     else:
         ET.SubElement(root, "vType", attrib=ego_attrs)
     bg = sc.background
