@@ -1,0 +1,169 @@
+"""SUMO's own models in numpy (`acc_ctrl.car_following`) against SUMO itself, and the
+per-ego vType parameters of a scenario (``[ego.per_ego] vtype``).
+
+The SUMO side is an ordinary replay: the bundled excerpt's 60-120 s, the lead on one
+car's measured speed and one follower (`scenarios.replay.build.replay_scenario`) with
+parameters away from the defaults, run by the co-simulation.  The numpy side gets
+SUMO's lead positions and speeds and the follower's start; SUMO is deterministic here
+(no dawdling, speed factor exactly 1), so both agree to the last bit: the tolerance
+below (1e-9 m/s, 1e-9 m) only leaves room for a libm that rounds ``pow`` otherwise.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomli_w
+
+from acc_ctrl.car_following import FOLLOWER_MODELS
+from scenarios import cli
+from scenarios.config.schema import apply_overrides, load_scenario
+from scenarios.replay.build import replay_scenario
+from scenarios.replay.data import Platoon, read_platoon
+
+EXCERPT = (Path(__file__).resolve().parents[2] / "scenarios" / "data" / "openacc"
+           / "ASta_040719_platoon8_excerpt.csv")
+TOL = 1e-9
+#: One follower per model, parameters away from SUMO's defaults (inside the bounds).
+ROWS = {
+    "sumo-acc": {"tau": 1.15, "minGap": 3.2, "accel": 1.8, "decel": 3.1,
+                 "gapClosingControlGainSpace": 0.11, "gapClosingControlGainSpeed": 0.55,
+                 "collisionAvoidanceGainSpace": 0.45, "collisionAvoidanceGainSpeed": 0.35},
+    "idm": {"tau": 1.1, "minGap": 2.4, "accel": 1.6, "decel": 2.2, "delta": 3.0},
+    "krauss": {"tau": 0.9, "minGap": 3.5, "accel": 1.9, "decel": 3.8},
+}
+
+
+def _window(p: Platoon, t0: float, t1: float) -> Platoon:
+    keep = (p.time_s >= t0 - 1e-9) & (p.time_s <= t1 + 1e-9)
+    return dataclasses.replace(
+        p, time_s=p.time_s[keep] - p.time_s[keep][0], speed_mps=p.speed_mps[keep],
+        spacing_m=p.spacing_m[keep],
+        position_m=None if p.position_m is None else p.position_m[keep])
+
+
+def _run(sc, tmp: Path):  # type: ignore[no-untyped-def]
+    from scenarios.cosim.loop import run_cosim
+
+    rd = run_cosim(sc, tmp, progress=False)
+    assert rd.complete, rd.error
+    return rd.signals["pos_m"], rd.signals["speed_mps"], rd.signals["gap_m"]
+
+
+def test_every_sumo_controller_has_its_numpy_model() -> None:
+    from scenarios.config.controllers import CONTROLLERS
+
+    sumo_driven = {k for k, c in CONTROLLERS.items() if not c.plant_driven}
+    assert set(FOLLOWER_MODELS) <= sumo_driven
+    assert sumo_driven - set(FOLLOWER_MODELS) <= {"sumo-cacc"}  # not modelled yet
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("name", sorted(ROWS))
+def test_numpy_follower_is_sumos_to_the_last_bit(name: str, tmp_path: Path) -> None:
+    model = FOLLOWER_MODELS[name]
+    p = _window(read_platoon(EXCERPT), 60.0, 120.0)
+    j = 2  # data vehicle 3 (BMW X5) behind vehicle 2
+    sc = replay_scenario(p, name, leader=j - 1, followers=[j], recording=False)
+    sc = apply_overrides(sc, {"ego.per_ego.vtype": [ROWS[name]], "ego.radar_range_m": 500.0})
+    pos, v, gap = _run(sc, tmp_path)
+    assert v.shape[0] == 601
+    row = model.row_from_vtype(ROWS[name])
+    length = float(p.lengths_m[j - 1])
+    speed, g = model.simulate(row[None], pos[:, 0], v[:, 0], length, gap[0, 1], v[0, 1], 0.1,
+                              speed_limit_mps=sc.road.speed_limit_mps)
+    np.testing.assert_allclose(speed[0], v[:, 1], rtol=0, atol=TOL)
+    np.testing.assert_allclose(g[0], gap[:, 1], rtol=0, atol=TOL)
+    # The row is not SUMO's default: the default model differs by far more.
+    other, _ = model.simulate(model.default[None], pos[:, 0], v[:, 0], length, gap[0, 1],
+                              v[0, 1], 0.1, speed_limit_mps=sc.road.speed_limit_mps)
+    assert np.max(np.abs(other[0] - v[:, 1])) > 0.05
+    # SUMO reports the gap bumper to bumper with the ego's own minGap added back.
+    np.testing.assert_allclose(gap[:, 1], pos[:, 0] - length - pos[:, 1], atol=1e-9)
+
+
+@pytest.mark.sumo
+def test_each_ego_of_a_string_gets_its_own_vtype(tmp_path: Path) -> None:
+    """Two Krauss followers with different parameters in one string: each follows its
+    own, and the second plans with the first's decel (its apparent deceleration)."""
+    model = FOLLOWER_MODELS["krauss"]
+    p = _window(read_platoon(EXCERPT), 60.0, 100.0)
+    rows = [{"tau": 0.8, "minGap": 2.0, "decel": 3.0}, {"tau": 1.4, "minGap": 4.0,
+                                                        "accel": 1.2, "decel": 5.5}]
+    sc = replay_scenario(p, "krauss", leader=0, followers=[1, 2], recording=False)
+    sc = apply_overrides(sc, {"ego.per_ego.vtype": rows, "ego.radar_range_m": 500.0})
+    pos, v, gap = _run(sc, tmp_path)
+    lengths = p.lengths_m
+    for i, (row, lead_decel) in enumerate(zip(rows, (9.0, rows[0]["decel"]), strict=True)):
+        r = model.row_from_vtype(row)
+        speed, g = model.simulate(r[None], pos[:, i], v[:, i], float(lengths[i]), gap[0, i + 1],
+                                  v[0, i + 1], 0.1, speed_limit_mps=sc.road.speed_limit_mps,
+                                  leader_decel_mps2=lead_decel)
+        np.testing.assert_allclose(speed[0], v[:, i + 1], rtol=0, atol=TOL)
+        np.testing.assert_allclose(g[0], gap[:, i + 1], rtol=0, atol=TOL)
+
+
+@pytest.mark.sumo
+def test_scenario_file_with_per_ego_vtypes_runs_and_reloads(tmp_path: Path) -> None:
+    p = _window(read_platoon(EXCERPT), 0.0, 10.0)
+    sc = replay_scenario(p, "idm", leader=0, followers=[1, 2], recording=False)
+    vt = [{"tau": 1.1, "accel": 1.6}, {"tau": 1.2, "delta": 5.0}]
+    data = apply_overrides(sc, {"ego.per_ego.vtype": vt}).to_dict()
+    data.pop("base_dir")
+    f = tmp_path / "idm.toml"
+    f.write_text(tomli_w.dumps(data))
+    assert "[ego.per_ego]" in f.read_text()
+    out = tmp_path / "out"
+    so, se = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(so), contextlib.redirect_stderr(se):
+        code = cli.main(["run", str(f), "--out", str(out), "--no-progress", "--no-recording"])
+    assert code == 0, se.getvalue()
+    again = load_scenario(out / "scenario.toml")
+    assert [dict(t.values) for t in again.ego.per_ego.vtype] == vt
+    assert again.ego.per_ego == load_scenario(f).ego.per_ego  # (the rest is resolved)
+    routes = (out / "routes.rou.xml").read_text()
+    assert 'id="ego0"' in routes and 'tau="1.1"' in routes and 'accel="1.6"' in routes
+    assert 'id="ego1"' in routes and 'tau="1.2"' in routes and 'delta="5.0"' in routes
+    assert routes.count('speedDev="0"') == 2
+
+
+# ------------------------------------------------------------------ bad input
+def _cli_run(tmp: Path, ego: dict) -> tuple[int, str, str, Path]:
+    f = tmp / "bad.toml"
+    f.write_text(tomli_w.dumps({"ego": ego, "simulation": {"duration_s": 5.0}}))
+    out = tmp / "out"
+    so, se = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(so), contextlib.redirect_stderr(se):
+        code = cli.main(["run", str(f), "--out", str(out), "--no-progress", "--no-recording"])
+    return code, so.getvalue(), se.getvalue(), out
+
+
+@pytest.mark.parametrize("ego, line", [
+    ({"count": 2, "controller": "idm", "per_ego": {"vtype": [{"tau": 5.0}, {}]}},
+     "ego.per_ego.vtype[0].tau: 5.0: must be in [0.3, 3] s"),
+    ({"count": 2, "controller": "idm", "per_ego": {"vtype": [{}, {"tua": 1.2}]}},
+     "ego.per_ego.vtype[1].tua: 1.2: not a calibrated vType attribute of idm "
+     "(did you mean tau?)"),
+    ({"count": 1, "controller": "krauss", "per_ego": {"vtype": [{"delta": 4.0}]}},
+     "ego.per_ego.vtype[0].delta: 4.0: not a calibrated vType attribute of krauss"),
+    ({"count": 1, "controller": "sumo-acc", "per_ego": {"vtype": [{"minGap": "x"}]}},
+     "ego.per_ego.vtype[0].minGap: 'x': must be a number"),
+    ({"count": 3, "controller": "krauss", "per_ego": {"vtype": [{}, {}]}},
+     "ego.per_ego.vtype: [{}, {}]: needs one entry per ego (3), has 2"),
+    ({"count": 1, "controller": "smc", "per_ego": {"vtype": [{"tau": 1.0}]}},
+     "ego.per_ego.vtype: [{'tau': 1.0}]: only for SUMO-model controllers"),
+    ({"count": 1, "controller": "idm", "per_ego": {"vtype": [3]}},
+     "ego.per_ego.vtype[0]: 3: must be a table of vType attributes"),
+])
+def test_bad_per_ego_vtypes_are_one_line_exit_2_nothing_written(
+        tmp_path: Path, ego: dict, line: str) -> None:
+    code, stdout, stderr, out = _cli_run(tmp_path, ego)
+    assert code == cli.EXIT_BAD_INPUT and stdout == "" and "Traceback" not in stderr
+    lines = stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hev-acc: error: " + line), stderr
+    assert not out.exists()
