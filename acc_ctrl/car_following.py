@@ -574,11 +574,11 @@ class _Acc(FollowerModel):
     ``e = gap' - tau v - d0(v)`` with ``gap'`` SUMO's gap (minGap taken off),
     ``d0 = clip(75 / v - 5, 0, 2)`` m (Xiao et al. 2018's margin at low speed) and
     ``v_des`` the lane's limit; between 100 and 120 m the previous step's choice of
-    speed or gap control holds (SUMO keeps it from the second step on).  SUMO
+    speed or gap control holds (speed control before the first choice).  SUMO
     overrides the result with the safe speed + 2 m/s where that is lower."""
 
     def _start(self, n_p):  # type: ignore[no-untyped-def]
-        return {"mode": np.zeros(n_p, dtype=bool)}  # True: gap control (SUMO starts at 0)
+        return {"mode": np.zeros(n_p, dtype=bool)}  # True: gap control (SUMO starts without)
 
     def _follow(self, vt, state, k, g2p, v, vl, b_leader, leader_decel, emergency_decel,
                 speed_limit, max_speed, v_lane, dt):  # type: ignore[no-untyped-def]
@@ -598,8 +598,7 @@ class _Acc(FollowerModel):
         a_speed = e["speedControlGainACC"] * v_err
         far, near = g2p > ACC_SPEED_CONTROL_GAP_M, g2p < ACC_GAP_CONTROL_GAP_M
         use_gap = np.where(far, False, np.where(near, True, state["mode"]))
-        if k > 0:  # SUMO's first step does not store the mode (its clock starts there)
-            state["mode"] = np.where(far, False, np.where(near, True, state["mode"]))
+        state["mode"] = use_gap
         v_acc = np.maximum(0.0, v + dt * np.where(use_gap, a_gap, a_speed))
         safe = self._safe_follow_speed(vt, g2p, v, vl, b_leader, leader_decel,
                                        emergency_decel, dt)

@@ -150,11 +150,11 @@ def test_the_speed_limit_caps_every_model() -> None:
 
 def test_acc_switches_to_speed_control_beyond_120_m_and_holds_the_mode_between() -> None:
     """Beyond 120 m the ACC accelerates at -0.4 (v - v_des); between 100 and 120 m it
-    keeps the previous step's law (here: gap closing from below 100 m)."""
+    keeps the previous step's law (speed control before any: SUMO's start)."""
     row = SUMO_ACC.row_from_vtype({"minGap": 2.0, "accel": 5.0})
     n = 40
     vl = np.full(n, 20.0)
-    for start_gap, law in ((150.0, "speed"), (95.0, "gap")):
+    for start_gap, law in ((150.0, "speed"), (95.0, "gap"), (2.0 + 105.0, "speed")):
         xl = cf.leader_positions_m(vl, DT, 1000.0)
         speed, gap = SUMO_ACC.simulate(row[None], xl, vl, 4.5, start_gap, 20.0, DT,
                                        speed_limit_mps=30.0)

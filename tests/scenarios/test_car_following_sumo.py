@@ -87,6 +87,36 @@ def test_numpy_follower_is_sumos_to_the_last_bit(name: str, tmp_path: Path) -> N
     np.testing.assert_allclose(gap[:, 1], pos[:, 0] - length - pos[:, 1], atol=1e-9)
 
 
+def _synthetic(lead_mps: float, follower_mps: float, gap_m: float, n: int = 300) -> Platoon:
+    """A two-car 'platoon' at constant speeds (the spacing only sets the start)."""
+    t = np.arange(n) * 0.1
+    speed = np.column_stack([np.full(n, lead_mps), np.full(n, follower_mps)])
+    return Platoon(path="synthetic.csv", layout="raw", time_s=t, time0_s=0.0,
+                   speed_mps=speed, spacing_m=np.full((n, 1), gap_m), position_m=None,
+                   lengths_m=np.array([4.5, 4.5]), type_ids=None, labels="default")
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("lead_mps, follower_mps, gap_m", [
+    (27.0, 20.0, 2.0 + 99.95),   # gap control chosen below 100 m, kept in 100-120 m
+    (24.0, 24.0, 2.0 + 105.0),   # starts in 100-120 m: speed control until a choice
+    (15.0, 24.0, 2.0 + 130.0),   # speed control beyond 120 m, then down through the band
+    (10.0, 14.0, 30.0),          # the low-speed margin of 75 / v - 5 m
+])
+def test_acc_mode_switching_and_low_speed_margin_are_sumos(
+        lead_mps: float, follower_mps: float, gap_m: float, tmp_path: Path) -> None:
+    model = FOLLOWER_MODELS["sumo-acc"]
+    vt = {"minGap": 2.0, "accel": 5.0, "tau": 1.2}
+    sc = replay_scenario(_synthetic(lead_mps, follower_mps, gap_m), "sumo-acc",
+                         recording=False)
+    sc = apply_overrides(sc, {"ego.per_ego.vtype": [vt], "ego.radar_range_m": 500.0})
+    pos, v, gap = _run(sc, tmp_path)
+    speed, g = model.simulate(model.row_from_vtype(vt)[None], pos[:, 0], v[:, 0], 4.5,
+                              gap[0, 1], v[0, 1], 0.1, speed_limit_mps=sc.road.speed_limit_mps)
+    np.testing.assert_allclose(speed[0], v[:, 1], rtol=0, atol=TOL)
+    np.testing.assert_allclose(g[0], gap[:, 1], rtol=0, atol=TOL)
+
+
 @pytest.mark.sumo
 def test_each_ego_of_a_string_gets_its_own_vtype(tmp_path: Path) -> None:
     """Two Krauss followers with different parameters in one string: each follows its
