@@ -29,14 +29,16 @@ from scenarios.replay.data import Platoon, read_platoon
 EXCERPT = (Path(__file__).resolve().parents[2] / "scenarios" / "data" / "openacc"
            / "ASta_040719_platoon8_excerpt.csv")
 TOL = 1e-9
-#: One follower per model, parameters away from SUMO's defaults (inside the bounds).
-ROWS = {
-    "sumo-acc": {"tau": 1.15, "minGap": 3.2, "accel": 1.8, "decel": 3.1,
-                 "gapClosingControlGainSpace": 0.11, "gapClosingControlGainSpeed": 0.55,
-                 "collisionAvoidanceGainSpace": 0.45, "collisionAvoidanceGainSpeed": 0.35},
-    "idm": {"tau": 1.1, "minGap": 2.4, "accel": 1.6, "decel": 2.2, "delta": 3.0},
-    "krauss": {"tau": 0.9, "minGap": 3.5, "accel": 1.9, "decel": 3.8},
-}
+#: One follower per model, parameters away from SUMO's defaults (inside the bounds); the
+#: second IDM brakes softer than the excerpt's drop asks, where SUMO's IDM allows 1.5 m/s^2.
+ROWS = [
+    ("sumo-acc", {"tau": 1.15, "minGap": 3.2, "accel": 1.8, "decel": 3.1,
+                  "gapClosingControlGainSpace": 0.11, "gapClosingControlGainSpeed": 0.55,
+                  "collisionAvoidanceGainSpace": 0.45, "collisionAvoidanceGainSpeed": 0.35}),
+    ("idm", {"tau": 1.1, "minGap": 2.4, "accel": 1.6, "decel": 2.2, "delta": 3.0}),
+    ("idm", {"tau": 0.7, "minGap": 1.5, "accel": 0.9, "decel": 0.8, "delta": 6.0}),
+    ("krauss", {"tau": 0.9, "minGap": 3.5, "accel": 1.9, "decel": 3.8}),
+]
 
 
 def _window(p: Platoon, t0: float, t1: float) -> Platoon:
@@ -64,16 +66,17 @@ def test_every_sumo_controller_has_its_numpy_model() -> None:
 
 
 @pytest.mark.sumo
-@pytest.mark.parametrize("name", sorted(ROWS))
-def test_numpy_follower_is_sumos_to_the_last_bit(name: str, tmp_path: Path) -> None:
+@pytest.mark.parametrize("name, vtype", ROWS)
+def test_numpy_follower_is_sumos_to_the_last_bit(name: str, vtype: dict,
+                                                tmp_path: Path) -> None:
     model = FOLLOWER_MODELS[name]
     p = _window(read_platoon(EXCERPT), 60.0, 120.0)
     j = 2  # data vehicle 3 (BMW X5) behind vehicle 2
     sc = replay_scenario(p, name, leader=j - 1, followers=[j], recording=False)
-    sc = apply_overrides(sc, {"ego.per_ego.vtype": [ROWS[name]], "ego.radar_range_m": 500.0})
+    sc = apply_overrides(sc, {"ego.per_ego.vtype": [vtype], "ego.radar_range_m": 500.0})
     pos, v, gap = _run(sc, tmp_path)
     assert v.shape[0] == 601
-    row = model.row_from_vtype(ROWS[name])
+    row = model.row_from_vtype(vtype)
     length = float(p.lengths_m[j - 1])
     speed, g = model.simulate(row[None], pos[:, 0], v[:, 0], length, gap[0, 1], v[0, 1], 0.1,
                               speed_limit_mps=sc.road.speed_limit_mps)
