@@ -183,6 +183,20 @@ class _Vt:
     extra: dict[str, np.ndarray]
 
 
+@dataclass(eq=False)
+class _Step:
+    """What one step of a law needs besides the follower's state."""
+
+    k: int
+    dt: float
+    v_lane: float  # min(speed limit, maxSpeed): the models' desired speed
+    emergency_decel: float
+    leader_decel: float
+    b_leader: np.ndarray  # max(decel, leader's decel): the leader's assumed braking
+    leader_is_cacc: bool
+    max_speed: float = MAX_SPEED_MPS
+
+
 @dataclass(frozen=True, eq=False)
 class FollowerModel:
     """One SUMO car-following model (see the module docstring).
@@ -268,7 +282,8 @@ class FollowerModel:
                  speed0_mps: float, dt_s: float, *, speed_limit_mps: float = math.inf,
                  max_speed_mps: float = MAX_SPEED_MPS,
                  emergency_decel_mps2: float = EMERGENCY_DECEL_MPS2,
-                 leader_decel_mps2: float = LEADER_DECEL_MPS2) -> tuple[np.ndarray, np.ndarray]:
+                 leader_decel_mps2: float = LEADER_DECEL_MPS2,
+                 leader_is_cacc: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Followers with the parameter rows ``params`` behind one leader, as SUMO runs them.
 
         Parameters
@@ -294,6 +309,9 @@ class FollowerModel:
             The vType's ``emergencyDecel``, m/s^2.
         leader_decel_mps2 : float
             The leader's apparent deceleration (its vType ``decel``), m/s^2.
+        leader_is_cacc : bool
+            ``sumo-cacc`` only: the leader is a CACC car too (SUMO's CACC mode; else
+            the CACC follows it as an ACC).
 
         Returns
         -------
@@ -324,18 +342,21 @@ class FollowerModel:
         back = xl - float(leader_length_m)
         x = back[0] - np.broadcast_to(np.asarray(gap0_m, dtype=float), (n_p,))
         state = self._start(n_p)
-        b_leader = np.maximum(vt.decel, float(leader_decel_mps2))
+        step = _Step(k=0, dt=dt, v_lane=v_lane, max_speed=float(max_speed_mps),
+                     emergency_decel=float(emergency_decel_mps2),
+                     leader_decel=float(leader_decel_mps2),
+                     b_leader=np.maximum(vt.decel, float(leader_decel_mps2)),
+                     leader_is_cacc=bool(leader_is_cacc))
         for k in range(n_t):
             g = back[k] - x
             gap[:, k] = g
             if k == n_t - 1:
                 break
+            step.k = k
             v = speed[:, k]
             g2p = g - vt.min_gap
-            v_f = self._follow(vt, state, k, g2p, v, float(vl[k]), b_leader,
-                               float(leader_decel_mps2), emergency_decel_mps2,
-                               float(speed_limit_mps), float(max_speed_mps), v_lane, dt)
-            v_comfort = self._min_next_speed(vt, v, emergency_decel_mps2, dt)
+            v_f = self._follow(vt, state, step, g2p, v, float(vl[k]))
+            v_comfort = self._min_next_speed(vt, v, step)
             v_pos = np.minimum(np.maximum(v_lane, v_comfort), v_f)
             v_min = np.minimum(v_comfort, np.maximum(
                 v_pos, np.maximum(v - emergency_decel_mps2 * dt, 0.0)))
@@ -355,31 +376,31 @@ class FollowerModel:
                     v: np.ndarray) -> None:
         """Update the law's memory with the speed SUMO realised."""
 
-    def _min_next_speed(self, vt: _Vt, v: np.ndarray, emergency_decel: float,
-                        dt: float) -> np.ndarray:
+    def _min_next_speed(self, vt: _Vt, v: np.ndarray, step: _Step) -> np.ndarray:
         """SUMO's ``minNextSpeed`` (Euler): braking with ``decel`` for one step."""
-        return np.maximum(v - vt.decel * dt, 0.0)
+        return np.maximum(v - vt.decel * step.dt, 0.0)
 
-    def _follow(self, vt: _Vt, state: dict[str, np.ndarray], k: int, g2p: np.ndarray,
-                v: np.ndarray, vl: float, b_leader: np.ndarray, leader_decel: float,
-                emergency_decel: float, speed_limit: float, max_speed: float,
-                v_lane: float, dt: float) -> np.ndarray:
+    def _follow(self, vt: _Vt, state: dict[str, np.ndarray], step: _Step, g2p: np.ndarray,
+                v: np.ndarray, vl: float) -> np.ndarray:
+        """SUMO's ``followSpeed``: the next speed the law asks for, m/s."""
         raise NotImplementedError
 
     @staticmethod
-    def _safe_follow_speed(vt: _Vt, g2p: np.ndarray, v: np.ndarray, vl: float,
-                           b_leader: np.ndarray, leader_decel: float,
-                           emergency_decel: float, dt: float) -> np.ndarray:
-        """SUMO's ``maximumSafeFollowSpeed`` (Euler, while driving): the speed from
-        which the follower can still stop behind a leader braking to a stop, with
-        SUMO's correction where that would need more than ``decel``."""
-        stop = g2p + _brake_gap_euler(np.full_like(g2p, vl), b_leader, dt)
+    def _safe_follow_speed(vt: _Vt, g2p: np.ndarray, v: np.ndarray, vl: float, step: _Step,
+                           *, correct: bool = True) -> np.ndarray:
+        """SUMO's ``maximumSafeFollowSpeed`` (Euler): the speed from which the follower
+        can still stop behind a leader braking to a stop, with SUMO's correction where
+        that would need more than ``decel`` (``correct``; off as at insertion)."""
+        dt = step.dt
+        stop = g2p + _brake_gap_euler(np.full_like(g2p, vl), step.b_leader, dt)
         x = _max_safe_stop_speed_euler(stop, vt.decel, vt.tau, dt)
+        if not correct:
+            return x
         need = (v - x) / dt
-        hard = (need > vt.decel + NUMERICAL_EPS) & (vt.decel != emergency_decel)
+        hard = (need > vt.decel + NUMERICAL_EPS) & (vt.decel != step.emergency_decel)
         if np.any(hard):
-            safe = EMERGENCY_DECEL_AMPLIFIER * _emergency_decel(g2p, v, vl, leader_decel,
-                                                                emergency_decel, dt)
+            safe = EMERGENCY_DECEL_AMPLIFIER * _emergency_decel(
+                g2p, v, vl, step.leader_decel, step.emergency_decel, dt)
             safe = np.minimum(np.maximum(safe, vt.decel), need)
             x = np.where(hard, np.maximum(v - safe * dt, 0.0), x)
         return x
@@ -470,22 +491,22 @@ class _Krauss(FollowerModel):
     """SUMO's ``Krauss``: the largest safe speed (stop behind a braking leader after
     the reaction time ``tau``), no faster than one step of ``accel``; sigma 0."""
 
-    def _follow(self, vt, state, k, g2p, v, vl, b_leader, leader_decel, emergency_decel,
-                speed_limit, max_speed, v_lane, dt):  # type: ignore[no-untyped-def]
-        safe = self._safe_follow_speed(vt, g2p, v, vl, b_leader, leader_decel,
-                                       emergency_decel, dt)
-        return np.minimum(safe, np.minimum(v + vt.accel * dt, max_speed))
+    def _follow(self, vt, state, step, g2p, v, vl):  # type: ignore[no-untyped-def]
+        safe = self._safe_follow_speed(vt, g2p, v, vl, step)
+        return np.minimum(safe, np.minimum(v + vt.accel * step.dt, step.max_speed))
 
     def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s, regime=None):  # type: ignore[no-untyped-def]
         if regime is not None:
             raise ConfigError("regime", regime, "krauss has one regime")
         vt = self._vt(row[None, :])
 
+        step = _Step(k=0, dt=dt_s, v_lane=speed_limit_mps, max_speed=MAX_SPEED_MPS,
+                     emergency_decel=EMERGENCY_DECEL_MPS2, leader_decel=LEADER_DECEL_MPS2,
+                     b_leader=np.maximum(vt.decel, LEADER_DECEL_MPS2), leader_is_cacc=False)
+
         def f(g: float, v: float, v_l: float) -> float:
-            return float(self._safe_follow_speed(
-                vt, np.array([g]) - vt.min_gap, np.array([v]), v_l,
-                np.maximum(vt.decel, LEADER_DECEL_MPS2), LEADER_DECEL_MPS2,
-                EMERGENCY_DECEL_MPS2, dt_s)[0])
+            return float(self._safe_follow_speed(vt, np.array([g]) - vt.min_gap,
+                                                 np.array([v]), v_l, step)[0])
 
         g_eq = _solve_equilibrium(lambda g: f(g, speed_mps, speed_mps) - speed_mps,
                                   float(vt.min_gap[0]), 1000.0)
@@ -520,12 +541,12 @@ class _Idm(FollowerModel):
     ``gap`` bumper to bumper, ``v_0`` the lane's limit (``maxSpeed`` capped).  SUMO's
     IDM may brake harder than ``decel`` (up to 1.5 m/s^2 where ``decel`` is lower)."""
 
-    def _min_next_speed(self, vt, v, emergency_decel, dt):  # type: ignore[no-untyped-def]
-        b = np.maximum(vt.decel, min(emergency_decel, 1.5))
-        return np.maximum(v - b * dt, 0.0)
+    def _min_next_speed(self, vt, v, step):  # type: ignore[no-untyped-def]
+        b = np.maximum(vt.decel, min(step.emergency_decel, 1.5))
+        return np.maximum(v - b * step.dt, 0.0)
 
-    def _follow(self, vt, state, k, g2p, v, vl, b_leader, leader_decel, emergency_decel,
-                speed_limit, max_speed, v_lane, dt):  # type: ignore[no-untyped-def]
+    def _follow(self, vt, state, step, g2p, v, vl):  # type: ignore[no-untyped-def]
+        dt, v_lane = step.dt, step.v_lane
         delta = vt.extra["delta"]
         two_sqrt_ab = 2.0 * np.sqrt(vt.accel * vt.decel)
         gap = np.maximum(NUMERICAL_EPS, g2p + vt.min_gap)
@@ -580,14 +601,21 @@ class _Acc(FollowerModel):
     def _start(self, n_p):  # type: ignore[no-untyped-def]
         return {"mode": np.zeros(n_p, dtype=bool)}  # True: gap control (SUMO starts without)
 
-    def _follow(self, vt, state, k, g2p, v, vl, b_leader, leader_decel, emergency_decel,
-                speed_limit, max_speed, v_lane, dt):  # type: ignore[no-untyped-def]
-        e = vt.extra
-        v_des = min(speed_limit, max_speed)
-        v_err = v - v_des
+    def _follow(self, vt, state, step, g2p, v, vl):  # type: ignore[no-untyped-def]
+        v_acc = self._acc_speed(vt, vt.tau, state, step, g2p, v, vl)
+        safe = self._safe_follow_speed(vt, g2p, v, vl, step)
+        return np.where(safe + ACC_EMERGENCY_OVERRIDE_MPS < v_acc,
+                        safe + ACC_EMERGENCY_OVERRIDE_MPS, v_acc)
+
+    @staticmethod
+    def _acc_speed(vt: _Vt, tau: np.ndarray, state: dict[str, np.ndarray], step: _Step,
+                   g2p: np.ndarray, v: np.ndarray, vl: float) -> np.ndarray:
+        """``MSCFModel_ACC::_v``: the ACC's next speed before the safety override."""
+        e, dt = vt.extra, step.dt
+        v_err = v - step.v_lane
         with np.errstate(divide="ignore"):
             d0 = np.maximum(0.0, np.minimum(75.0 / v - 5.0, 2.0))
-        err = g2p - vt.tau * v - d0
+        err = g2p - tau * v - d0
         dv = vl - v
         gap_mode = (np.abs(err) < 0.2) & (np.abs(v_err) < 0.1)
         a_gap = np.where(
@@ -599,11 +627,7 @@ class _Acc(FollowerModel):
         far, near = g2p > ACC_SPEED_CONTROL_GAP_M, g2p < ACC_GAP_CONTROL_GAP_M
         use_gap = np.where(far, False, np.where(near, True, state["mode"]))
         state["mode"] = use_gap
-        v_acc = np.maximum(0.0, v + dt * np.where(use_gap, a_gap, a_speed))
-        safe = self._safe_follow_speed(vt, g2p, v, vl, b_leader, leader_decel,
-                                       emergency_decel, dt)
-        return np.where(safe + ACC_EMERGENCY_OVERRIDE_MPS < v_acc,
-                        safe + ACC_EMERGENCY_OVERRIDE_MPS, v_acc)
+        return np.maximum(0.0, v + dt * np.where(use_gap, a_gap, a_speed))
 
     def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s, regime=None):  # type: ignore[no-untyped-def]
         use = regime or ACC_REGIMES[0]
