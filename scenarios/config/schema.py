@@ -650,11 +650,19 @@ def _per_ego(name: str) -> Any:
 
 
 @dataclass(frozen=True)
+class VTypeAttributes:
+    """SUMO vType attributes of one ego (``{tau = 1.1, accel = 1.6}``), as numbers."""
+
+    values: tuple[tuple[str, float], ...] = ()
+
+
+@dataclass(frozen=True)
 class PerEgoConfig:
     """Parameters of each ego of its own ``[ego.per_ego]``: a string of different cars
     (a calibrated measured platoon, `scenarios.replay`).  Each field is a list with one
     entry per ego, ``ego0`` first; a field left out keeps the scalar setting for every
-    ego.  For the HEV plant's egos (``pid``, ``smc``) only.
+    ego.  The ACC-law and actuator fields are for the HEV plant's egos (``pid``,
+    ``smc``); ``vtype`` is for SUMO-model egos.
 
     Attributes
     ----------
@@ -677,6 +685,12 @@ class PerEgoConfig:
         The ACC's own acceleration limit, m/s^2 (a car's ACC accelerates no harder):
         replaces ``[ego.iso15622]``'s ``accel_max_mps2`` in the demand shaper, at most
         that (needs the envelope enabled).
+    vtype : list of table
+        SUMO-model egos (``sumo-acc``, ``idm``, ``krauss``): each ego's own vType
+        attributes, the calibrated parameters of `acc_ctrl.car_following` by their
+        SUMO names (``tau``, ``minGap``, ``accel``, ``decel``, the ACC's gains, the
+        IDM's ``delta``), each inside its bounds; an ego's table may leave any out
+        (the scenario's value).  Left out: the same vType for every ego.
     """
 
     time_gap_s: tuple[float, ...] = _per_ego("time_gap_s")
@@ -686,11 +700,42 @@ class PerEgoConfig:
     actuator_lag_s: tuple[float, ...] = _per_ego("actuator_lag_s")
     actuator_delay_s: tuple[float, ...] = _per_ego("actuator_delay_s")
     accel_max_mps2: tuple[float, ...] = _per_ego("accel_max_mps2")
+    vtype: tuple[VTypeAttributes, ...] = field(default=(), metadata={"omit_empty": True})
 
     def given(self) -> dict[str, tuple[float, ...]]:
-        """The fields set, by name."""
+        """The HEV plant's fields set, by name (not ``vtype``)."""
         return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-                if getattr(self, f.name)}
+                if f.name != "vtype" and getattr(self, f.name)}
+
+    def check(self, p: str, ego: EgoConfig, col: Collector) -> None:
+        """One table per ego, known attributes of the ego's model, values in bounds."""
+        from acc_ctrl.car_following import FOLLOWER_MODELS
+
+        where = f"{p}.vtype"
+        if not self.vtype or not col.ok(where, "ego.count", "ego.controller"):
+            return
+        shown = [dict(t.values) for t in self.vtype]
+        model = FOLLOWER_MODELS.get(ego.controller)
+        if model is None:
+            col.add(where, shown, "only for SUMO-model controllers ("
+                    + ", ".join(FOLLOWER_MODELS) + f"), not {ego.controller}")
+            return
+        if len(self.vtype) != ego.count:
+            col.add(where, shown, f"needs one entry per ego ({ego.count}), has {len(self.vtype)}")
+            return
+        names = [q.vtype_attr for q in model.params]
+        for i, table in enumerate(self.vtype):
+            for key, value in table.values:
+                fp = _dotted(f"{where}[{i}]", key)
+                if key not in names:
+                    close = did_you_mean(key, names)
+                    col.add(fp, value, f"not a calibrated vType attribute of {model.name}"
+                            + (f" (did you mean {close}?)" if close else "")
+                            + f"; have {', '.join(names)}")
+                    continue
+                spec = model.spec(key)
+                if not spec.lower <= value <= spec.upper:
+                    col.add(fp, value, f"must be in [{spec.lower:g}, {spec.upper:g}] {spec.unit}")
 
 
 @dataclass(frozen=True)
@@ -748,8 +793,9 @@ class EgoConfig:
         Length of each ego, m, ``ego0`` first (one entry per ego).  Left out:
         ``[ego.vehicle]``'s ``length_m`` for every ego.
     per_ego : table
-        The ACC-law and actuator parameters of each ego ``[ego.per_ego]``
-        (`PerEgoConfig`): a string of different cars.
+        Each ego's own parameters ``[ego.per_ego]`` (`PerEgoConfig`): a string of
+        different cars (HEV plant: ACC-law and actuator values; SUMO models: vType
+        attributes).
     """
 
     count: int = _within(1, 0, 1000)
@@ -804,6 +850,7 @@ class EgoConfig:
             elif max(own_accel) > limit:
                 col.add(where, list(own_accel),
                         f"must be at most ego.iso15622.accel_max_mps2 ({limit:g} m/s^2)")
+        self.per_ego.check(f"{p}.per_ego", self, col)
 
 
 @dataclass(frozen=True)
@@ -1210,6 +1257,22 @@ class _Bad(Exception):
 
 
 def _build(cls: type, data: Any, path: str, col: Collector) -> Any:
+    if cls is VTypeAttributes:
+        if not isinstance(data, dict):
+            col.add(path, data, "must be a table of vType attributes")
+            raise _Bad
+        attrs = []
+        for k, v in data.items():
+            fp = _dotted(path, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                col.add(fp, v, "must be a number")
+                continue
+            x = _as_float(v, fp)
+            if not math.isfinite(x):
+                col.add(fp, v, "must be finite")
+                continue
+            attrs.append((k, x))
+        return VTypeAttributes(values=tuple(attrs))
     if cls is VehicleOverrides:
         if not isinstance(data, dict):
             col.add(path, data, "must be a table")
@@ -1298,6 +1361,12 @@ def _scalar(tp: Any, origin: Any, value: Any, fp: str, col: Collector) -> Any:
         (inner, _ell) = get_args(tp)
         out, bad = [], False
         for i, v in enumerate(value):
+            if inner is VTypeAttributes:  # a list of tables ([ego.per_ego] vtype)
+                try:
+                    out.append(_build(inner, v, f"{fp}[{i}]", col))
+                except _Bad:
+                    bad = True
+                continue
             try:
                 out.append(_scalar(inner, get_origin(inner), v, f"{fp}[{i}]", col))
             except ConfigError as exc:
@@ -1337,6 +1406,8 @@ def _validate_tree(obj: Any, path: str, col: Collector) -> None:
 
 
 def _to_dict(obj: Any) -> Any:
+    if isinstance(obj, VTypeAttributes):
+        return dict(obj.values)
     if isinstance(obj, VehicleOverrides):
         return dict(obj.values)
     if dataclasses.is_dataclass(obj):
@@ -1366,9 +1437,10 @@ def bundled_scenario_path(name: str) -> Path:
 
 __all__ = [
     "PROFILE_FIELDS", "BackgroundConfig", "ConfigError", "ConfigErrors", "Controller",
-    "CutInConfig", "EgoConfig", "PerEgoConfig", "EnergyConfig", "HeterogeneityConfig", "LeadConfig",
-    "OutputConfig", "PidConfig", "ProfileConfig", "ProfileKind", "RoadConfig", "Scenario",
-    "SensorConfig", "SensorKind", "SimulationConfig",
-    "SmcConfig", "SumoOutput", "V2VConfig", "VehicleOverrides", "apply_overrides",
+    "CutInConfig", "EgoConfig", "EnergyConfig", "HeterogeneityConfig", "LeadConfig",
+    "OutputConfig", "PerEgoConfig", "PidConfig", "ProfileConfig", "ProfileKind", "RoadConfig",
+    "Scenario", "SensorConfig", "SensorKind", "SimulationConfig",
+    "SmcConfig", "SumoOutput", "V2VConfig", "VTypeAttributes", "VehicleOverrides",
+    "apply_overrides",
     "bundled_scenario_path", "load_scenario", "read_toml", "scenario_from_dict", "vehicle_params",
 ]
