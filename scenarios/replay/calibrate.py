@@ -192,17 +192,16 @@ def _verdict(sc: Scenario, params: dict[str, float], speed_mps: float) -> dict[s
             "model": "analytic Gamma of the linearised follower (analysis.string_freq)"}
 
 
-def _sumo_verdict(model: Any, row: np.ndarray, speed_mps: float) -> dict[str, Any] | None:
-    fn = getattr(model, "string_gain", None)
-    if fn is None:
-        return None
-    out = fn(row, speed_mps)
-    if out is None:
-        return None
-    peak, f_hz = out[0], out[1]
+def _sumo_verdict(model: Any, row: np.ndarray, speed_mps: float, *,
+                  speed_limit_mps: float, dt_s: float) -> dict[str, Any]:
+    """Peak ``|Gamma|`` and its frequency of a calibrated SUMO-model follower, its step
+    linearised at ``speed_mps`` (`acc_ctrl.car_following.FollowerModel.string_gain`)."""
+    peak, f_hz = model.string_gain(row, speed_mps, speed_limit_mps=speed_limit_mps,
+                                   dt_s=dt_s)
     return {"peak_gain": float(peak), "freq_hz": float(f_hz),
             "string_stable": bool(peak <= 1.0 + 1e-9), "at_speed_mps": float(speed_mps),
-            "model": str(out[2]) if len(out) > 2 else "linearised model"}
+            "model": f"analytic Gamma of SUMO's {model.sumo_model} step, linearised "
+                     "(acc_ctrl.car_following)"}
 
 
 def calibrate(data: str | Path, model: str, out: str | Path, *,
@@ -264,7 +263,9 @@ def calibrate(data: str | Path, model: str, out: str | Path, *,
         e_v = speed[:, i, 0] - v_meas[:, j]
         mean_v = float(np.mean(v_meas[:, j]))
         verdict = (_verdict(scenarios[i], params, mean_v) if model in HEV_MODELS else
-                   _sumo_verdict(cost.model, best[i, 0], mean_v))
+                   _sumo_verdict(cost.model, best[i, 0], mean_v,
+                                 speed_limit_mps=float(scenarios[i].road.speed_limit_mps),
+                                 dt_s=cost.dt_s))
         followers.append({
             "vehicle": j + 1,
             "type_id": platoon.type_ids[j] if platoon.type_ids else None,

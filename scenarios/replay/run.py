@@ -50,7 +50,8 @@ def per_ego_table(controller: str, params: list[dict[str, float]]) -> dict[str, 
     from acc_ctrl.car_following import FOLLOWER_MODELS
 
     model = FOLLOWER_MODELS[controller]
-    return {"vtype": [model.vtype_table(p) for p in params]}
+    return {"vtype": [{q.vtype_attr: float(p[q.name]) for q in model.params}
+                      for p in params]}
 
 
 def _scenarios(platoon: Platoon, controller: str, link: bool, duration_s: float | None,

@@ -213,10 +213,14 @@ def test_swarms_find_their_own_minima_and_one_swarm_is_the_paper_pso() -> None:
 
 
 # ---------------------------------------------------------------------- calibration
-def _synthetic_platoon(tmp: Path, truth: list[list[float]]) -> Path:
-    """The excerpt's lead (vehicle 1) with two followers simulated by the bank with
-    ``truth``, each behind the *simulated* car ahead, as a processed OpenACC file."""
+def _synthetic_platoon(tmp: Path, truth: list[list[float]], model: str = "pid") -> Path:
+    """The excerpt's lead (vehicle 1) with two followers simulated with ``truth``, each
+    behind the *simulated* car ahead, as a processed OpenACC file: the HEV models by
+    the bank, SUMO's models by their numpy replica (`acc_ctrl.car_following`)."""
     import pandas as pd
+
+    from acc_ctrl.car_following import FOLLOWER_MODELS, leader_positions_m
+    from scenarios.replay.data import DEFAULT_LENGTH_M
 
     pl = read_platoon(EXCERPT)
     dur = 120.0
@@ -226,11 +230,18 @@ def _synthetic_platoon(tmp: Path, truth: list[list[float]]) -> Path:
     gaps = []
     for row, v0, g0 in zip(truth, (pl.speed_mps[0, 1], pl.speed_mps[0, 2]),
                            (pl.spacing_m[0, 0], pl.spacing_m[0, 1]), strict=True):
-        fake = _platoon(t, v[-1], float(v0), float(g0))
-        sc = replay_scenario(fake, "pid", recording=False)
-        run = run_bank([(sc, np.array([row]))])
-        v.append(run.speed_mps[:, 0])
-        gaps.append(run.gap_m[:, 0])
+        if model in ("pid", "smc"):
+            fake = _platoon(t, v[-1], float(v0), float(g0))
+            sc = replay_scenario(fake, model, recording=False)
+            run = run_bank([(sc, np.array([row]))])
+            v.append(run.speed_mps[:, 0])
+            gaps.append(run.gap_m[:, 0])
+        else:
+            speed, gap = FOLLOWER_MODELS[model].simulate(
+                np.array([row]), leader_positions_m(v[-1], 0.1), v[-1], DEFAULT_LENGTH_M,
+                float(g0), float(v0), 0.1, speed_limit_mps=float(np.max(lead)) + 6.0)
+            v.append(speed[0])
+            gaps.append(gap[0])
     x = [np.concatenate([[0.0], np.cumsum(vi[1:]) * 0.1]) for vi in v]
     df = pd.DataFrame({"Time": t + 1000.0})
     for i in range(3):
@@ -284,6 +295,63 @@ def test_calibration_recovers_planted_followers(tmp_path: Path) -> None:
     rep = json.loads((tmp_path / "again" / "validation.json").read_text())
     assert rep["controller"] == "pid" and rep["calibration"]["model"] == "pid"
     assert all(f["rmse_spacing_m"] < 1.0 for f in rep["followers"]), rep["followers"]
+
+
+def _lead_of(data: Path) -> tuple:
+    """Vehicle 1 of a synthetic file as the numpy models take it: positions, speeds,
+    length, and vehicle 2's start (gap, speed)."""
+    from acc_ctrl.car_following import leader_positions_m
+    from scenarios.replay.data import DEFAULT_LENGTH_M
+
+    pl = read_platoon(data)
+    v = pl.speed_mps[:, 0]
+    return (leader_positions_m(v, 0.1), v, DEFAULT_LENGTH_M, float(pl.spacing_m[0, 0]),
+            float(pl.speed_mps[0, 1]))
+
+
+def _spacing_of(data: Path) -> np.ndarray:
+    return read_platoon(data).spacing_m[:, 0]
+
+
+@pytest.mark.sumo
+def test_calibration_of_a_sumo_model_recovers_planted_followers(tmp_path: Path) -> None:
+    """Two IDM followers with known vType parameters: the calibration's numpy cost is
+    SUMO's own (the check in SUMO, each follower's calibrated vType, agrees to 1e-6 m),
+    the fit is close, each verdict is the linearised IDM's, and the replay writes the
+    calibrated vTypes into the scenario."""
+    from acc_ctrl.car_following import FOLLOWER_MODELS
+
+    idm = FOLLOWER_MODELS["idm"]
+    truth = [[1.1, 3.0, 1.2, 2.5, 4.0], [0.8, 2.0, 1.8, 3.0, 4.0]]
+    assert list(idm.names) == ["time_gap_s", "min_gap_m", "accel_mps2", "decel_mps2",
+                               "delta"]
+    data = _synthetic_platoon(tmp_path, truth, model="idm")
+    out = tmp_path / "cal"
+    code, _, err = _calibrate_cli(str(data), "--model", "idm", "--out", str(out),
+                                  "--particles", "14", "--iterations", "20")
+    assert code == 0, err
+    cal = json.loads((out / "calibration.json").read_text())
+    for f in cal["followers"]:
+        assert f["rmse_spacing_numpy_m"] < 0.5, f
+        assert f["rmse_spacing_m"] == pytest.approx(f["rmse_spacing_numpy_m"], abs=1e-6)
+        ss = f["string_stability"]
+        assert ss["peak_gain"] > 0.0 and ss["freq_hz"] > 0.0 and "IDM" in ss["model"]
+        fitted = np.array(list(f["params"].values()))
+        assert np.all((fitted >= idm.lower) & (fitted <= idm.upper))
+    # the IDM's parameters trade off (a short time gap against a longer minimum gap
+    # fits as well), so the fit is judged on the spacing it reproduces, not the row:
+    # SUMO's default IDM is several metres off on the same data
+    speed, gap = idm.simulate(idm.default[None, :], *_lead_of(data), 0.1,
+                              speed_limit_mps=40.0)
+    assert np.sqrt(np.mean((gap[0] - _spacing_of(data)) ** 2)) > 2.0
+    code, _, err = _replay_cli_quiet(data, tmp_path / "again", "--calibration",
+                                     str(out / "calibration.json"))
+    assert code == 0, err
+    rep = json.loads((tmp_path / "again" / "validation.json").read_text())
+    assert rep["controller"] == "idm"
+    assert all(f["rmse_spacing_m"] < 1.0 for f in rep["followers"]), rep["followers"]
+    written = (tmp_path / "again" / "run" / "scenario.toml").read_text()
+    assert "vtype" in written and "delta" in written
 
 
 def _replay_cli_quiet(data: Path, out: Path, *flags: str) -> tuple[int, str, str]:
