@@ -33,8 +33,8 @@ from scenarios.config.controllers import CONTROLLERS
 from scenarios.config.schema import bundled_scenario_path, load_scenario, scenario_from_dict
 
 REPO = Path(__file__).resolve().parents[2]
-COMMANDS = ("run", "replay", "paper", "tune", "net", "view", "string-stability", "sweep", "list",
-            "schema")
+COMMANDS = ("run", "replay", "calibrate", "paper", "tune", "net", "view", "string-stability",
+            "sweep", "list", "schema")
 
 
 def call(*argv: str) -> tuple[int, str, str]:
