@@ -286,9 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, metavar="S",
                    help="fit on the record's first S s (default: all of it)")
     p.add_argument("--particles", type=int, default=20, metavar="N",
-                   help="particles per follower's swarm (default 20)")
+                   help="particles per follower's swarm")
     p.add_argument("--iterations", type=int, default=30, metavar="N",
-                   help="swarm iterations (default 30)")
+                   help="swarm iterations")
     p.add_argument("--seed", type=int, default=0, metavar="N",
                    help="seed of the swarm, of SUMO and of the radar's noise")
     p.add_argument("--no-check", action="store_true",

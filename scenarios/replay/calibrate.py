@@ -56,7 +56,7 @@ from scenarios.config.controllers import CONTROLLERS
 from scenarios.config.schema import Scenario
 from scenarios.replay.bank import HEV_PARAMS
 from scenarios.replay.build import replay_scenario
-from scenarios.replay.data import Platoon, on_grid, read_platoon
+from scenarios.replay.data import Platoon, check_duration, on_grid, read_platoon
 
 #: The output kind in the directory's marker.
 KIND = "calibration"
@@ -223,12 +223,7 @@ def calibrate(data: str | Path, model: str, out: str | Path, *,
     if model not in MODELS:
         raise ConfigError("--model", model, "must be one of " + ", ".join(MODELS))
     platoon = read_platoon(data, labels)
-    if duration_s is not None:
-        if not duration_s > 0:
-            raise ConfigError("--duration", duration_s, "must be > 0")
-        if duration_s > platoon.duration_s + 1e-9:
-            raise ConfigError("--duration", duration_s,
-                              f"longer than the record ({platoon.duration_s:g} s)")
+    check_duration(platoon, duration_s)
     cfg = PsoConfig(n_particles=particles, n_iterations=iterations, seed=seed)
     protect = [Path(data)] + ([Path(labels)] if labels is not None else [])
     check_output_dir(Path(out), KIND, overwrite=overwrite, protect=protect)

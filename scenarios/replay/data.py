@@ -289,6 +289,17 @@ def _labels(p: Path, n: int, labels: str | Path | None) -> tuple[np.ndarray, tup
     return np.full(n, DEFAULT_LENGTH_M), None, "default"
 
 
+def check_duration(platoon: Platoon, duration_s: float | None) -> None:
+    """``--duration``: None (the whole record) or in (0, the record's length]."""
+    if duration_s is None:
+        return
+    if not duration_s > 0:
+        raise ConfigError("--duration", duration_s, "must be > 0")
+    if duration_s > platoon.duration_s + 1e-9:
+        raise ConfigError("--duration", duration_s,
+                          f"longer than the record ({platoon.duration_s:g} s)")
+
+
 def on_grid(platoon: Platoon, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The measured speeds (n_t, n) and spacings (n_t, n - 1) interpolated linearly onto
     ``time_s`` (the replay's grid; within the record)."""

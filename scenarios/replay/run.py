@@ -33,7 +33,7 @@ import numpy as np
 from acc_ctrl.errors import ConfigError
 from scenarios.config.schema import Scenario
 from scenarios.replay.build import replay_scenario
-from scenarios.replay.data import Platoon, on_grid, read_platoon
+from scenarios.replay.data import Platoon, check_duration, on_grid, read_platoon
 
 #: The output kind in the directory's marker.
 KIND = "replay"
@@ -111,12 +111,7 @@ def replay(data: str | Path, out: str | Path, *, controller: str | None = None,
         if time_gap_s is not None and "time_gap_s" in mapping[0]["params"]:
             raise ConfigError("--time-gap", time_gap_s, "the calibration sets each car's")
     controller = controller or "smc"
-    if duration_s is not None:
-        if not duration_s > 0:
-            raise ConfigError("--duration", duration_s, "must be > 0")
-        if duration_s > platoon.duration_s + 1e-9:
-            raise ConfigError("--duration", duration_s,
-                              f"longer than the record ({platoon.duration_s:g} s)")
+    check_duration(platoon, duration_s)
     protect = [Path(data)] + ([Path(labels)] if labels is not None else [])
     protect += [Path(calibration)] if calibration is not None else []
     check_output_dir(Path(out), KIND, overwrite=overwrite, protect=protect)
