@@ -76,6 +76,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -135,6 +136,8 @@ _TREIBER = "Treiber & Kesting 2013, Traffic Flow Dynamics, ch. 11 (widened)"
 _OPENACC = "Makridis et al. 2021 (OpenACC, time gaps 1.1-1.2 s), widened"
 _MILANES = "Milanes & Shladover 2014, TR-C 48 (0.23 /s^2, 0.07 /s), x/÷ 10-20"
 _XIAO = "Xiao, Wang & van Arem 2017, TRR 2623 (SUMO's defaults), x/÷ 10-20"
+_XIAO_STEP = ("Xiao, Wang & van Arem 2017, TRR 2623 (SUMO's CACC defaults, per 0.1 s step), "
+              "÷ 10-20; at most 1 per step (a whole error in one step)")
 _SUMO = "physical range; below SUMO's emergencyDecel (9 m/s^2)"
 
 
@@ -362,18 +365,25 @@ class FollowerModel:
                 v_pos, np.maximum(v - emergency_decel_mps2 * dt, 0.0)))
             v_max = np.minimum(np.minimum(v + vt.accel * dt, max_speed_mps), v_pos)
             v_next = np.maximum(v_min, v_max)
-            self._after_step(state, v_next, v)
+            if self._snaps_to_halt:  # MSVehicle::executeMove: NUMERICAL_EPS_SPEED
+                v_next = np.where(v_next < 0.1 * NUMERICAL_EPS * dt, 0.0, v_next)
+            self._after_step(state, v_next, v, step)
             speed[:, k + 1] = v_next
             x = x + v_next * dt
         return speed, gap
 
     # Hooks of the models ------------------------------------------------------------
+    #: SUMO sets a next speed below ``0.1 NUMERICAL_EPS dt`` (m/s) to 0 (for any model,
+    #: a vehicle without stops); applied for the CACC only so far: the ACC, IDM and
+    #: Krauss are checked against SUMO without it (runs that never creep to a halt).
+    _snaps_to_halt: ClassVar[bool] = False
+
     def _start(self, n_p: int) -> dict[str, np.ndarray]:
         """Per-follower memory of the law (the ACC's control mode, the CACC's ...)."""
         return {}
 
-    def _after_step(self, state: dict[str, np.ndarray], v_next: np.ndarray,
-                    v: np.ndarray) -> None:
+    def _after_step(self, state: dict[str, np.ndarray], v_next: np.ndarray, v: np.ndarray,
+                    step: _Step) -> None:
         """Update the law's memory with the speed SUMO realised."""
 
     def _min_next_speed(self, vt: _Vt, v: np.ndarray, step: _Step) -> np.ndarray:
@@ -407,58 +417,66 @@ class FollowerModel:
 
     # ------------------------------------------------------------ string stability
     def linear_step(self, row: np.ndarray, speed_mps: float, *, speed_limit_mps: float,
-                    dt_s: float, regime: str | None = None) -> tuple[float, float, float]:
+                    dt_s: float, regime: str | None = None,
+                    leader_is_cacc: bool = False) -> tuple[float, ...]:
         """Partial derivatives ``(df/dgap, df/dv, df/dv_l)`` of one step ``v(k+1) =
-        f(gap, v, v_l)`` at the equilibrium at ``speed_mps`` (`string_gain`)."""
+        f(gap, v, v_l)`` at the equilibrium at ``speed_mps`` (`string_gain`); a law
+        that also reads the follower's last acceleration (the CACC behind a CACC car)
+        adds ``df/dv(k-1)``."""
         raise ConfigError("model", self.name, "has no linearised string-stability model")
 
     def string_gain(self, row: np.ndarray | list[float], speed_mps: float, *,
                     speed_limit_mps: float = 36.0, dt_s: float = 0.1,
-                    regime: str | None = None) -> tuple[float, float]:
+                    regime: str | None = None,
+                    leader_is_cacc: bool = False) -> tuple[float, float]:
         """Peak of ``|Gamma|`` of the step linearised at ``speed_mps`` and its frequency.
 
         ``Gamma(z) = V / V_l`` of one follower (``z = exp(j w dt)``), from the step's
-        partial derivatives ``f_g, f_v, f_l`` (`linear_step`) and SUMO's Euler gap
+        partial derivatives ``f_g, f_v, f_l`` and ``f_p`` (on ``v(k-1)``; 0 but for
+        the CACC behind a CACC car) (`linear_step`) and SUMO's Euler gap
         ``G = dt z / (z - 1) (V_l - V)``::
 
-            Gamma = (f_l + f_g I) / (z - f_v + f_g I),      I = dt z / (z - 1)
+            Gamma = (f_l + f_g I) / (z - f_v - f_p / z + f_g I),      I = dt z / (z - 1)
 
         searched on ``0 < w < pi / dt``.  A peak above 1 is string unstable (for
         small deviations around the equilibrium).  ``regime``: which linear regime of
-        a switching law (the ACC's).
+        a switching law (the ACC's, the CACC's); ``leader_is_cacc``: ``sumo-cacc``
+        only, behind a CACC car (its CACC law) rather than any other (its ACC law).
 
         Returns
         -------
         (peak, freq_hz) : tuple of float
         """
         r = self.check_row(row)
-        f_g, f_v, f_l = self.linear_step(r, float(speed_mps), speed_limit_mps=speed_limit_mps,
-                                         dt_s=dt_s, regime=regime)
-        return _peak(f_g, f_v, f_l, dt_s)
+        f = self.linear_step(r, float(speed_mps), speed_limit_mps=speed_limit_mps,
+                             dt_s=dt_s, regime=regime, leader_is_cacc=leader_is_cacc)
+        return _peak(f, dt_s)
 
     def gamma(self, row: np.ndarray | list[float], speed_mps: float,
               omega_rad_s: np.ndarray, *, speed_limit_mps: float = 36.0, dt_s: float = 0.1,
-              regime: str | None = None) -> np.ndarray:
+              regime: str | None = None, leader_is_cacc: bool = False) -> np.ndarray:
         """``Gamma(exp(j w dt))`` (complex) of `string_gain` on ``omega_rad_s``."""
         r = self.check_row(row)
         f = self.linear_step(r, float(speed_mps), speed_limit_mps=speed_limit_mps, dt_s=dt_s,
-                             regime=regime)
-        return _gamma(*f, np.asarray(omega_rad_s, dtype=float), dt_s)
+                             regime=regime, leader_is_cacc=leader_is_cacc)
+        return _gamma(f, np.asarray(omega_rad_s, dtype=float), dt_s)
 
 
-def _gamma(f_g: float, f_v: float, f_l: float, w: np.ndarray, dt: float) -> np.ndarray:
+def _gamma(f: tuple[float, ...], w: np.ndarray, dt: float) -> np.ndarray:
+    f_g, f_v, f_l = f[:3]
+    f_p = f[3] if len(f) > 3 else 0.0
     z = np.exp(1j * w * dt)
     integ = dt * z / (z - 1.0)
-    return (f_l + f_g * integ) / (z - f_v + f_g * integ)
+    return (f_l + f_g * integ) / (z - f_v - f_p / z + f_g * integ)
 
 
-def _peak(f_g: float, f_v: float, f_l: float, dt: float) -> tuple[float, float]:
+def _peak(f: tuple[float, ...], dt: float) -> tuple[float, float]:
     w = np.logspace(math.log10(_OMEGA_MIN_RAD_S), math.log10(0.999 * math.pi / dt), 4000)
-    mag = np.abs(_gamma(f_g, f_v, f_l, w, dt))
+    mag = np.abs(_gamma(f, w, dt))
     i = int(np.argmax(mag))
     lo, hi = w[max(i - 1, 0)], w[min(i + 1, w.size - 1)]
     fine = np.linspace(lo, hi, 201)
-    mf = np.abs(_gamma(f_g, f_v, f_l, fine, dt))
+    mf = np.abs(_gamma(f, fine, dt))
     j = int(np.argmax(mf))
     return float(mf[j]), float(fine[j] / (2.0 * math.pi))
 
@@ -495,7 +513,8 @@ class _Krauss(FollowerModel):
         safe = self._safe_follow_speed(vt, g2p, v, vl, step)
         return np.minimum(safe, np.minimum(v + vt.accel * step.dt, step.max_speed))
 
-    def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s, regime=None):  # type: ignore[no-untyped-def]
+    def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s,  # type: ignore[no-untyped-def]
+                    regime=None, leader_is_cacc=False):
         if regime is not None:
             raise ConfigError("regime", regime, "krauss has one regime")
         vt = self._vt(row[None, :])
@@ -554,7 +573,8 @@ class _Idm(FollowerModel):
         acc = vt.accel * (1.0 - (v / max(NUMERICAL_EPS, v_lane)) ** delta - (s * s) / (gap * gap))
         return np.maximum(0.0, v + acc * dt)
 
-    def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s, regime=None):  # type: ignore[no-untyped-def]
+    def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s,  # type: ignore[no-untyped-def]
+                    regime=None, leader_is_cacc=False):
         if regime is not None:
             raise ConfigError("regime", regime, "idm has one regime")
         vt = self._vt(row[None, :])
@@ -610,7 +630,8 @@ class _Acc(FollowerModel):
     @staticmethod
     def _acc_speed(vt: _Vt, tau: np.ndarray, state: dict[str, np.ndarray], step: _Step,
                    g2p: np.ndarray, v: np.ndarray, vl: float) -> np.ndarray:
-        """``MSCFModel_ACC::_v``: the ACC's next speed before the safety override."""
+        """``MSCFModel_ACC::_v``: the ACC's next speed before the safety override
+        (``state["mode"]``: the stored choice of gap control, updated)."""
         e, dt = vt.extra, step.dt
         v_err = v - step.v_lane
         with np.errstate(divide="ignore"):
@@ -629,7 +650,8 @@ class _Acc(FollowerModel):
         state["mode"] = use_gap
         return np.maximum(0.0, v + dt * np.where(use_gap, a_gap, a_speed))
 
-    def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s, regime=None):  # type: ignore[no-untyped-def]
+    def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s,  # type: ignore[no-untyped-def]
+                    regime=None, leader_is_cacc=False):
         use = regime or ACC_REGIMES[0]
         if use not in ACC_REGIMES:
             raise ConfigError("regime", use, "must be one of " + ", ".join(ACC_REGIMES))
@@ -643,6 +665,178 @@ class _Acc(FollowerModel):
             raise ConfigError("speed_mps", speed_mps,
                               "the linear ACC model needs >= 15 m/s (no low-speed margin)")
         return dt_s * ks, 1.0 - dt_s * (ks * tau + kv), dt_s * kv
+
+
+#: MSCFModel_CACC's fixed switching on the time gap ``gap' / v``: speed control above
+#: this (s; where the spacing error also exceeds ``speedControlMinGap``), gap control
+#: below the other, the previous step's choice in between.
+CACC_SPEED_CONTROL_TIME_GAP_S = 2.0
+CACC_GAP_CONTROL_TIME_GAP_S = 1.5
+#: The spacing error (m) below which the CACC's gap mode applies (above 0).
+CACC_GAP_MODE_MAX_ERROR_M = 0.2
+#: The step (s) the CACC's per-step gains are defined for; SUMO rescales shorter steps.
+CACC_GAIN_STEP_S = 0.1
+#: The CACC's regimes behind a CACC car (`FollowerModel.string_gain`; the names of
+#: ``scenarios.config.controllers``); behind any other it has the ACC's `ACC_REGIMES`.
+CACC_REGIMES = ("gap_control", "gap_closing", "collision_avoidance")
+_CACC_GAIN_PREFIX = {"gap_control": "gapControl", "gap_closing": "gapClosingControl",
+                     "collision_avoidance": "collisionAvoidance"}
+
+
+class _Cacc(_Acc):
+    """SUMO's ``CACC`` (Milanes & Shladover 2014; Xiao, Wang & van Arem 2017), per
+    0.1 s step, with ``t_g = gap' / max(v, 1 mm/s)`` and ``e = gap' - tau v``
+    (``gap'``: SUMO's gap, minGap taken off)::
+
+        speed control   v' = v + dt k_sc (v - v_des)     t_g > 2 s and e > speedControlMinGap
+        gap control     (below)                          t_g < 1.5 s
+
+    and the previous step's choice in between (speed control before any).  Gap
+    control behind a CACC car (``leader_is_cacc``), with ``a`` the follower's own
+    acceleration over the last step and ``e_v = v_l - v - tau a``::
+
+        gap             v' = v + K_g e + K_d e_v                 0 < e < 0.2 m, v - v_des < 0.1
+        collision av.   v' = v + K_g,ca e + K_d,ca e_v           e < 0
+        gap closing     v' = v + K_g,gc e + K_d,gc e_v           otherwise
+
+    (gains per 0.1 s step; for a shorter step SUMO scales the speed change by
+    ``dt / 0.1``).  Gap control behind any other car is SUMO's ACC law (`SUMO_ACC`)
+    with ``tauCACCToACC`` as its time gap and the vType's ACC gains; that law's own
+    choice of speed control (beyond 120 m) or gap control (below 100 m) is never
+    stored when the CACC calls it (the CACC has taken the step's update already), so
+    between 100 and 120 m it is speed control.  The result, at least 0, is
+    overridden by the safe speed (without SUMO's emergency correction) +
+    ``min(collisionAvoidanceOverride, gap')`` where that is lower."""
+
+    _snaps_to_halt = True  # a CACC creeps up to a standing leader: the snap acts there
+
+    def _start(self, n_p):  # type: ignore[no-untyped-def]
+        # mode: SUMO's CACC_ControlMode (True: gap control); accel: getAcceleration()
+        return {"mode": np.zeros(n_p, dtype=bool), "accel": np.zeros(n_p)}
+
+    def _after_step(self, state, v_next, v, step):  # type: ignore[no-untyped-def]
+        state["accel"] = (v_next - v) / step.dt
+
+    def _follow(self, vt, state, step, g2p, v, vl):  # type: ignore[no-untyped-def]
+        e, dt = vt.extra, step.dt
+        v_err = v - step.v_lane
+        time_gap = g2p / np.maximum(NUMERICAL_EPS, v)
+        err = g2p - vt.tau * v
+        speed_ctl = ((time_gap > CACC_SPEED_CONTROL_TIME_GAP_S)
+                     & (err > e["speedControlMinGap"]))
+        gap_ctl = ~speed_ctl & (time_gap < CACC_GAP_CONTROL_TIME_GAP_S)
+        use_gap = np.where(speed_ctl, False, np.where(gap_ctl, True, state["mode"]))
+        state["mode"] = use_gap
+        v_speed = v + (e["speedControlGainCACC"] * v_err) * dt
+        if step.leader_is_cacc:
+            e_v = vl - v - vt.tau * state["accel"]
+            gap_mode = (err > 0.0) & (err < CACC_GAP_MODE_MAX_ERROR_M) & (v_err < 0.1)
+            prefix = np.where(gap_mode, 0, np.where(err < 0.0, 2, 1))
+            k_g = np.choose(prefix, [e["gapControlGainGap"], e["gapClosingControlGainGap"],
+                                     e["collisionAvoidanceGainGap"]])
+            k_d = np.choose(prefix, [e["gapControlGainGapDot"],
+                                     e["gapClosingControlGainGapDot"],
+                                     e["collisionAvoidanceGainGapDot"]])
+            v_gap = v + k_g * err + k_d * e_v  # (v + K e) + K_d e_v, as SUMO adds
+        else:  # the ACC's stored choice stays SUMO's initial speed control
+            v_gap = self._acc_speed(vt, e["tauCACCToACC"], {"mode": np.zeros_like(use_gap)},
+                                    step, g2p, v, vl)
+        v_new = np.where(use_gap, v_gap, v_speed)
+        if dt < CACC_GAIN_STEP_S:  # SUMO's DELTA_T < 100 ms
+            v_new = v + ((v_new - v) * 10.0) * dt
+        v_cacc = np.maximum(0.0, v_new)
+        # (SUMO's safe speed inside minGap, v - emergencyDecel dt, is left out: the
+        # emergency floor of finalizeSpeed gives the same next speed)
+        safe = self._safe_follow_speed(vt, g2p, v, vl, step, correct=False)
+        over = np.minimum(e["collisionAvoidanceOverride"], g2p)
+        return np.where(safe + over < v_cacc, np.maximum(0.0, safe + over), v_cacc)
+
+    def linear_step(self, row, speed_mps, *, speed_limit_mps, dt_s,  # type: ignore[no-untyped-def]
+                    regime=None, leader_is_cacc=False):
+        """At the equilibrium of one regime, behind a CACC car (``leader_is_cacc``;
+        `CACC_REGIMES`, default gap control) or any other (its ACC law at
+        ``tauCACCToACC``, `ACC_REGIMES`, default gap closing).
+
+        Behind a CACC car the equilibrium is ``gap' = tau v`` (``e = 0``), where
+        gap control (``e > 0``) and collision avoidance (``e < 0``) meet: the law is
+        linear there only with equal gains in both (``v' = v + K_g e + K_d (v_l - v -
+        tau (v - v(k-1)) / dt)``, gains scaled to the step as SUMO does).  Behind any
+        other car it is the ACC law at ``gap' = tauCACCToACC v`` (needs >= 15 m/s).
+        Either is the gap control that the CACC chooses below a time gap of 1.5 s and
+        keeps up to 2 s (and beyond, while the spacing error stays within
+        ``speedControlMinGap``); a `ConfigError` where it would switch to speed control
+        at the equilibrium, or where the safe-speed override binds there."""
+        vt = self._vt(row[None, :])
+        if leader_is_cacc:
+            use = regime or CACC_REGIMES[0]
+            if use not in CACC_REGIMES:
+                raise ConfigError("regime", use, "must be one of " + ", ".join(CACC_REGIMES)
+                                  + " (behind a CACC car)")
+            if not 0.0 < speed_mps < speed_limit_mps:
+                raise ConfigError("speed_mps", speed_mps,
+                                  f"must be in (0, {speed_limit_mps:g}) m/s (the speed limit)")
+            tau = float(vt.tau[0])
+            self._check_no_override(vt, tau * speed_mps, speed_mps, speed_limit_mps, dt_s, True)
+            pre = _CACC_GAIN_PREFIX[use]
+            scale = dt_s / CACC_GAIN_STEP_S if dt_s < CACC_GAIN_STEP_S else 1.0
+            k_g = scale * float(vt.extra[f"{pre}GainGap"][0])
+            k_d = scale * float(vt.extra[f"{pre}GainGapDot"][0])
+            return k_g, 1.0 - k_g * tau - k_d - k_d * tau / dt_s, k_d, k_d * tau / dt_s
+        tau_acc = float(vt.extra["tauCACCToACC"][0])
+        if (tau_acc > CACC_SPEED_CONTROL_TIME_GAP_S and (tau_acc - float(vt.tau[0])) * speed_mps
+                > float(vt.extra["speedControlMinGap"][0])):
+            raise ConfigError("tauCACCToACC", tau_acc,
+                              "above 2 s (and tau) the CACC switches to speed control at "
+                              "its equilibrium behind a non-CACC car (no linear model)")
+        if dt_s < CACC_GAIN_STEP_S:
+            raise ConfigError("dt_s", dt_s, "the CACC's ACC law is linearised for steps of "
+                              "at least 0.1 s (SUMO rescales it on shorter steps)")
+        self._check_no_override(vt, tau_acc * speed_mps, speed_mps, speed_limit_mps, dt_s,
+                                False)
+        acc_row = SUMO_ACC.default.copy()
+        for i, q in enumerate(SUMO_ACC.params):
+            if q.vtype_attr == "tau":
+                acc_row[i] = tau_acc
+            else:
+                acc_row[i] = float(row[self.params.index(self.spec(q.vtype_attr))])
+        return SUMO_ACC.linear_step(acc_row, speed_mps, speed_limit_mps=speed_limit_mps,
+                                    dt_s=dt_s, regime=regime)
+
+    def _check_no_override(self, vt: _Vt, g2p: float, v: float, limit: float, dt: float,
+                           leader_is_cacc: bool) -> None:
+        """The safe-speed override must not bind at the equilibrium (behind a leader of
+        the same vType, or the replayed lead's 9 m/s^2, as `simulate`'s default)."""
+        lead_decel = float(vt.decel[0]) if leader_is_cacc else LEADER_DECEL_MPS2
+        step = _Step(k=0, dt=dt, v_lane=limit, emergency_decel=EMERGENCY_DECEL_MPS2,
+                     leader_decel=lead_decel, b_leader=np.maximum(vt.decel, lead_decel),
+                     leader_is_cacc=leader_is_cacc)
+        safe = float(self._safe_follow_speed(vt, np.array([g2p]), np.array([v]), v, step,
+                                             correct=False)[0])
+        over = min(float(vt.extra["collisionAvoidanceOverride"][0]), g2p)
+        if safe + over < v:
+            raise ConfigError("speed_mps", v, f"the safe speed ({safe:.2f} m/s) + "
+                              f"{over:g} m/s binds at the equilibrium gap {g2p:.2f} m: "
+                              "no linear model")
+
+
+def _cacc_gains() -> tuple[ParamSpec, ...]:
+    """SUMO's CACC: the time gap of its ACC law behind a non-CACC car, and its per-step
+    gains (m/s of speed change per m of spacing error, and per m/s of speed error)."""
+    return (
+        ParamSpec("time_gap_acc_s", "tauCACCToACC", "s", 0.3, 3.0, 1.5, _OPENACC),
+        ParamSpec("cacc_gap_gain_per_step", "gapControlGainGap", "1/step", 0.02, 1.0, 0.45,
+                  _XIAO_STEP),
+        ParamSpec("cacc_gap_dot_gain_per_step", "gapControlGainGapDot", "-", 0.001, 0.5,
+                  0.0125, _XIAO_STEP),
+        ParamSpec("cacc_gap_closing_gain_per_step", "gapClosingControlGainGap", "1/step",
+                  0.0005, 0.1, 0.005, _XIAO_STEP),
+        ParamSpec("cacc_gap_closing_dot_gain_per_step", "gapClosingControlGainGapDot", "-",
+                  0.005, 0.5, 0.05, _XIAO_STEP),
+        ParamSpec("cacc_collision_avoidance_gain_per_step", "collisionAvoidanceGainGap",
+                  "1/step", 0.02, 1.0, 0.45, _XIAO_STEP),
+        ParamSpec("cacc_collision_avoidance_dot_gain_per_step", "collisionAvoidanceGainGapDot",
+                  "-", 0.005, 0.5, 0.05, _XIAO_STEP),
+    )
 
 
 def _acc_gains() -> tuple[ParamSpec, ...]:
@@ -678,5 +872,26 @@ IDM = _Idm("idm", "IDM", _common() + (
     ParamSpec("delta", "delta", "-", 1.0, 10.0, 4.0, _TREIBER),), )
 KRAUSS = _Krauss("krauss", "Krauss", _common(), fixed={"sigma": "0"})
 
+
+#: The CACC's speed control (gain and the spacing error above which it applies, m) and
+#: its safe-speed margin (m/s), held at SUMO's defaults: speed control acts only far
+#: behind, and the margin as for the ACC.
+CACC_FIXED = {"speedControlGainCACC": "-0.4", "speedControlMinGap": "1.66",
+              "collisionAvoidanceOverride": "2"}
+
+
+class _CaccModel(_Cacc):
+    def _vt(self, params):  # type: ignore[no-untyped-def]
+        vt = super()._vt(params)
+        n = params.shape[0]
+        for k, v in {**ACC_FIXED, **CACC_FIXED}.items():
+            vt.extra.setdefault(k, np.full(n, float(v)))
+        return vt
+
+
+SUMO_CACC = _CaccModel("sumo-cacc", "CACC", _common() + _cacc_gains() + _acc_gains(),
+                       fixed={**ACC_FIXED, **CACC_FIXED})
+
 #: Every SUMO model by ``ego.controller`` name.
-FOLLOWER_MODELS: dict[str, FollowerModel] = {m.name: m for m in (SUMO_ACC, IDM, KRAUSS)}
+FOLLOWER_MODELS: dict[str, FollowerModel] = {m.name: m
+                                             for m in (SUMO_ACC, SUMO_CACC, IDM, KRAUSS)}

@@ -11,6 +11,7 @@ below (1e-9 m/s, 1e-9 m) only leaves room for a libm that rounds ``pow`` otherwi
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import dataclasses
 import io
@@ -29,6 +30,12 @@ from scenarios.replay.data import Platoon, read_platoon
 EXCERPT = (Path(__file__).resolve().parents[2] / "scenarios" / "data" / "openacc"
            / "ASta_040719_platoon8_excerpt.csv")
 TOL = 1e-9
+#: A CACC behind the measured (non-CACC) car: its ACC law at tauCACCToACC; a short tau
+#: and a hard decel keep the safe-speed override (SUMO's Krauss-like bound behind a
+#: lead of 9 m/s^2) out of the way, so that the ACC law is what is compared.
+CACC_ACC_VTYPE = {"tau": 0.6, "minGap": 2.0, "accel": 1.8, "decel": 7.5, "tauCACCToACC": 1.1,
+                  "gapClosingControlGainSpace": 0.11, "gapClosingControlGainSpeed": 0.55,
+                  "collisionAvoidanceGainSpace": 0.45, "collisionAvoidanceGainSpeed": 0.35}
 #: One follower per model, parameters away from SUMO's defaults (inside the bounds); the
 #: second IDM brakes softer than the excerpt's drop asks, where SUMO's IDM allows 1.5 m/s^2.
 ROWS = [
@@ -38,7 +45,13 @@ ROWS = [
     ("idm", {"tau": 1.1, "minGap": 2.4, "accel": 1.6, "decel": 2.2, "delta": 3.0}),
     ("idm", {"tau": 0.7, "minGap": 1.5, "accel": 0.9, "decel": 0.8, "delta": 6.0}),
     ("krauss", {"tau": 0.9, "minGap": 3.5, "accel": 1.9, "decel": 3.8}),
+    ("sumo-cacc", CACC_ACC_VTYPE),
 ]
+#: The second car of a CACC string (behind a CACC car: its CACC law), gains off SUMO's.
+CACC_VTYPE = {"tau": 0.7, "minGap": 2.5, "accel": 2.2, "decel": 7.0,
+              "gapControlGainGap": 0.4, "gapControlGainGapDot": 0.03,
+              "gapClosingControlGainGap": 0.01, "gapClosingControlGainGapDot": 0.08,
+              "collisionAvoidanceGainGap": 0.5, "collisionAvoidanceGainGapDot": 0.07}
 
 
 def _window(p: Platoon, t0: float, t1: float) -> Platoon:
@@ -61,8 +74,7 @@ def test_every_sumo_controller_has_its_numpy_model() -> None:
     from scenarios.config.controllers import CONTROLLERS
 
     sumo_driven = {k for k, c in CONTROLLERS.items() if not c.plant_driven}
-    assert set(FOLLOWER_MODELS) <= sumo_driven
-    assert sumo_driven - set(FOLLOWER_MODELS) <= {"sumo-cacc"}  # not modelled yet
+    assert set(FOLLOWER_MODELS) == sumo_driven
 
 
 @pytest.mark.sumo
@@ -118,6 +130,147 @@ def test_acc_mode_switching_and_low_speed_margin_are_sumos(
                               gap[0, 1], v[0, 1], 0.1, speed_limit_mps=sc.road.speed_limit_mps)
     np.testing.assert_allclose(speed[0], v[:, 1], rtol=0, atol=TOL)
     np.testing.assert_allclose(g[0], gap[:, 1], rtol=0, atol=TOL)
+
+
+# ------------------------------------------------------------------ the CACC
+def _cacc_laws(vtype: dict, speed: np.ndarray, gap: np.ndarray,
+               leader_is_cacc: bool) -> collections.Counter:
+    """Which of its laws SUMO's CACC applied at each step of a run (from the run's own
+    speeds and gaps, by the thresholds of ``MSCFModel_CACC``): to show that a run
+    goes through the modes it is meant to compare, not to compute them."""
+    model = FOLLOWER_MODELS["sumo-cacc"]
+    row = model.row_from_vtype(vtype)
+    tau, min_gap, tau_acc = (float(row[model.params.index(model.spec(a))])
+                             for a in ("tau", "minGap", "tauCACCToACC"))
+    laws: collections.Counter = collections.Counter()
+    gap_mode = False
+    for v, g in zip(speed[:-1], gap[:-1] - min_gap, strict=True):
+        t_g, err = g / max(v, 1e-3), g - tau * v
+        kept = not (t_g > 2.0 and err > 1.66) and t_g >= 1.5
+        gap_mode = gap_mode if kept else t_g < 1.5
+        if not gap_mode:
+            law = "speed"
+        elif leader_is_cacc:
+            law = "gap" if 0.0 < err < 0.2 else "collision_avoidance" if err < 0 else "closing"
+        elif 100.0 <= g <= 120.0:
+            law = "acc_speed"  # the ACC law's speed control (its choice never stored)
+        else:
+            d0 = min(max(75.0 / v - 5.0, 0.0), 2.0) if v > 0 else 2.0
+            law = "acc_closing" if g - tau_acc * v - d0 >= 0 else "acc_collision_avoidance"
+        laws[law + (" (kept)" if kept else "")] += 1
+    return laws
+
+
+@pytest.mark.sumo
+def test_cacc_string_behind_the_measured_lead_is_sumos(tmp_path: Path) -> None:
+    """String mode: two CACC cars behind the excerpt's measured lead.  The first
+    follows a non-CACC car (its ACC law at tauCACCToACC), the second a CACC car (its
+    CACC law on its own last acceleration) and plans with the first's decel."""
+    model = FOLLOWER_MODELS["sumo-cacc"]
+    p = _window(read_platoon(EXCERPT), 60.0, 120.0)
+    rows = [CACC_ACC_VTYPE, CACC_VTYPE]
+    sc = replay_scenario(p, "sumo-cacc", leader=0, followers=[1, 2], recording=False)
+    sc = apply_overrides(sc, {"ego.per_ego.vtype": rows, "ego.radar_range_m": 500.0})
+    pos, v, gap = _run(sc, tmp_path)
+    assert v.shape == (601, 3)
+    for i, (vt, lead_decel) in enumerate(zip(rows, (9.0, CACC_ACC_VTYPE["decel"]),
+                                             strict=True)):
+        args = (model.row_from_vtype(vt)[None], pos[:, i], v[:, i], float(p.lengths_m[i]),
+                gap[0, i + 1], v[0, i + 1], 0.1)
+        kw = dict(speed_limit_mps=sc.road.speed_limit_mps, leader_decel_mps2=lead_decel)
+        speed, g = model.simulate(*args, **kw, leader_is_cacc=i == 1)
+        np.testing.assert_allclose(speed[0], v[:, i + 1], rtol=0, atol=TOL)
+        np.testing.assert_allclose(g[0], gap[:, i + 1], rtol=0, atol=TOL)
+        # the other law (CACC for ACC, or back) is far off: the leader's kind matters
+        other, _ = model.simulate(*args, **kw, leader_is_cacc=i == 0)
+        assert np.max(np.abs(other[0] - v[:, i + 1])) > 0.05
+    first = _cacc_laws(CACC_ACC_VTYPE, v[:, 1], gap[:, 1], False)
+    second = _cacc_laws(CACC_VTYPE, v[:, 2], gap[:, 2], True)
+    assert min(first["acc_closing"], first["acc_collision_avoidance"]) > 100, first
+    assert min(second["gap"], second["closing"], second["collision_avoidance"]) > 50, second
+
+
+_CACC = {"tau": 0.6, "minGap": 2.0, "decel": 7.5}
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("lead_mps, follower_mps, gap_m, vtype, laws", [
+    # speed control (realised, below accel) closes in; kept in 1.5-2 s; then the ACC law
+    (30.0, 30.0, 2.0 + 100.0, {"tauCACCToACC": 1.0},
+     {"speed", "speed (kept)", "acc_closing"}),
+    # the lead drives away from a weak car: ACC law, kept, speed control, kept
+    (34.0, 26.0, 2.0 + 36.0, {"accel": 0.5, "tauCACCToACC": 1.4},
+     {"acc_closing", "acc_closing (kept)", "speed", "speed (kept)"}),
+    # gap control at 55 m/s settles beyond 100 m: the ACC law's speed control there
+    (55.0, 55.0, 2.0 + 80.0, {"accel": 3.0, "tauCACCToACC": 1.9},
+     {"acc_collision_avoidance", "acc_collision_avoidance (kept)", "acc_speed (kept)"}),
+    # starting in 1.5-2 s: speed control until a choice
+    (20.0, 20.0, 2.0 + 35.0, {"tauCACCToACC": 1.2}, {"speed (kept)", "acc_closing"}),
+    # inserted inside its minGap: emergency braking out of it
+    (20.0, 20.0, 1.5, {"tauCACCToACC": 1.0}, {"acc_collision_avoidance"}),
+])
+def test_cacc_mode_switching_is_sumos(lead_mps: float, follower_mps: float, gap_m: float,
+                                      vtype: dict, laws: set, tmp_path: Path) -> None:
+    model = FOLLOWER_MODELS["sumo-cacc"]
+    vt = {**_CACC, **vtype}
+    sc = replay_scenario(_synthetic(lead_mps, follower_mps, gap_m, n=400), "sumo-cacc",
+                         recording=False)
+    sc = apply_overrides(sc, {"ego.per_ego.vtype": [vt], "ego.radar_range_m": 500.0})
+    pos, v, gap = _run(sc, tmp_path)
+    speed, g = model.simulate(model.row_from_vtype(vt)[None], pos[:, 0], v[:, 0], 4.5,
+                              gap[0, 1], v[0, 1], 0.1, speed_limit_mps=sc.road.speed_limit_mps)
+    np.testing.assert_allclose(speed[0], v[:, 1], rtol=0, atol=TOL)
+    np.testing.assert_allclose(g[0], gap[:, 1], rtol=0, atol=TOL)
+    assert laws <= set(_cacc_laws(vt, v[:, 1], gap[:, 1], False)), laws
+
+
+def _two_cacc_behind(lead_mps: np.ndarray, gaps_m: tuple[float, float],
+                     tmp: Path, **overrides: float) -> tuple[np.ndarray, ...]:
+    """Two CACC cars (`_CACC`; the first at tauCACCToACC 1 s) at 30 and 20 m/s behind
+    a lead on ``lead_mps`` (10 Hz): each simulated here on SUMO's leader; the max
+    speed differences, SUMO's speeds and the step."""
+    model = FOLLOWER_MODELS["sumo-cacc"]
+    n = lead_mps.size
+    p = Platoon(path="synthetic.csv", layout="raw", time_s=np.arange(n) * 0.1, time0_s=0.0,
+                speed_mps=np.column_stack([lead_mps, np.full((n, 2), lead_mps[0])]),
+                spacing_m=np.tile(gaps_m, (n, 1)), position_m=None, lengths_m=np.full(3, 4.5),
+                type_ids=None, labels="default")
+    rows = [{**_CACC, "tauCACCToACC": 1.0}, _CACC]
+    sc = replay_scenario(p, "sumo-cacc", leader=0, followers=[1, 2], recording=False)
+    sc = apply_overrides(sc, {"ego.per_ego.vtype": rows, "ego.radar_range_m": 500.0,
+                              **{f"simulation.{k}": x for k, x in overrides.items()}})
+    pos, v, gap = _run(sc, tmp)
+    dt = sc.simulation.step_length_s
+    assert v.shape[0] == round((n - 1) * 0.1 / dt) + 1
+    for i, vt in enumerate(rows):
+        speed, g = model.simulate(model.row_from_vtype(vt)[None], pos[:, i], v[:, i], 4.5,
+                                  gap[0, i + 1], v[0, i + 1], dt,
+                                  speed_limit_mps=sc.road.speed_limit_mps,
+                                  leader_decel_mps2=(9.0, _CACC["decel"])[i],
+                                  leader_is_cacc=i == 1)
+        np.testing.assert_allclose(speed[0], v[:, i + 1], rtol=0, atol=TOL)
+        np.testing.assert_allclose(g[0], gap[:, i + 1], rtol=0, atol=TOL)
+    return v, gap
+
+
+@pytest.mark.sumo
+def test_cacc_string_on_a_shorter_step_is_sumos(tmp_path: Path) -> None:
+    """At 0.05 s SUMO scales the CACC's speed change (ACC law, CACC law) by dt / 0.1."""
+    lead = np.concatenate([np.full(100, 30.0), np.linspace(30.0, 24.0, 100), np.full(200, 24.0)])
+    _two_cacc_behind(lead, (2.0 + 60.0, 2.0 + 25.0), tmp_path, step_length_s=0.05,
+                     plant_substep_s=0.05)
+
+
+@pytest.mark.sumo
+def test_cacc_string_through_a_stop_is_sumos(tmp_path: Path) -> None:
+    """The lead brakes to a standstill for 10 s and drives off: the low-speed margin of
+    the ACC law, the CACC creeping up to its leader (the override at gaps below
+    2 m, SUMO's snap of speeds below 1e-5 m/s to 0) and the start."""
+    t = np.arange(500) * 0.1
+    lead = np.clip(20.0 - 2.0 * np.clip(t - 2.0, 0.0, None), 0.0, None)
+    lead = np.where(t > 22.0, np.minimum(1.5 * (t - 22.0), 15.0), lead)
+    v, gap = _two_cacc_behind(lead, (2.0 + 22.0, 2.0 + 14.0), tmp_path)
+    assert np.sum(v[:, 2] == 0.0) > 20 and np.min(gap[:, 2] - _CACC["minGap"]) < 1e-4
 
 
 @pytest.mark.sumo
