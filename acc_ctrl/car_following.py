@@ -781,7 +781,9 @@ class _Cacc(_Acc):
             scale = dt_s / CACC_GAIN_STEP_S if dt_s < CACC_GAIN_STEP_S else 1.0
             k_g = scale * float(vt.extra[f"{pre}GainGap"][0])
             k_d = scale * float(vt.extra[f"{pre}GainGapDot"][0])
-            return k_g, 1.0 - k_g * tau - k_d - k_d * tau / dt_s, k_d, k_d * tau / dt_s
+            f = (k_g, 1.0 - k_g * tau - k_d - k_d * tau / dt_s, k_d, k_d * tau / dt_s)
+            _check_own_loop_stable(f, dt_s)
+            return f
         tau_acc = float(vt.extra["tauCACCToACC"][0])
         if (tau_acc > CACC_SPEED_CONTROL_TIME_GAP_S and (tau_acc - float(vt.tau[0])) * speed_mps
                 > float(vt.extra["speedControlMinGap"][0])):
@@ -799,8 +801,10 @@ class _Cacc(_Acc):
                 acc_row[i] = tau_acc
             else:
                 acc_row[i] = float(row[self.params.index(self.spec(q.vtype_attr))])
-        return SUMO_ACC.linear_step(acc_row, speed_mps, speed_limit_mps=speed_limit_mps,
-                                    dt_s=dt_s, regime=regime)
+        f = SUMO_ACC.linear_step(acc_row, speed_mps, speed_limit_mps=speed_limit_mps,
+                                 dt_s=dt_s, regime=regime)
+        _check_own_loop_stable(f, dt_s)
+        return f
 
     def _check_no_override(self, vt: _Vt, g2p: float, v: float, limit: float, dt: float,
                            leader_is_cacc: bool) -> None:
@@ -817,6 +821,19 @@ class _Cacc(_Acc):
             raise ConfigError("speed_mps", v, f"the safe speed ({safe:.2f} m/s) + "
                               f"{over:g} m/s binds at the equilibrium gap {g2p:.2f} m: "
                               "no linear model")
+
+
+def _check_own_loop_stable(f: tuple[float, ...], dt: float) -> None:
+    """`ConfigError` unless the follower's own loop (behind a leader at constant speed)
+    is stable: a ``Gamma`` of an unstable loop is no string gain.  Its poles are the
+    roots of ``(z^2 - f_v z - f_p)(z - 1) + f_g dt z^2`` (`_gamma`'s denominator)."""
+    f_g, f_v = f[0], f[1]
+    f_p = f[3] if len(f) > 3 else 0.0
+    radius = float(np.max(np.abs(np.roots([1.0, f_g * dt - 1.0 - f_v, f_v - f_p, f_p]))))
+    if not radius < 1.0:
+        raise ConfigError("params", [round(x, 6) for x in f],
+                          f"the follower's own loop is unstable there (pole radius "
+                          f"{radius:.4f}): no string gain")
 
 
 def _cacc_gains() -> tuple[ParamSpec, ...]:

@@ -224,18 +224,20 @@ def test_cacc_mode_switching_is_sumos(lead_mps: float, follower_mps: float, gap_
     assert laws <= set(_cacc_laws(vt, v[:, 1], gap[:, 1], False)), laws
 
 
-def _two_cacc_behind(lead_mps: np.ndarray, gaps_m: tuple[float, float],
-                     tmp: Path, **overrides: float) -> tuple[np.ndarray, ...]:
-    """Two CACC cars (`_CACC`; the first at tauCACCToACC 1 s) at 30 and 20 m/s behind
-    a lead on ``lead_mps`` (10 Hz): each simulated here on SUMO's leader; the max
-    speed differences, SUMO's speeds and the step."""
+def _two_cacc_behind(lead_mps: np.ndarray, gaps_m: tuple[float, float], tmp: Path,
+                     base: dict | None = None, **overrides: float) -> tuple[np.ndarray, ...]:
+    """Two CACC cars (``base``, default `_CACC`; the first at tauCACCToACC 1 s) at the
+    lead's first speed behind a lead on ``lead_mps`` (10 Hz), ``simulation.*``
+    ``overrides``: each simulated here on SUMO's leader and compared; SUMO's speeds
+    and gaps."""
+    base = base or _CACC
     model = FOLLOWER_MODELS["sumo-cacc"]
     n = lead_mps.size
     p = Platoon(path="synthetic.csv", layout="raw", time_s=np.arange(n) * 0.1, time0_s=0.0,
                 speed_mps=np.column_stack([lead_mps, np.full((n, 2), lead_mps[0])]),
                 spacing_m=np.tile(gaps_m, (n, 1)), position_m=None, lengths_m=np.full(3, 4.5),
                 type_ids=None, labels="default")
-    rows = [{**_CACC, "tauCACCToACC": 1.0}, _CACC]
+    rows = [{**base, "tauCACCToACC": 1.0}, base]
     sc = replay_scenario(p, "sumo-cacc", leader=0, followers=[1, 2], recording=False)
     sc = apply_overrides(sc, {"ego.per_ego.vtype": rows, "ego.radar_range_m": 500.0,
                               **{f"simulation.{k}": x for k, x in overrides.items()}})
@@ -246,7 +248,7 @@ def _two_cacc_behind(lead_mps: np.ndarray, gaps_m: tuple[float, float],
         speed, g = model.simulate(model.row_from_vtype(vt)[None], pos[:, i], v[:, i], 4.5,
                                   gap[0, i + 1], v[0, i + 1], dt,
                                   speed_limit_mps=sc.road.speed_limit_mps,
-                                  leader_decel_mps2=(9.0, _CACC["decel"])[i],
+                                  leader_decel_mps2=(9.0, base["decel"])[i],
                                   leader_is_cacc=i == 1)
         np.testing.assert_allclose(speed[0], v[:, i + 1], rtol=0, atol=TOL)
         np.testing.assert_allclose(g[0], gap[:, i + 1], rtol=0, atol=TOL)
@@ -259,6 +261,16 @@ def test_cacc_string_on_a_shorter_step_is_sumos(tmp_path: Path) -> None:
     lead = np.concatenate([np.full(100, 30.0), np.linspace(30.0, 24.0, 100), np.full(200, 24.0)])
     _two_cacc_behind(lead, (2.0 + 60.0, 2.0 + 25.0), tmp_path, step_length_s=0.05,
                      plant_substep_s=0.05)
+
+
+@pytest.mark.sumo
+def test_cacc_string_behind_a_hard_braking_lead_is_sumos(tmp_path: Path) -> None:
+    """The lead brakes at 8 m/s^2, the CACCs' decel is 4.5: the safe-speed override
+    binds (SUMO's safe speed there without its emergency correction)."""
+    t = np.arange(300) * 0.1
+    lead = np.clip(25.0 - 8.0 * np.clip(t - 3.0, 0.0, None), 5.0, None)
+    _two_cacc_behind(lead, (2.0 + 30.0, 2.0 + 15.0), tmp_path,
+                     base={**_CACC, "decel": 4.5})
 
 
 @pytest.mark.sumo
