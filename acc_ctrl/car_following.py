@@ -11,8 +11,9 @@ fitted here behaves the same when SUMO drives it:
 ==============  ====================  =============================================
 ``sumo-acc``    ``ACC``               tau, minGap, accel, decel, the gap-closing and
                                       collision-avoidance gains
-``sumo-cacc``   ``CACC``              tau, minGap, accel, decel, the CACC gap-control,
-                                      gap-closing and collision-avoidance gains
+``sumo-cacc``   ``CACC``              tau, minGap, accel, decel, tauCACCToACC, the
+                                      CACC's gap-control, gap-closing and collision-
+                                      avoidance gains, its ACC law's gains as ``ACC``
 ``idm``         ``IDM``               tau, minGap, accel, decel, delta
 ``krauss``      ``Krauss``            tau, minGap, accel, decel (sigma held at 0)
 ==============  ====================  =============================================
@@ -37,7 +38,10 @@ laws (each class's ``_follow``) follow SUMO's sources ``MSCFModel.cpp``
 emergency-deceleration correction), ``MSCFModel_ACC.cpp``, ``MSCFModel_CACC.cpp``,
 ``MSCFModel_IDM.cpp`` (one ``idmStepping`` iteration per 0.1 s step: SUMO rounds
 ``0.1 / 0.25`` to one) and ``MSCFModel_Krauss.cpp`` (no dawdling at sigma 0); the
-driver-state perception errors SUMO can add are off (no driver-state device).
+driver-state perception errors SUMO can add are off (no driver-state device).  For
+the CACC, SUMO's ``MSVehicle::executeMove`` also sets a next speed below
+``0.1 NUMERICAL_EPS dt`` to 0 (it does so for every model; the others leave it out,
+see `FollowerModel._snaps_to_halt`).
 ``tests/scenarios/test_car_following_sumo.py`` holds every model against SUMO itself.
 
 Bounds of the calibrated parameters
@@ -67,6 +71,18 @@ The ACC's gap-control pair (``gapControlGainSpace``, ``gapControlGainSpeed``) an
 its speed-control gain act only within 0.1 m/s of the speed limit or beyond 100 m
 of gap (SUMO's thresholds); a replayed platoon below the limit never reaches them,
 so they stay at SUMO's defaults (they are not identifiable from such data).
+
+The CACC (``sumo-cacc``) follows a CACC car with its own per-step law and any other
+car (a measured one) with SUMO's ACC law at ``tauCACCToACC``; ``simulate``'s
+``leader_is_cacc`` says which.  Its per-step gains are bracketed around SUMO's
+defaults (Xiao, Wang and van Arem 2017): down by 10-22, up to 1 per step for the
+spacing gains (a whole spacing error corrected in one step; the gap-closing one to
+0.1) and 0.5 for the speed-error gains.  Its speed control (gain and the
+``speedControlMinGap`` of 1.66 m) and the safe-speed margin
+``collisionAvoidanceOverride`` stay at SUMO's defaults.  Its ``tau`` is also the
+reaction time of the safe speed that bounds it: behind the replayed lead (9 m/s^2
+of apparent deceleration) a CACC at SUMO's tau of 1.5 s and decel of 4.5 m/s^2
+sits on that bound, not on its law.
 
 Imports numpy only.
 """
@@ -137,7 +153,7 @@ _OPENACC = "Makridis et al. 2021 (OpenACC, time gaps 1.1-1.2 s), widened"
 _MILANES = "Milanes & Shladover 2014, TR-C 48 (0.23 /s^2, 0.07 /s), x/÷ 10-20"
 _XIAO = "Xiao, Wang & van Arem 2017, TRR 2623 (SUMO's defaults), x/÷ 10-20"
 _XIAO_STEP = ("Xiao, Wang & van Arem 2017, TRR 2623 (SUMO's CACC defaults, per 0.1 s step), "
-              "÷ 10-20; at most 1 per step (a whole error in one step)")
+              "÷ 10-22; up to 1 (K_g: a whole spacing error in one step) or 0.5 (K_d)")
 _SUMO = "physical range; below SUMO's emergencyDecel (9 m/s^2)"
 
 

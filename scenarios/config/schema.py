@@ -644,10 +644,11 @@ class PerEgoConfig:
     Attributes
     ----------
     vtype : list of table
-        SUMO-model egos (``sumo-acc``, ``idm``, ``krauss``): each ego's own vType
-        attributes, the calibrated parameters of `acc_ctrl.car_following` by their
-        SUMO names (``tau``, ``minGap``, ``accel``, ``decel``, the ACC's gains, the
-        IDM's ``delta``), each inside its bounds; an ego's table may leave any out
+        SUMO-model egos (``sumo-acc``, ``sumo-cacc``, ``idm``, ``krauss``): each ego's
+        own vType attributes, the calibrated parameters of `acc_ctrl.car_following` by
+        their SUMO names (``tau``, ``minGap``, ``accel``, ``decel``, the ACC's and the
+        CACC's gains, the CACC's ``tauCACCToACC``, the IDM's ``delta``), each inside
+        its bounds; an ego's table may leave any out
         (the scenario's value).  Left out: the same vType for every ego.
     """
 
