@@ -102,8 +102,8 @@ def main() -> None:
             ss = f["string_stability"] or {}
             print(f"  type {f['type_id']}: link RMSE {f['rmse_spacing_m']:.2f} m (numpy "
                   f"{f['rmse_spacing_numpy_m']:.2f}); peak |Gamma| "
-                  f"{ss.get('peak_gain', float('nan')):.3f} at "
-                  f"{ss.get('freq_hz', float('nan')):.3f} Hz; "
+                  f"{ss.get('peak_gain') or float('nan'):.3f} at "
+                  f"{ss.get('freq_hz') or float('nan'):.3f} Hz; "
                   + ", ".join(f"{k} {v:.3f}" for k, v in f["params"].items()))
         for r in rows:
             print(f"  {r['replay']}: types {r['types']}, spacing RMSE "

@@ -196,12 +196,17 @@ def _sumo_verdict(model: Any, row: np.ndarray, speed_mps: float, *,
                   speed_limit_mps: float, dt_s: float) -> dict[str, Any]:
     """Peak ``|Gamma|`` and its frequency of a calibrated SUMO-model follower, its step
     linearised at ``speed_mps`` (`acc_ctrl.car_following.FollowerModel.string_gain`)."""
-    peak, f_hz = model.string_gain(row, speed_mps, speed_limit_mps=speed_limit_mps,
-                                   dt_s=dt_s)
+    what = f"analytic Gamma of SUMO's {model.sumo_model} step, linearised " \
+           "(acc_ctrl.car_following)"
+    try:
+        peak, f_hz = model.string_gain(row, speed_mps, speed_limit_mps=speed_limit_mps,
+                                       dt_s=dt_s)
+    except ConfigError as exc:  # no linear regime there (an unstable loop, an override)
+        return {"peak_gain": None, "freq_hz": None, "string_stable": None,
+                "at_speed_mps": float(speed_mps), "model": what, "why_none": str(exc)}
     return {"peak_gain": float(peak), "freq_hz": float(f_hz),
             "string_stable": bool(peak <= 1.0 + 1e-9), "at_speed_mps": float(speed_mps),
-            "model": f"analytic Gamma of SUMO's {model.sumo_model} step, linearised "
-                     "(acc_ctrl.car_following)"}
+            "model": what}
 
 
 def calibrate(data: str | Path, model: str, out: str | Path, *,

@@ -432,3 +432,20 @@ def test_load_calibration_checks_the_parameters(tmp_path: Path) -> None:
     p.write_text(json.dumps(bad))
     with pytest.raises(ConfigError, match=r"followers\[1\]\.params"):
         load_calibration(p)
+
+
+def test_a_sumo_follower_without_a_linear_regime_gets_no_verdict() -> None:
+    """A calibrated CACC whose step leaves its linear law at the equilibrium (its ACC
+    fallback beyond tauCACCToACC): the verdict says so instead of a number; a row
+    that has one gets the model's own peak."""
+    from acc_ctrl.car_following import SUMO_CACC
+    from scenarios.replay.calibrate import _sumo_verdict
+
+    base = {"tau": 0.6, "decel": 7.5}  # SUMO's default row rides its safe-speed bound
+    good = SUMO_CACC.row_from_vtype({**base, "tauCACCToACC": 1.9})
+    bad = SUMO_CACC.row_from_vtype({**base, "tauCACCToACC": 2.5})
+    ss = _sumo_verdict(SUMO_CACC, bad, 25.0, speed_limit_mps=36.0, dt_s=0.1)
+    assert ss["peak_gain"] is None and ss["string_stable"] is None and ss["why_none"]
+    ss = _sumo_verdict(SUMO_CACC, good, 25.0, speed_limit_mps=36.0, dt_s=0.1)
+    assert ss["peak_gain"] == pytest.approx(SUMO_CACC.string_gain(good, 25.0)[0])
+    assert ss["string_stable"] == (ss["peak_gain"] <= 1.0 + 1e-9)
