@@ -53,6 +53,12 @@ __all__ = [
 EDGE_ID = "road"
 START_NODE_ID = "start"
 END_NODE_ID = "end"
+#: A lane drop (``lane_drop``): the node of the split, and the id of the edge after it
+#: (netconvert names it ``road.<position>``).
+DROP_NODE_ID = "drop"
+DROP_EDGE_PREFIX = "road."
+#: The split must leave this much road on either side of it, m.
+DROP_MARGIN_M = 50.0
 _FORMAT_VERSION = 1  # bump when the XML written or the options change
 _PRECISION = 4
 _CACHE_ENV = "HEV_ACC_CACHE"
@@ -198,6 +204,7 @@ def _write_inputs(
     speed_limit_mps: float,
     lane_width_m: float,
     reserved: Mapping[int, tuple[str, ...]],
+    drop: tuple[float, int] | None = None,
 ) -> tuple[Path, Path]:
     pts = road.points_xyz_m()
     nodes = ET.Element("nodes")
@@ -212,6 +219,9 @@ def _write_inputs(
     })
     for idx, classes in reserved.items():
         ET.SubElement(edge, "lane", index=str(idx), allow=" ".join(classes))
+    if drop is not None:
+        ET.SubElement(edge, "split", pos=_fmt(drop[0]), id=DROP_NODE_ID,
+                      lanes=" ".join(str(i) for i in range(drop[1])))
     nod, edg = folder / "road.nod.xml", folder / "road.edg.xml"
     ET.ElementTree(nodes).write(nod, encoding="utf-8", xml_declaration=True)
     ET.ElementTree(edges).write(edg, encoding="utf-8", xml_declaration=True)
@@ -224,6 +234,7 @@ def network_key(
     speed_limit_mps: float = 27.78,
     lane_width_m: float = 3.5,
     reserved_lanes: Mapping[int, Sequence[str]] | None = None,
+    lane_drop: tuple[float, int] | None = None,
 ) -> str:
     """SHA-256 (hex) of everything the network depends on.
 
@@ -231,6 +242,7 @@ def network_key(
     format version. The road's name and description are not part of it.
     """
     reserved = _check_options(lanes, speed_limit_mps, lane_width_m, reserved_lanes)
+    drop = _check_lane_drop(lane_drop, lanes, road)
     h = hashlib.sha256()
     for arr in (road.x_m, road.y_m, road.z_m, road.dist_m):
         h.update(np.ascontiguousarray(arr, dtype="<f8").tobytes())
@@ -238,6 +250,8 @@ def network_key(
             "lane_width_m": float(lane_width_m),
             "reserved_lanes": {str(k): list(v) for k, v in reserved.items()},
             "netconvert": netconvert_version(), "format": _FORMAT_VERSION}
+    if drop is not None:  # only then: the networks without a drop keep their keys
+        opts["lane_drop"] = [drop[0], drop[1]]
     h.update(json.dumps(opts, sort_keys=True).encode())
     return h.hexdigest()
 
@@ -262,6 +276,7 @@ def build_network(
     reserved_lanes: Mapping[int, Sequence[str]] | None = None,
     cache_dir: str | Path | None = None,
     name: str | None = None,
+    lane_drop: tuple[float, int] | None = None,
 ) -> Path:
     """Build (or reuse from the cache) the SUMO network of ``road``.
 
@@ -282,6 +297,11 @@ def build_network(
         Where networks are kept; default `cache_root()`.
     name : str, optional
         File name prefix; default ``road.name``.
+    lane_drop : (float, int), optional
+        ``(position_m, lanes_after)``: the edge is split at ``position_m`` (along the
+        road's 3-D length) into ``road`` with ``lanes`` lanes and `DROP_EDGE_PREFIX`
+        ``+ position`` with the ``lanes_after`` rightmost ones (the leftmost lanes end
+        there; netconvert's ``<split>``).  The route is then both edges.
 
     Returns
     -------
@@ -298,7 +318,8 @@ def build_network(
         When netconvert is missing or fails, or its output does not match the road.
     """
     reserved = _check_options(lanes, speed_limit_mps, lane_width_m, reserved_lanes)
-    key = network_key(road, lanes, speed_limit_mps, lane_width_m, reserved)
+    key = network_key(road, lanes, speed_limit_mps, lane_width_m, reserved, lane_drop=lane_drop)
+    drop = _check_lane_drop(lane_drop, lanes, road)
     folder = Path(cache_dir).expanduser() if cache_dir is not None else cache_root()
     folder.mkdir(parents=True, exist_ok=True)
     target = folder / f"{_safe_name(name or road.name)}_{key[:16]}.net.xml"
@@ -307,7 +328,7 @@ def build_network(
     with tempfile.TemporaryDirectory(prefix=".build-", dir=folder) as tmp:
         work = Path(tmp)
         nod, edg = _write_inputs(road, work, int(lanes), float(speed_limit_mps),
-                                 float(lane_width_m), reserved)
+                                 float(lane_width_m), reserved, drop)
         out = work / "out.net.xml"
         _run_netconvert([
             "--node-files", nod.name, "--edge-files", edg.name, "--output-file", out.name,
@@ -317,7 +338,11 @@ def build_network(
             "--precision", str(_PRECISION),
         ], cwd=work)
         try:
-            verify_network(out, road, lanes=int(lanes), speed_limit_mps=float(speed_limit_mps))
+            if drop is None:
+                verify_network(out, road, lanes=int(lanes),
+                               speed_limit_mps=float(speed_limit_mps))
+            else:
+                verify_lane_drop(out, road, int(lanes), drop)
         except ConfigError as exc:
             raise NetBuildError(f"netconvert output does not match the road: {exc}") from None
         os.replace(out, target)  # atomic: readers see no file or a whole one
@@ -448,6 +473,65 @@ def verify_network(
     if speed_limit_mps is not None and abs(info.speed_limit_mps - speed_limit_mps) > 1e-3:
         raise ConfigError(f"{where} speed", info.speed_limit_mps, f"expected {speed_limit_mps}")
     return info
+
+
+def _check_lane_drop(lane_drop: tuple[float, int] | None, lanes: int,
+                     road: RoadProfile) -> tuple[float, int] | None:
+    """A valid ``(position_m, lanes_after)`` (rounded as netconvert gets it), or None."""
+    if lane_drop is None:
+        return None
+    pos, after = lane_drop
+    if isinstance(after, bool) or not isinstance(after, (int, np.integer)) \
+            or not 1 <= after < lanes:
+        raise ConfigError("lane_drop", after, f"lanes after the drop must be in 1..{lanes - 1}")
+    check_positive("lane_drop", pos)
+    length = float(road.length3d_m)
+    if not DROP_MARGIN_M <= pos <= length - DROP_MARGIN_M:
+        raise ConfigError("lane_drop", pos,
+                          f"must be within the {length:.0f} m road, {DROP_MARGIN_M:g} m from "
+                          "either end")
+    return float(_fmt(float(pos))), int(after)
+
+
+def verify_lane_drop(net_path: str | Path, road: RoadProfile, lanes: int,
+                     drop: tuple[float, int], tol_m: float = 0.01) -> NetworkInfo:
+    """Check a lane-drop network: two edges in a row, ``lanes`` then ``drop[1]`` lanes,
+    the end nodes at the road's ends, and the route (both edges and the junction's
+    internal lane) as long as the road's 3-D length."""
+    net = _read_net(net_path)
+    where = f"{net_path}"
+    info = network_info(net_path)
+    if len(info.edge_ids) != 2:
+        raise ConfigError(where, list(info.edge_ids), "expected two edges (a lane drop)")
+    counts = [net.getEdge(e).getLaneNumber() for e in info.edge_ids]
+    if counts != [lanes, drop[1]]:
+        raise ConfigError(f"{where} lanes", counts, f"expected {[lanes, drop[1]]}")
+    pts = road.points_xyz_m()
+    for node_id, expected in ((START_NODE_ID, pts[0]), (END_NODE_ID, pts[-1])):
+        got = np.asarray(net.getNode(node_id).getCoord3D(), dtype=float)
+        if float(np.max(np.abs(got - expected))) > tol_m:
+            raise ConfigError(f"{where} node {node_id}", tuple(got.round(4)),
+                              "differs from the road's end point")
+    full = sumolib_route_length_m(net_path)
+    if abs(full - road.length3d_m) > 1.0:
+        raise ConfigError(f"{where} route length", round(full, 3),
+                          f"expected the road's 3-D length {road.length3d_m:.3f} m")
+    return info
+
+
+def sumolib_route_length_m(net_path: str | Path) -> float:
+    """The route's length with the junctions' internal lanes, m."""
+    import sumolib
+
+    net = sumolib.net.readNet(str(net_path), withInternal=True)
+    edges = [net.getEdge(e) for e in network_info(net_path).edge_ids]
+    total = sum(e.getLength() for e in edges)
+    for a, b in zip(edges, edges[1:], strict=False):
+        conns = a.getConnections(b)
+        via = conns[0].getViaLaneID() if conns else ""
+        if via:
+            total += net.getLane(via).getLength()
+    return float(total)
 
 
 # ------------------------------------------------------------------------------- CLI

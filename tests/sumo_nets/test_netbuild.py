@@ -109,3 +109,47 @@ def test_net_command_writes_a_checked_network(cache: Path, tmp_path: Path) -> No
     missing = tmp_path / "missing.csv"
     assert cli.main(["net", str(missing), "--out", str(tmp_path / "c.net.xml")]) == 2
     assert not (tmp_path / "c.net.xml").exists()
+
+
+# ------------------------------------------------------------------------ lane drop
+def test_lane_drop_ends_the_leftmost_lanes_and_keeps_the_route_length(cache: Path) -> None:
+    import sumolib
+
+    road = RoadProfile.constant_grade(3000.0, 2.0, step_m=100.0)
+    path = build_network(road, lanes=3, lane_drop=(1500.0, 2))
+    assert route_edges(path) == ["road", "road.1500"]
+    net = sumolib.net.readNet(str(path), withInternal=True)
+    before, after = net.getEdge("road"), net.getEdge("road.1500")
+    assert (before.getLaneNumber(), after.getLaneNumber()) == (3, 2)
+    # the two right lanes carry on, the left one ends at the junction
+    outgoing = {ln.getIndex(): [c.getToLane().getID() for c in ln.getOutgoing()]
+                for ln in before.getLanes()}
+    assert outgoing == {0: ["road.1500_0"], 1: ["road.1500_1"], 2: []}
+    # the split is where it was asked (the junction's internal lane straddles it)
+    assert before.getLength() == pytest.approx(1500.0 * math.hypot(1.0, 0.02), abs=10.0)
+    assert before.getLength() < 1500.0 * math.hypot(1.0, 0.02)
+    # both edges and the junction: the road's 3-D length (SUMO's own lengths)
+    assert netbuild.sumolib_route_length_m(path) == pytest.approx(road.length3d_m, abs=1.0)
+    np.testing.assert_allclose(net.getNode("end").getCoord3D(), road.points_xyz_m()[-1],
+                               atol=1e-2)
+
+
+def test_lane_drop_is_part_of_the_key_only_when_given(cache: Path) -> None:
+    road = RoadProfile.flat(2000.0)
+    plain = netbuild.network_key(road, lanes=3)
+    assert netbuild.network_key(road, lanes=3, lane_drop=None) == plain
+    dropped = netbuild.network_key(road, lanes=3, lane_drop=(1000.0, 2))
+    assert dropped != plain
+    assert netbuild.network_key(road, lanes=3, lane_drop=(1000.0, 1)) != dropped
+
+
+@pytest.mark.parametrize(("drop", "match"), [
+    ((1000.0, 3), "lanes after the drop"), ((1000.0, 0), "lanes after the drop"),
+    ((1000.0, True), "lanes after the drop"), ((10.0, 2), "from either end"),
+    ((1990.0, 2), "from either end"), ((-5.0, 2), "lane_drop"),
+])
+def test_bad_lane_drop_is_a_config_error(cache: Path, drop: tuple[float, int],
+                                         match: str) -> None:
+    with pytest.raises(ConfigError, match=match):
+        build_network(RoadProfile.flat(2000.0), lanes=3, lane_drop=drop)
+    assert not list(cache.glob("*.net.xml"))
