@@ -24,6 +24,9 @@ LEAD_START_MARGIN_M = 100.0
 SUMO_INSERTION_SLACK_M = 0.5
 #: The lead never starts closer to the road's start than this, m.
 LEAD_START_MIN_M = 300.0
+#: Mixed traffic (``traffic.enabled``): the lead's automatic start is this far upstream
+#: of the lane drop, m (`scenarios.cosim.traffic`).
+TRAFFIC_FRONT_GAP_M = 1000.0
 
 
 def initial_lead_speed_mps(sc: Scenario) -> float:
@@ -85,10 +88,13 @@ def lead_start_pos_m(sc: Scenario, speed_mps: float | None = None,
     """The lead's departure position: as set, or just ahead of the whole string.
 
     The automatic position leaves `LEAD_START_MARGIN_M` behind the last ego and is
-    at least `LEAD_START_MIN_M`.
+    at least `LEAD_START_MIN_M`; in mixed traffic it is `TRAFFIC_FRONT_GAP_M` upstream
+    of the lane drop.
     """
     if sc.lead.start_pos_m is not None:
         return float(sc.lead.start_pos_m)
+    if sc.traffic.enabled:  # mixed traffic: the population's front near the drop
+        return float(sc.traffic.drop_start_m - TRAFFIC_FRONT_GAP_M)
     length = ego_length_m(sc) if ego_length is None else ego_length
     if sc.ego.initial_gaps_m or sc.ego.lengths_per_ego_m:
         each = sc.ego.lengths_per_ego_m

@@ -858,6 +858,84 @@ class EnergyConfig:
                         "needs FASTSim (pip install -e \".[fastsim]\")")
 
 
+HumanModel = Literal["krauss", "idm"]
+
+
+@dataclass(frozen=True)
+class TrafficConfig:
+    """Mixed traffic ``[traffic]``: HEV-ACC egos spread among human drivers on a
+    multi-lane road with a lane drop (`scenarios.cosim.traffic`).
+
+    With ``enabled`` the run is no string: at t = 0 a population of ``vehicles`` cars
+    stands on the road behind the lead, staggered over ``road.lanes`` lanes at the
+    spacing that carries ``demand_vehicles_per_hour`` at the lead's initial speed; a
+    share ``penetration`` of them (evenly spread, front to back) are HEV egos under
+    ``ego.controller``, the others SUMO drivers of ``human_model``.  ``ego.count`` is
+    then ``round(penetration * vehicles)`` (leave it out).  Each ego's leader is
+    whatever SUMO says is ahead on its lane, and it changes lanes under SUMO's own
+    lane-change model; the plant keeps its speed.  The road has ``road.lanes`` lanes up
+    to ``drop_start_m`` and ``lanes_after_drop`` after it (the leftmost ones end); a
+    loop detector on every lane ``detector_offset_m`` downstream of the drop counts the
+    throughput.  ``metrics.json``'s ``traffic`` block holds the measures
+    (`analysis.traffic`).
+
+    Attributes
+    ----------
+    enabled : bool
+        Run mixed traffic instead of a string (needs road.lanes >= 2, ego.controller
+        pid or smc).
+    penetration : float
+        Share of the population that are HEV egos (0 to 1).
+    vehicles : int
+        The population behind the lead: HEV egos and human drivers (1 to 1000).
+    demand_vehicles_per_hour : float
+        Flow the population carries at the lead's initial speed over all lanes,
+        vehicles/h: it sets the spacing of the cars in each lane.
+    human_model : str
+        SUMO's car-following model of the human drivers: ``krauss`` or ``idm``.
+    human_sigma : float
+        The human drivers' imperfection (SUMO's sigma, 0 to 1; 0.5: SUMO's default).
+    human_tau_s : float
+        The human drivers' desired time headway (SUMO's tau), s.
+    drop_start_m : float
+        Where the dropped lanes end: position along the road, m (from its start).
+    lanes_after_drop : int
+        Lanes after the drop (1 to road.lanes - 1).
+    detector_offset_m : float
+        The throughput detector's distance downstream of the drop, m.
+    detector_period_s : float
+        The detectors' aggregation period, s.
+    wave_low_mps : float
+        A stop-and-go wave starts where the local mean speed falls below this, m/s.
+    wave_high_mps : float
+        ... and ends where it recovers above this, m/s (> wave_low_mps: the hysteresis).
+    """
+
+    enabled: bool = False
+    penetration: float = _within(0.3, 0.0, 1.0)
+    vehicles: int = _within(300, 1, 1000)
+    demand_vehicles_per_hour: float = _within(6000.0, 1.0, 20000.0)
+    human_model: HumanModel = "krauss"
+    human_sigma: float = _within(0.5, 0.0, 1.0)
+    human_tau_s: float = _within(1.0, 0.1, 5.0)
+    drop_start_m: float = _positive(9000.0)
+    lanes_after_drop: int = _within(2, 1, 7)
+    detector_offset_m: float = _positive(500.0)
+    detector_period_s: float = _positive(10.0)
+    wave_low_mps: float = _within(5.0, 0.0, 70.0)
+    wave_high_mps: float = _within(10.0, 0.0, 70.0)
+
+    def validate(self, p: str, col: Collector) -> None:
+        lo, hi = f"{p}.wave_low_mps", f"{p}.wave_high_mps"
+        if col.ok(lo, hi) and self.wave_high_mps <= self.wave_low_mps:
+            col.add(hi, self.wave_high_mps, "must be above wave_low_mps (the hysteresis)")
+
+
+def traffic_ego_count(traffic: TrafficConfig) -> int:
+    """HEV egos in a mixed-traffic population: ``penetration * vehicles``, rounded half up."""
+    return int(math.floor(traffic.penetration * traffic.vehicles + 0.5))
+
+
 @dataclass(frozen=True)
 class Scenario:
     """A complete scenario (left-out values are None: see `resolved`).
@@ -886,6 +964,9 @@ class Scenario:
         ``[output]``.
     energy : table
         ``[energy]``.
+    traffic : table
+        ``[traffic]``: mixed traffic instead of a string (left out of files while
+        disabled).
     """
 
     name: str = "highway"
@@ -899,6 +980,10 @@ class Scenario:
     cut_in: CutInConfig = field(default_factory=CutInConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     energy: EnergyConfig = field(default_factory=EnergyConfig)
+    # Left out of files and hashes while it is the default (disabled), so that every
+    # scenario without mixed traffic keeps its hash.
+    traffic: TrafficConfig = field(default_factory=TrafficConfig,
+                                   metadata={"omit_default": True})
     base_dir: str = "."
 
     def validate(self, p: str, col: Collector) -> None:
@@ -918,6 +1003,8 @@ class Scenario:
             for exc in trace_errors(self.lead.profile.csv, self.base_dir, dur):
                 col.add_error(exc)
         _check_sensor_steps(self, col)
+        if self.traffic.enabled:
+            _check_traffic(self, col)
 
     # ------------------------------------------------------------------ helpers
     def replace(self, **changes: Any) -> Scenario:
@@ -981,9 +1068,24 @@ def scenario_from_dict(data: dict[str, Any], base_dir: str | Path = ".") -> Scen
     col = Collector()
     sc = _build(Scenario, data, "", col)
     sc = dataclasses.replace(sc, base_dir=str(base_dir))
+    if sc.traffic.enabled:
+        sc = _with_traffic_egos(sc, data, col)
     _validate_tree(sc, "", col)
     col.raise_if_any()
     return sc
+
+
+def _with_traffic_egos(sc: Scenario, data: dict[str, Any], col: Collector) -> Scenario:
+    """Mixed traffic: ``ego.count`` is the population's share of egos (given: an error
+    unless it is that number)."""
+    n = traffic_ego_count(sc.traffic)
+    ego = data.get("ego")
+    given = ego.get("count") if isinstance(ego, dict) else None
+    if given is not None and given != n:
+        col.add("ego.count", given,
+                f"set by traffic.penetration x traffic.vehicles in mixed traffic ({n}); "
+                "leave it out")
+    return dataclasses.replace(sc, ego=dataclasses.replace(sc.ego, count=n))
 
 
 def apply_overrides(sc: Scenario, overrides: dict[str, Any]) -> Scenario:
@@ -1006,6 +1108,10 @@ def apply_overrides(sc: Scenario, overrides: dict[str, Any]) -> Scenario:
             node = node.setdefault(k, {})
         node[keys[-1]] = value
     col.raise_if_any()
+    traffic = data.get("traffic")
+    if isinstance(traffic, dict) and traffic.get("enabled") is True \
+            and "ego.count" not in overrides and isinstance(data.get("ego"), dict):
+        data["ego"].pop("count", None)  # mixed traffic sets it (`traffic_ego_count`)
     kind = overrides.get("lead.profile.kind")
     if isinstance(kind, str) and kind in PROFILE_FIELDS and kind != sc.lead.profile.kind:
         prof = data["lead"]["profile"]
@@ -1079,6 +1185,33 @@ def _check_vehicle(sc: Scenario, col: Collector) -> None:
             VehicleParams(**{k: v})
         except ConfigError as exc:
             col.add(f"ego.vehicle.{exc.field}", exc.value, exc.reason)
+
+
+def _check_traffic(sc: Scenario, col: Collector) -> None:
+    """Mixed traffic (``traffic.enabled``): what it cannot be combined with."""
+    if col.ok("road.lanes") and sc.road.lanes < 2:
+        col.add("road.lanes", sc.road.lanes, "mixed traffic (traffic.enabled) needs >= 2 "
+                "(a lane drop)")
+    elif col.ok("road.lanes", "traffic.lanes_after_drop") \
+            and sc.traffic.lanes_after_drop >= sc.road.lanes:
+        col.add("traffic.lanes_after_drop", sc.traffic.lanes_after_drop,
+                f"must be below road.lanes ({sc.road.lanes})")
+    elif col.ok("lead.lane", "traffic.lanes_after_drop") \
+            and sc.lead.lane >= sc.traffic.lanes_after_drop:
+        col.add("lead.lane", sc.lead.lane,
+                f"ends at the lane drop (lanes 0..{sc.traffic.lanes_after_drop - 1} go on); "
+                "the lead never changes lane")
+    if col.ok("ego.controller") and sc.ego.controller not in ("pid", "smc"):
+        col.add("ego.controller", sc.ego.controller,
+                "mixed traffic runs the HEV plant: pid or smc")
+    for name, on in (("road.reserved_lane", sc.road.reserved_lane),
+                     ("cut_in.enabled", sc.cut_in.enabled)):
+        if on:
+            col.add(name, True, "not with traffic.enabled (mixed traffic)")
+    for name in ("initial_speeds_mps", "initial_gaps_m", "lengths_per_ego_m"):
+        if getattr(sc.ego, name) and col.ok(f"ego.{name}"):
+            col.add(f"ego.{name}", list(getattr(sc.ego, name)),
+                    "not with traffic.enabled (the population sets the egos)")
 
 
 def _check_sensor_steps(sc: Scenario, col: Collector) -> None:
@@ -1246,7 +1379,11 @@ def _to_dict(obj: Any) -> Any:
         if isinstance(obj, ProfileConfig):
             names = ["kind", *PROFILE_FIELDS[obj.kind]]
         omit = {f.name for f in dataclasses.fields(obj) if f.metadata.get("omit_empty")}
-        out = {n: _to_dict(getattr(obj, n)) for n in names}
+        default = {f.name for f in dataclasses.fields(obj) if f.metadata.get("omit_default")
+                   and getattr(obj, f.name) == f.default_factory()}  # type: ignore[misc]
+        out = {n: _to_dict(getattr(obj, n)) for n in names if n not in default}
+        if isinstance(obj, Scenario) and obj.traffic.enabled:
+            out["ego"].pop("count", None)  # the population's share (`traffic_ego_count`)
         return {k: v for k, v in out.items() if v is not None and not (k in omit and not v)}
     if isinstance(obj, tuple):
         return [_to_dict(v) for v in obj]
@@ -1271,6 +1408,7 @@ __all__ = [
     "CutInConfig", "EgoConfig", "EnergyConfig", "HeterogeneityConfig", "LeadConfig",
     "OutputConfig", "PidConfig", "ProfileConfig", "ProfileKind", "RoadConfig", "Scenario",
     "SensorConfig", "SensorKind", "SimulationConfig",
-    "SmcConfig", "SumoOutput", "V2VConfig", "VehicleOverrides", "apply_overrides",
+    "SmcConfig", "SumoOutput", "TrafficConfig", "V2VConfig", "traffic_ego_count",
+    "VehicleOverrides", "apply_overrides",
     "bundled_scenario_path", "load_scenario", "read_toml", "scenario_from_dict", "vehicle_params",
 ]

@@ -24,13 +24,16 @@ class SumoActuator:
         self._set_speed = call(conn, "vehicle", "setSpeed")
         self.ego_ids = ids[1:]
 
-    def take_control(self, plant_driven: bool) -> None:
+    def take_control(self, plant_driven: bool, *, ego_lane_changes: bool = False) -> None:
         """After insertion: plant-driven egos in speed mode 0; no string vehicle changes
-        lane on its own."""
+        lane on its own, unless ``ego_lane_changes`` (mixed traffic): the egos then keep
+        SUMO's default lane-change mode (SUMO's model decides their lane changes, the
+        plant still their speed)."""
         for vid in self.ego_ids:
             if plant_driven:
                 self._vehicle.setSpeedMode(vid, SPEED_MODE_PLANT)
-            self._vehicle.setLaneChangeMode(vid, LANE_CHANGE_MODE_NONE)
+            if not ego_lane_changes:
+                self._vehicle.setLaneChangeMode(vid, LANE_CHANGE_MODE_NONE)
         self._vehicle.setLaneChangeMode("lead", LANE_CHANGE_MODE_NONE)
 
     def act(self, lead_speed_mps: float, plant: Any = None) -> None:

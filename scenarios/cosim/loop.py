@@ -27,6 +27,12 @@ A step reads like its diagram, and values flow one way through it::
 * Egos under ``sumo-acc``, ``sumo-cacc``, ``idm`` or ``krauss`` are driven by SUMO's own
   models and only read.  Collisions come from ``simulation.getCollisions()`` and are
   counted (`CollisionLog`), never teleported away.
+* Mixed traffic (``[traffic]``, `scenarios.cosim.traffic`): the same step for egos
+  spread among human drivers; the sensor reads each ego's route position and its
+  leader from SUMO (`sensor.Spread`), the ACC law sees the ends of the dropped lanes
+  from the map (`sensor.apply_lane_ends`), the egos keep SUMO's lane changes, and
+  SUMO's loop detectors and lane-change record are read into ``RunData.traffic`` at
+  the end.
 
 SIGINT, SIGTERM and SIGHUP are held for the SUMO session and end the loop between
 two steps (SUMO is closed in step, then the signal is delivered).
@@ -38,6 +44,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from scenarios.config.schema import Scenario
 from scenarios.config.sensors import radar_params
@@ -90,6 +98,7 @@ class _Pipeline:
     recorder: Recorder
     cut_in: CutIn
     collisions: CollisionLog
+    lane_ends: bool = False  # mixed traffic: the ACC law sees the dropped lanes' ends
 
 
 def run_cosim(
@@ -141,6 +150,7 @@ def run_cosim(
             error = str(exc)
         t_close = time.perf_counter()
     clock.add("sumo_close_s", time.perf_counter() - t_close)
+    traffic = _traffic_records(run, work_dir)
     clock.add("loop_s", loop_s)
     clock.add("sumo_step_s", p.sumo.wall_s)
     rec = p.recorder
@@ -153,7 +163,7 @@ def run_cosim(
         speed_mismatch_mps=rec.speed_mismatch_mps,
         position_mismatch_m=p.sensor.position_mismatch_m, loop_time_s=loop_s,
         ego_parameters=p.control.ego_parameters(), lengths_m=run.lengths_m,
-        timings_s=clock.seconds,
+        timings_s=clock.seconds, traffic=traffic,
     )
     clock.add("finish_s", time.perf_counter() - t_finish)  # data.timings_s is clock.seconds
     return data
@@ -169,6 +179,8 @@ def _loop(p: _Pipeline, held: list[int], hook: Any, bar: Any) -> None:
         p.road.sense(state)
         if p.radar is not None:
             p.radar.sense(state, k)
+        if p.lane_ends:  # mixed traffic: the ends of the dropped lanes, from the map
+            _lane_ends(p, state)
         control.references(state, k)
         if control.plant_driven and k > 0 and recorder.wants_check(k):
             recorder.check_realised(p.sensor.realised_speeds_mps(), state.speed_mps[1:])
@@ -194,6 +206,56 @@ def _loop(p: _Pipeline, held: list[int], hook: Any, bar: Any) -> None:
         bar.close()
 
 
+def _lane_ends(p: _Pipeline, state: StringState) -> None:
+    """Mixed traffic: the sensed leader (the radar's reports, or with the ideal sensor
+    a copy of the truth), then the ends of the dropped lanes (`apply_lane_ends`)."""
+    from scenarios.cosim.sensor import apply_lane_ends
+
+    if p.radar is None:
+        state.sensed_gap_m[:] = state.gap_m
+        state.sensed_leader[:] = state.has_leader
+    ego = p.run.sc.ego
+    apply_lane_ends(state, p.sensor.lane_end_gap_m, ego.standstill_gap_m, ego.time_gap_s)
+
+
+def _traffic_records(run: RunSetup, work_dir: Path) -> dict[str, Any] | None:
+    """Mixed traffic: SUMO's detector counts and lane changes (its files are complete
+    once SUMO is closed), with what the measures need of the network."""
+    sc = run.sc
+    if not sc.traffic.enabled:
+        return None
+    from scenarios.cosim.traffic import (
+        DETECTOR_OUTPUT,
+        LANE_CHANGE_OUTPUT,
+        read_detectors,
+        read_lane_changes,
+    )
+
+    return {"detectors": read_detectors(work_dir / DETECTOR_OUTPUT),
+            "lane_changes": read_lane_changes(work_dir / LANE_CHANGE_OUTPUT),
+            "lane_end_m": run.net.edge_lengths_m[0]}
+
+
+def _ego_min_gap_m(run: RunSetup) -> float:
+    """SUMO's minGap of the egos, m: what the sensor adds back to ``getLeader``'s gaps."""
+    if run.sc.traffic.enabled:
+        from scenarios.cosim.traffic import ego_sumo_min_gap_m
+
+        return ego_sumo_min_gap_m(run.sc)
+    return EGO_MIN_GAP_M if run.plant_driven else run.sc.ego.standstill_gap_m
+
+
+def _spread(run: RunSetup) -> Any:
+    """The sensor's `Spread` in mixed traffic, else None."""
+    if not run.sc.traffic.enabled:
+        return None
+    from scenarios.cosim.sensor import Spread
+
+    net = run.net
+    return Spread(tuple(net.edge_ids), net.edge_starts_m, net.edge_lengths_m,
+                  run.sc.traffic.lanes_after_drop)
+
+
 def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: bool) -> _Pipeline:
     """The pieces of a run's step, wired to a SUMO connection."""
     from acc_ctrl.params import PRIUS_POWERTRAIN
@@ -209,13 +271,18 @@ def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: 
     powertrain = Powertrain(PRIUS_POWERTRAIN, control.n_egos) if control.plant_driven else None
     state = StringState(len(run.ids))
     radar = _radar(run, state)
+    lane_ends = sc.traffic.enabled and control.plant_driven
+    if lane_ends and radar is None:  # the sensed leader apart from the true one
+        state.sensed_gap_m = np.full(state.n, np.inf)
+        state.sensed_leader = np.zeros(state.n, dtype=bool)
     return _Pipeline(
         run=run, sumo=_Sumo(conn),
         sensor=SumoSensor(
             conn, run.ids, plant_driven=run.plant_driven,
-            ego_min_gap_m=EGO_MIN_GAP_M if run.plant_driven else sc.ego.standstill_gap_m,
+            ego_min_gap_m=_ego_min_gap_m(run),
             radar_range_m=sc.ego.radar_range_m, normalise_leaders=traci,
-            read_leader_accel=radar is None, step_s=dt, check_every=every),
+            read_leader_accel=radar is None, step_s=dt, check_every=every,
+            spread=_spread(run)),
         actuator=SumoActuator(conn, run.ids), state=state,
         road=RoadSensor(run.net, run.lengths_m, run.grade_smoothing_m, control.grade_ahead_s,
                         with_ahead=run.plant_driven),
@@ -224,7 +291,7 @@ def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: 
             run.time_s, len(run.ids), first_step=int(round(sc.simulation.warmup_s / dt)),
             background_every=every,
             powertrain=powertrain),
-        cut_in=CutIn(sc, run.ids, events), collisions=CollisionLog(),
+        cut_in=CutIn(sc, run.ids, events), collisions=CollisionLog(), lane_ends=lane_ends,
     )
 
 
@@ -249,7 +316,8 @@ def _insert(p: _Pipeline) -> None:
         raise sumo_io.SumoError(
             f"vehicles not inserted at t=0: {', '.join(missing[:5])} "
             "(positions overlap or off the road?)")
-    p.actuator.take_control(p.run.plant_driven)
+    p.actuator.take_control(p.run.plant_driven,
+                            ego_lane_changes=p.run.sc.traffic.enabled)
     p.state.pos_m[:] = p.sensor.lane_positions_m()
     p.road.sense(p.state)
     # Each ego's own initial speed (``ego.initial_speeds_mps``; else all the lead's).

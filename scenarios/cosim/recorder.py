@@ -53,7 +53,7 @@ class RunData:
     speed_mismatch_mps: float = 0.0  # max |SUMO speed - plant speed|, sampled each second
     # max |SUMO's lane position - the one integrated from the plant's speed|, m, sampled
     # at the same cadence (`scenarios.cosim.sensor.SumoSensor`)
-    position_mismatch_m: float = 0.0
+    position_mismatch_m: float | None = 0.0  # None: not checked (mixed traffic)
     loop_time_s: float = 0.0  # wall time of the stepping loop alone (no set-up, no outputs)
     # Wall time of the run's stages, s (`scenarios.cosim.clock.StageClock`): set-up, SUMO
     # start, insertion, loop (of which SUMO's steps), SUMO close, finish; the writer adds
@@ -61,6 +61,9 @@ class RunData:
     timings_s: dict[str, float] = field(default_factory=dict)
     # Per plant-driven ego: the drawn mass_kg, actuator_lag_s, actuator_delay_s.
     ego_parameters: dict[str, dict[str, float]] = field(default_factory=dict)
+    # Mixed traffic (`scenarios.cosim.traffic`): SUMO's detector counts and lane changes
+    # and where the dropped lanes end; None otherwise.
+    traffic: dict[str, Any] | None = None
 
     @property
     def ego_ids(self) -> list[str]:

@@ -33,6 +33,11 @@ class ScenarioNetwork:
     edge_ids: list[str]
     length_m: float
     road: RoadProfile
+    #: Route position (m) where each edge starts: ``(0.0,)`` for the single edge; with
+    #: a lane drop the second edge starts after the junction's internal lane.
+    edge_starts_m: tuple[float, ...] = (0.0,)
+    #: Length of each edge, m (the route's first edge: where the dropped lanes end).
+    edge_lengths_m: tuple[float, ...] = ()
 
     def dist_m(self, lane_pos_m: np.ndarray) -> np.ndarray:
         """Road chainage (m) of SUMO lane positions (m, 3-D arc length) on the route."""
@@ -46,19 +51,35 @@ def network_for(sc: Scenario, road: RoadProfile) -> ScenarioNetwork:
     reserved = None
     if sc.road.reserved_lane:
         reserved = {sc.lead.lane: ["custom1"]}
+    drop = None
+    if sc.traffic.enabled:  # mixed traffic: the leftmost lanes end at the drop
+        t = sc.traffic
+        if t.drop_start_m + t.detector_offset_m > road.length3d_m - 50.0:
+            raise ConfigError("traffic.drop_start_m", t.drop_start_m,
+                              f"the drop and its detector ({t.detector_offset_m:g} m after it) "
+                              f"must lie 50 m inside the {road.length3d_m:.0f} m road")
+        drop = (t.drop_start_m, t.lanes_after_drop)
     net_path = build_network(
         road,
         lanes=sc.road.lanes,
         speed_limit_mps=sc.road.speed_limit_mps,
         lane_width_m=sc.road.lane_width_m,
         reserved_lanes=reserved,
+        lane_drop=drop,
     )
     info = network_info(net_path)
-    if len(info.edge_ids) != 1:
+    if len(info.edge_ids) != (1 if drop is None else 2):
         raise ConfigError("road.csv", sc.road.csv, "network must be a single edge route")
+    starts, lengths = (0.0,), (float(info.length_m),)
+    if drop is not None:
+        import sumolib
+
+        sumo_net = sumolib.net.readNet(str(net_path))
+        lengths = tuple(float(sumo_net.getEdge(e).getLength()) for e in info.edge_ids)
+        starts = (0.0, float(road.length3d_m) - lengths[1])
     return ScenarioNetwork(
         path=Path(info.path), edge_ids=list(info.edge_ids), length_m=float(road.length3d_m),
-        road=road,
+        road=road, edge_starts_m=starts, edge_lengths_m=lengths,
     )
 
 

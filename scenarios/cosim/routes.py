@@ -198,6 +198,13 @@ def write_routes(
     _vtypes(sc, root, ego_params)
     ET.SubElement(root, "route", id=ROUTE_ID, edges=" ".join(edges))
     v0 = lead_speed0_mps
+    if sc.traffic.enabled:  # mixed traffic: the population instead of string and background
+        from scenarios.cosim.traffic import write_population
+
+        ids, pos = write_population(sc, root, ROUTE_ID, ego_params, v0)
+        ET.indent(root)
+        ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
+        return ids, np.asarray(pos)
     ids, pos = departure_positions_m(sc, ego_params, v0)
     lane_s = str(sc.lead.lane)
     types = ["lead", *ego_type_ids(sc)]

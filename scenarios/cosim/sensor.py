@@ -20,14 +20,31 @@ egos that is all:
   sharing the lane) or off the lane is asked with ``getLeader``, as before.
 
 So on a string whose lane no other vehicle enters, the egos' only per-step call is
-the actuator's ``setSpeed``.  Egos that SUMO drives are read as before (lane position,
-speed, acceleration; their leaders from the lane's list the same way).  With libsumo
+the actuator's ``setSpeed``.
+
+Mixed traffic (``spread``, `Spread`): the egos are no string.  They change lanes, and
+the route has two edges (a lane drop), so each ego's position is its route position
+from SUMO every step (its departure position plus SUMO's odometer, ``getDistance``:
+nothing is integrated, and ``position_mismatch_m`` is None, no check), and every
+ego's leader is ``getLeader``'s answer (any vehicle, any lane the ego is on).  An ego
+on a lane that ends at the drop knows from the map where the lane ends
+(`lane_end_gap_m`, within `LANE_END_PREVIEW_M`): the end less the room that the cars
+ahead of it on that lane will take once they have stopped there (each its length
+plus SUMO's default minGap; a Krauss driver brakes hard at a lane's end, too hard to
+follow at a time gap).  Its ACC law plans a gentle stop there, merged with what it
+senses of its leader (`apply_lane_ends`; SUMO holds a car at a lane's end, and the
+plant in speed mode 0 would not stop by itself), until SUMO's lane-change model has
+moved it over.
+
+Egos that SUMO drives are read as before (lane position, speed, acceleration; their
+leaders from the lane's list the same way).  With libsumo
 a getter costs about 1 us; over traci (a socket) every call is a round trip, and the
 same code runs there (``--gui``), only slower.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -44,6 +61,67 @@ from scenarios.cosim.sumo_io import call
 
 #: SUMO's default minGap (the lead's vType keeps it); getLeader leaves it out of the gap.
 SUMO_DEFAULT_MIN_GAP_M = 2.5
+
+
+#: Mixed traffic: an ego on a lane that ends at the drop knows the lane's end from
+#: this far before it (the map, not the radar), m: enough to stop from 33 m/s at
+#: `LANE_END_DECEL_MPS2`.
+LANE_END_PREVIEW_M = 400.0
+#: ... and plans its stop there at this deceleration, m/s^2 (a comfortable stop).
+LANE_END_DECEL_MPS2 = 1.5
+
+
+def apply_lane_ends(state: StringState, lane_end_gap_m: np.ndarray, standstill_m: float,
+                    time_gap_s: float) -> None:
+    """Where an ego's lane ends ahead (``lane_end_gap_m``: the room to where it will have
+    to stop, m; inf: none), its ACC law reads a virtual leader: at the ego's desired
+    gap ``s0 + h v`` (or at the stop, if that is nearer), with the speed of a stop at
+    `LANE_END_DECEL_MPS2` ``s0`` before it, ``sqrt(2 b (d - s0))``, and that
+    deceleration.  It is merged with the sensed leader, each value the stricter: the
+    smaller gap, the lower speed, the lower acceleration.  Behind the stop as a standing
+    obstacle the constant-time-gap law would start braking only ``d_des + v / k``
+    before it (about 170 m at 30 m/s), too late for the ISO 15622 deceleration; behind
+    a leader that itself brakes hard at the lane's end it would follow too close.  So
+    the ego brakes early and gently and waits at the lane's end for SUMO's lane change.
+    The true gap (the record, the metrics) stays the gap to the vehicle ahead."""
+    ahead = np.isfinite(lane_end_gap_m)
+    if not ahead.any():
+        return
+    d = np.maximum(lane_end_gap_m[ahead], 0.0)
+    room = np.maximum(d - standstill_m, 0.0)
+    gap_v = np.minimum(d, standstill_m + time_gap_s * state.speed_mps[1:][ahead])
+    speed_v = np.sqrt(2.0 * LANE_END_DECEL_MPS2 * room)
+    accel_v = np.where(room > 0.0, -LANE_END_DECEL_MPS2, 0.0)
+    seen = state.sensed_leader[1:][ahead]
+    state.sensed_gap_m[1:][ahead] = np.where(
+        seen, np.minimum(state.sensed_gap_m[1:][ahead], gap_v), gap_v)
+    state.leader_speed_mps[1:][ahead] = np.where(
+        seen, np.minimum(state.leader_speed_mps[1:][ahead], speed_v), speed_v)
+    state.leader_accel_mps2[1:][ahead] = np.where(
+        seen, np.minimum(state.leader_accel_mps2[1:][ahead], accel_v), accel_v)
+    state.sensed_leader[1:][ahead] = True
+
+
+@dataclass(frozen=True)
+class Spread:
+    """Mixed traffic: what the sensor needs to read egos that are no string.
+
+    ``edge_ids``, ``edge_starts_m`` and ``edge_lengths_m``: the route's edges, the route
+    position where each starts and its length, m; ``lanes_after_drop``: the lanes of
+    the first edge from this index on end with it (at ``edge_lengths_m[0]``)."""
+
+    edge_ids: tuple[str, ...]
+    edge_starts_m: tuple[float, ...]
+    edge_lengths_m: tuple[float, ...]
+    lanes_after_drop: int
+
+    def route_pos_m(self, road_id: str, lane_pos_m: float) -> float:
+        """The route position of a lane position on ``road_id`` (an internal lane of the
+        junction counts from the first edge's end), m."""
+        for eid, start in zip(self.edge_ids, self.edge_starts_m, strict=True):
+            if road_id == eid:
+                return start + lane_pos_m
+        return self.edge_lengths_m[0] + lane_pos_m
 
 
 class SumoSensor:
@@ -73,12 +151,14 @@ class SumoSensor:
     check_every : int
         Plant-driven egos: every this many reads (steps), SUMO's lane positions are read
         and compared with the integrated ones (`position_mismatch_m`); 0 never.
+    spread : Spread, optional
+        Mixed traffic: the egos are no string (see the module docstring).
     """
 
     def __init__(self, conn: Any, ids: list[str], *, plant_driven: bool, ego_min_gap_m: float,
                  radar_range_m: float, normalise_leaders: bool,
                  read_leader_accel: bool = True, step_s: float = 0.1,
-                 check_every: int = 10) -> None:
+                 check_every: int = 10, spread: Spread | None = None) -> None:
         self._simulation = conn.simulation
         self._get_leader = call(conn, "vehicle", "getLeader")
         self._get_lane_position = call(conn, "vehicle", "getLanePosition")
@@ -91,6 +171,14 @@ class SumoSensor:
         self._get_length = call(conn, "vehicle", "getLength")
         self._get_min_gap = call(conn, "vehicle", "getMinGap")
         self._get_lane_vehicles = call(conn, "lane", "getLastStepVehicleIDs")
+        self._get_distance = call(conn, "vehicle", "getDistance")
+        self._get_road_id = call(conn, "vehicle", "getRoadID")
+        self._spread = spread
+        self._lengths: dict[str, float] = {}  # mixed traffic: every car's length, m
+        self._depart_m = np.zeros(len(ids))  # mixed traffic: each car's departure position
+        #: Mixed traffic: each ego's distance to the end of its lane where that lane ends
+        #: at the drop within `LANE_END_PREVIEW_M`, m (inf elsewhere).
+        self.lane_end_gap_m = np.full(len(ids) - 1, np.inf)
         self.ids = ids
         self.ego_ids = ids[1:]
         self._plant_driven = plant_driven
@@ -115,8 +203,9 @@ class SumoSensor:
         self._min_gap_m = np.zeros(len(ids))
         self._ego_pos_m = np.zeros(n_egos)  # plant-driven egos: integrated lane positions
         self._advance_m = np.zeros(n_egos)
-        #: Largest |SUMO's lane position - the integrated one| of a plant-driven ego, m.
-        self.position_mismatch_m = 0.0
+        #: Largest |SUMO's lane position - the integrated one| of a plant-driven ego, m
+        #: (None in mixed traffic: the positions are SUMO's own every step).
+        self.position_mismatch_m: float | None = None if spread is not None else 0.0
         #: getLeader calls made for egos (whose next vehicle on the lane was foreign).
         self.ego_leader_calls = 0
 
@@ -132,9 +221,16 @@ class SumoSensor:
         radar = self._radar_range_m
         state.speed_mps[0] = self._get_speed("lead")
         state.accel_mps2[0] = self._get_acceleration("lead")
-        state.pos_m[0] = self._get_lane_position("lead")
+        if self._spread is None:
+            state.pos_m[0] = self._get_lane_position("lead")
+        else:
+            if self._reads == 0:
+                self._depart_m[0] = self._get_lane_position("lead")
+            state.pos_m[0] = self._depart_m[0] + self._get_distance("lead")
         lead_leader = self._get_leader("lead", radar)
-        if self.ego_ids:
+        if self.ego_ids and self._spread is not None:
+            self._read_spread(state, plant)
+        elif self.ego_ids:
             self._read_egos(state, plant)
         self._reads += 1
         # The lead's own leader (background traffic): its gap, for the record.
@@ -224,6 +320,72 @@ class SumoSensor:
                 state.leader_accel_mps2[j + 1] = self._get_acceleration(leader_ids[j])
         state.predecessor_is_leader[1:] = match.is_predecessor
 
+    def _read_spread(self, state: StringState, plant: Any) -> None:
+        """Mixed traffic: every ego's route position and leader from SUMO."""
+        spread = self._spread
+        assert spread is not None
+        egos = self.ego_ids
+        if self._reads == 0:
+            self._length_m[:] = [self._get_length(v) for v in self.ids]
+            self._min_gap_m[:] = [self._get_min_gap(v) for v in self.ids]
+            self._depart_m[1:] = [self._get_lane_position(v) for v in egos]
+        radar = self._radar_range_m
+        get_distance = self._get_distance
+        state.pos_m[1:] = self._depart_m[1:] + np.array([get_distance(v) for v in egos])
+        if plant is not None:
+            state.speed_mps[1:] = plant.speed_mps
+            state.accel_mps2[1:] = plant.accel_mps2
+        answers = [self._get_leader(v, radar) for v in egos]
+        if self._normalise:
+            answers = normalise(answers)
+        leader_ids = np.array([a[0] for a in answers], dtype=object)
+        gap = self._ego_gap
+        seen = radar_gaps([a[1] for a in answers], leader_ids, self._ego_min_gap_m, radar, gap)
+        self.ego_leader_calls += len(egos)
+        # The end of a lane that ends at the drop, from the map (`lane_end_gap_m`).
+        lane_end_m = spread.edge_lengths_m[0]
+        ends = self.lane_end_gap_m
+        ends[:] = np.inf
+        pos = state.pos_m[1:]
+        near = (pos <= lane_end_m) & (pos >= lane_end_m - LANE_END_PREVIEW_M)
+        queues: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for j in np.flatnonzero(near).tolist():
+            lane = self._get_lane_index(egos[j])
+            if lane >= spread.lanes_after_drop \
+                    and self._get_road_id(egos[j]) == spread.edge_ids[0]:
+                if lane not in queues:
+                    queues[lane] = self._lane_queue(f"{spread.edge_ids[0]}_{lane}")
+                at, room = queues[lane]
+                # what stands ahead of the ego once its lane's cars have stopped at the end
+                ahead = float(np.sum(room[at > pos[j]]))
+                ends[j] = lane_end_m - pos[j] - ahead
+        state.gap_m[1:] = gap
+        state.has_leader[1:] = seen
+        match = match_leaders(leader_ids, seen, self._predecessor_ids, self._index_of,
+                              self._rank)
+        state.leader_speed_mps[1:] = np.where(match.in_string, state.speed_mps[match.index], 0.0)
+        accel = self._read_leader_accel
+        if accel:
+            state.leader_accel_mps2[1:] = np.where(match.in_string,
+                                                   state.accel_mps2[match.index], 0.0)
+        for j in np.flatnonzero(match.foreign).tolist():  # humans, egos behind
+            state.leader_speed_mps[j + 1] = self._get_speed(leader_ids[j])
+            if accel:
+                state.leader_accel_mps2[j + 1] = self._get_acceleration(leader_ids[j])
+        state.predecessor_is_leader[1:] = match.is_predecessor
+
+    def _lane_queue(self, lane_id: str) -> tuple[np.ndarray, np.ndarray]:
+        """Mixed traffic: the lane positions of the cars on a lane that ends, m, and the
+        room each takes in a queue at its end (length plus SUMO's default minGap), m."""
+        vids = self._get_lane_vehicles(lane_id)
+        lengths = self._lengths
+        for v in vids:
+            if v not in lengths:
+                lengths[v] = self._get_length(v)
+        at = np.array([self._get_lane_position(v) for v in vids], dtype=float)
+        room = np.array([lengths[v] + SUMO_DEFAULT_MIN_GAP_M for v in vids], dtype=float)
+        return at, room
+
     def lane_positions_m(self) -> list[float]:
         """Lane positions of the string (m), lead first."""
         return [self._get_lane_position(v) for v in self.ids]
@@ -238,13 +400,18 @@ class SumoSensor:
         return tuple(self._get_id_list())
 
     def background(self) -> list[tuple[str, tuple[float, float, float], float, int, float]]:
-        """``(id, (x, y, z), speed, lane index, lane position)`` of every other vehicle."""
+        """``(id, (x, y, z), speed, lane index, lane position)`` of every other vehicle
+        (in mixed traffic the route position instead of the lane position)."""
         out = []
+        spread = self._spread
         for vid in self._get_id_list():
             if vid in self._index_of:
                 continue
+            pos = self._get_lane_position(vid)
+            if spread is not None:
+                pos = spread.route_pos_m(self._get_road_id(vid), pos)
             out.append((vid, self._get_position_3d(vid), self._get_speed(vid),
-                        self._get_lane_index(vid), self._get_lane_position(vid)))
+                        self._get_lane_index(vid), pos))
         return out
 
     def collisions(self) -> Any:

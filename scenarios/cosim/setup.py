@@ -98,6 +98,14 @@ def _check_fits(sc: Scenario, road_length_m: float, ego_params: VehicleParams,
     """The lead within the road's limit and length, the string's start on the road."""
     lead_start = lead_start_pos_m(sc, lead_speed0_mps, float(np.mean(ego_params.length_m)))
     check_against_road(sc, road_length_m, sc.road.speed_limit_mps, lead_start)
+    if sc.traffic.enabled:  # mixed traffic: the population fits, no ego leaves the road
+        from scenarios.cosim.routes import ROAD_END_MARGIN_M
+        from scenarios.cosim.traffic import check_egos_stay, ego_slots, population
+
+        pos, _ = population(sc, lead_speed0_mps)
+        front = float(pos[ego_slots(sc)[0]]) if sc.ego.count else 0.0
+        check_egos_stay(sc, road_length_m, front, ROAD_END_MARGIN_M)
+        return
     departure_positions_m(sc, ego_params, lead_speed0_mps)
 
 
@@ -139,6 +147,10 @@ def prepare_run(sc: Scenario, work_dir: Path, *, gui: bool = False,
     config = write_sumo_files(sc, net, work_dir, n_steps)
     cmd = sumo_io.sumo_command(config, gui=gui, gui_delay_ms=gui_delay_ms,
                                outputs=sc.output.sumo)
+    if sc.traffic.enabled:  # SUMO's record of every lane change, read after the run
+        from scenarios.cosim.traffic import LANE_CHANGE_OUTPUT
+
+        cmd += ["--lanechange-output", str(work_dir / LANE_CHANGE_OUTPUT)]
     return RunSetup(
         sc=sc, net=net, time_s=time_s, lead_profile=prof, set_speed=set_speed, ids=ids,
         ego_params=ego_params, lengths_m=lengths, grade_smoothing_m=grade_smoothing_m(sc),
@@ -158,8 +170,14 @@ def write_sumo_files(sc: Scenario, net: ScenarioNetwork, work_dir: Path, n_steps
     """
     dt = sc.simulation.step_length_s
     shutil.copyfile(net.path, work_dir / sumo_io.NETWORK_FILE)
+    extra = EXTRA_SUMO_OPTIONS
+    if sc.traffic.enabled:  # mixed traffic: the throughput loops
+        from scenarios.cosim.traffic import write_detectors
+
+        add = write_detectors(sc, work_dir, net.edge_ids, net.edge_starts_m)
+        extra = (*extra, ("additional-files", add.name))
     options = sumo_io.simulation_options(dt, sc.simulation.seed, (n_steps + 1) * dt,
-                                         extra=EXTRA_SUMO_OPTIONS)
+                                         extra=extra)
     return sumo_io.write_config(work_dir / sumo_io.CONFIG_FILE, options, comment=CONFIG_COMMENT)
 
 

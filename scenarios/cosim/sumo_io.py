@@ -79,7 +79,7 @@ ROUTE_FILE = "routes.rou.xml"
 #: The section of each option in a ``.sumocfg`` (as SUMO's ``--save-configuration``
 #: groups them; SUMO reads an option by its name whatever the section).
 _CONFIG_SECTIONS = {
-    "net-file": "input", "route-files": "input",
+    "net-file": "input", "route-files": "input", "additional-files": "input",
     "begin": "time", "end": "time", "step-length": "time",
     "seed": "random_number",
 }

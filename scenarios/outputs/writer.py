@@ -234,9 +234,52 @@ def run_metrics_of(run: RunData, df: pd.DataFrame | None, *,
         metrics["ego_parameters"] = run.ego_parameters
     if string_stability is not None:
         metrics["string_stability"] = string_stability
+    if run.traffic is not None:
+        metrics["traffic"] = traffic_block(run, metrics)
     metrics["provenance"] = provenance(resolved(sc).to_dict(), sc.simulation.seed,
                                        command_line)
     return metrics
+
+
+def traffic_block(run: RunData, metrics: dict[str, Any]) -> dict[str, Any]:
+    """Mixed traffic: ``metrics.json``'s ``traffic`` block (`analysis.traffic`), from
+    every vehicle's samples at the background cadence (the string's rows at the same
+    steps), SUMO's detector counts and lane changes, the egos' energy and ISO blocks."""
+    from analysis.traffic import traffic_metrics
+
+    sc = run.scenario
+    t = sc.traffic
+    dt = sc.simulation.step_length_s
+    every = max(1, int(round(sc.output.background_every_s / dt)))
+    rows = np.flatnonzero(run.steps % every == 0)
+    n = len(run.vehicle_ids)
+    bg = run.background
+    bg_n = len(bg.get("time_s", []))
+
+    def both(string_part: np.ndarray, name: str) -> np.ndarray:
+        extra = np.asarray(bg[name], dtype=float) if bg_n else np.zeros(0)
+        return np.concatenate([string_part.reshape(-1), extra])
+
+    string_t = np.repeat(np.round(run.time_s[rows], TIME_DECIMALS), n)
+    vehicle = np.concatenate([np.tile(np.array(run.vehicle_ids, dtype=object), rows.size),
+                              np.asarray(bg.get("vehicle", []), dtype=object)])
+    raw = run.traffic or {}
+    return traffic_metrics(
+        time_s=both(string_t, "time_s"), pos_m=both(run.signals["pos_m"][rows], "pos_m"),
+        speed_mps=both(run.signals["speed_mps"][rows], "speed_mps"), vehicle=vehicle,
+        ego_ids=run.ego_ids, detectors=raw.get("detectors", {}),
+        lane_changes=raw.get("lane_changes", []), collisions=run.collisions,
+        drop_start_m=float(raw.get("lane_end_m", t.drop_start_m)),
+        detector_m=t.drop_start_m + t.detector_offset_m,
+        window_s=(sc.simulation.warmup_s, sc.simulation.duration_s),
+        wave_low_mps=t.wave_low_mps, wave_high_mps=t.wave_high_mps, population=t.vehicles,
+        energy=run.energy or None, iso_overall=metrics.get("overall", {}).get("iso15622"))
+
+
+def has_string(sc: Scenario) -> bool:
+    """Whether a run has a string whose stability is judged: two or more egos, and no
+    mixed traffic (the egos there are spread among other cars)."""
+    return sc.ego.count >= 2 and not sc.traffic.enabled
 
 
 def _string_stability(run: RunData) -> dict[str, Any] | None:
@@ -247,7 +290,7 @@ def _string_stability(run: RunData) -> dict[str, Any] | None:
 
 
 def _string_stability_of(run: RunData) -> dict[str, Any] | None:
-    if run.scenario.ego.count < 2:
+    if not has_string(run.scenario):
         return None
     return string_verdict(**verdict_job(run))["string_stability"]
 
@@ -449,7 +492,7 @@ def run_scenario(
     rec = bool(sc.output.recording if recording is None else recording)
     plots = bool(sc.output.plots)
     with StagedOutput(Path(out), "run", overwrite=overwrite, protect=protect) as stage, \
-            _output_workers(recording=rec, plots=plots, verdict=sc.ego.count >= 2,
+            _output_workers(recording=rec, plots=plots, verdict=has_string(sc),
                             allowed=output_worker) as workers:
         d = stage.path
         t0 = time.perf_counter()
@@ -501,7 +544,7 @@ def _outputs_to_workers(run: RunData, d: Path, workers: dict[str, OutputWorker],
     # grow with the string, the table and the recording do.
     big = recording and run.time_s.size * len(run.vehicle_ids) > PARQUET_WITH_FIGURES_VALUES
     table_with_figures = "figures" in workers and big
-    verdict = run.scenario.ego.count >= 2
+    verdict = has_string(run.scenario)
     in_worker = "verdict" in workers and (workers["verdict"].preloaded()
                                           or forced_workers())
     if "verdict" in workers and not in_worker:

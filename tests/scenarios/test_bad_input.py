@@ -730,3 +730,52 @@ def test_bad_road_csv_is_rejected_naming_the_row(
             args = ("--road", str(csv_path))
         field = f"{csv_path} {where}" if where else str(csv_path)
         assert_rejected(run_cli(wd, *args, *SHORT), field, value, reason)
+
+
+# ------------------------------------------------------------------ mixed traffic
+def _mixed_traffic() -> dict[str, Any]:
+    """The bundled mixed_traffic scenario as a dict, its road file by absolute path."""
+    import tomllib
+
+    path = bundled_scenario_path("mixed_traffic")
+    d = tomllib.loads(path.read_text())
+    d["road"]["csv"] = str((path.parent / d["road"]["csv"]).resolve())
+    return d
+
+
+def test_mixed_traffic_base_is_valid() -> None:
+    sc = scenario_from_dict(_mixed_traffic())
+    assert sc.traffic.enabled and sc.ego.count == 120  # 30 % of 400
+
+
+@pytest.mark.parametrize(("path", "value", "field", "reason"), [
+    (("traffic", "penetration"), 1.5, "traffic.penetration", None),
+    (("traffic", "vehicles"), 0, "traffic.vehicles", None),
+    (("traffic", "enabled"), "yes", "traffic.enabled", None),
+    (("traffic", "human_model"), "wiedemann", "traffic.human_model", None),
+    (("traffic", "human_sigma"), -0.1, "traffic.human_sigma", None),
+    (("traffic", "wave_high_mps"), 4.0, "traffic.wave_high_mps", "hysteresis"),
+    (("traffic", "lanes_after_drop"), 3, "traffic.lanes_after_drop", "below road.lanes"),
+    (("traffic", "detector_period_s"), 0.0, "traffic.detector_period_s", None),
+    (("road", "lanes"), 1, "road.lanes", "needs >= 2"),
+    (("lead", "lane"), 2, "lead.lane", "lane drop"),
+    (("ego", "controller"), "sumo-acc", "ego.controller", "pid or smc"),
+    (("ego", "count"), 5, "ego.count", "leave it out"),
+    (("ego", "initial_gaps_m"), [40.0] * 120, "ego.initial_gaps_m", "not with traffic.enabled"),
+    (("road", "reserved_lane"), True, "road.reserved_lane", "not with traffic.enabled"),
+    # found when the run is set up (the population, the network, the road's end)
+    (("traffic", "demand_vehicles_per_hour"), 20000.0, "traffic.demand_vehicles_per_hour",
+     "too dense"),
+    (("traffic", "vehicles"), 1000, "traffic.vehicles", "behind the lead"),
+    (("traffic", "drop_start_m"), 19700.0, "traffic.drop_start_m", "inside"),
+    (("simulation", "duration_s"), 380.0, "simulation.duration_s", "front ego"),
+])
+def test_bad_mixed_traffic_gives_one_line(tmp_path: Path, path: tuple[str, ...], value: Any,
+                                          field: str, reason: str | None) -> None:
+    d = _mixed_traffic()
+    node = d
+    for k in path[:-1]:
+        node = node.setdefault(k, {})
+    node[path[-1]] = value
+    res = run_cli(tmp_path, str(write_scenario(d, tmp_path)))
+    assert_rejected(res, field, repr(value), reason)
