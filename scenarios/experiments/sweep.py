@@ -36,6 +36,14 @@ Outputs (all in ``DIR``):
                          analytic gain at the excitation against time gap, per controller.
 ``stability_boundary.png``  each run's verdict (amplified, marginal, not amplified,
                          string stable) over time gap and controller or string length.
+``throughput_vs_penetration.png``  mixed traffic (a grid over ``traffic.penetration``):
+                         the throughput at the detector and the speed variance against
+                         the penetration rate (`plot_penetration`); the summary has the
+                         ``traffic.*`` measures of each run (``metrics.json``'s
+                         ``traffic`` block).
+``penetration.csv``      mixed traffic: per penetration rate the medians of its runs'
+                         traffic measures, their collisions and ISO 15622 compliance
+                         (`write_penetration_table`).
 
 Each run's string-stability columns (``string_stability.verdict``, ``.method``,
 ``.gain_max``, ``.spread``, ``.analytic_gain``, ``.analytic_peak``,
@@ -347,6 +355,13 @@ def _flat_metrics(metrics: dict[str, Any]) -> dict[str, Any]:
             flat[f"iso15622.{k}"] = v if isinstance(v, bool) or v is None else from_json_number(v)
         for c, ok in (iso.get("pass") or {}).items():
             flat[f"iso15622.pass.{c}"] = ok
+    traffic = metrics.get("traffic")
+    if isinstance(traffic, dict):  # mixed traffic: its scalar measures
+        for k, v in traffic.items():
+            if v is None or isinstance(v, bool):
+                flat[f"traffic.{k}"] = v
+            elif isinstance(v, (int, float)):
+                flat[f"traffic.{k}"] = from_json_number(v)
     ss = metrics.get("string_stability")
     if isinstance(ss, dict):
         for k in STRING_STABILITY_COLUMNS:
@@ -760,10 +775,82 @@ def plot_stability_boundary(df: Any, out_png: str | Path) -> bool:
     return True
 
 
+def plot_penetration(df: Any, out_png: Path) -> bool:
+    """Mixed traffic: the throughput at the detector and the speed variance against the
+    penetration rate (``traffic.penetration``, in %), one marker per run (other grid
+    parameters, e.g. seeds), the line through the medians.  False (nothing written)
+    without a complete run that has the measures."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    need = {"traffic.penetration", "traffic.throughput_veh_per_h", "traffic.speed_var_m2ps2"}
+    if not need <= set(df.columns):
+        return False
+    d = df[df["status"] == "complete"]
+    if d.empty:
+        return False
+    pen = d["traffic.penetration"].astype(float) * 100.0
+    fig = Figure(figsize=(9.0, 4.0), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2)
+    for ax, col, label in ((axes[0], "traffic.throughput_veh_per_h",
+                            "throughput at the detector, veh/h"),
+                           (axes[1], "traffic.speed_var_m2ps2", "speed variance, m²/s²")):
+        y = d[col].astype(float)
+        ax.plot(pen, y, "o", color="C0", alpha=0.5, ms=5)
+        med = y.groupby(pen).median().sort_index()
+        ax.plot(med.index, med.to_numpy(), "-", color="C0", lw=1.8, label="median")
+        ax.set_xlabel("penetration of HEV-ACC vehicles, %")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+    axes[0].set_title("throughput downstream of the lane drop")
+    axes[1].set_title("speed variance, from 1 km before the drop")
+    axes[0].legend()
+    fig.savefig(out_png, format="png", dpi=100)
+    return True
+
+
+#: Mixed traffic: the measures of ``penetration.csv`` (``traffic.<name>``), medians over
+#: the runs of each penetration rate (seeds and any other grid parameter).
+PENETRATION_COLUMNS: tuple[str, ...] = (
+    "throughput_veh_per_h", "mean_speed_mps", "speed_var_m2ps2", "stop_and_go_waves",
+    "hev_fuel_l_per_vehicle_km", "ego_lane_changes", "lane_changes")
+
+
+def write_penetration_table(df: Any, out_dir: Path) -> Path | None:
+    """Mixed traffic: ``penetration.csv``, a row per penetration rate (in %): the
+    complete runs, the medians of `PENETRATION_COLUMNS`, the collisions summed over the
+    runs and the share of runs whose egos all comply with ISO 15622 (empty without
+    egos).  None (nothing written) without a grid over ``traffic.penetration``."""
+    import pandas as pd
+
+    if "traffic.penetration" not in df.columns:
+        return None
+    d = df[df["status"] == "complete"]
+    cols = [c for c in PENETRATION_COLUMNS if f"traffic.{c}" in d.columns]
+    if d.empty or not cols:
+        return None
+    g = d.groupby(d["traffic.penetration"].astype(float) * 100.0)
+    table = pd.DataFrame({"runs": g.size()})
+    for c in cols:
+        table[f"{c}_median"] = g[f"traffic.{c}"].median()
+    if "traffic.collisions" in d.columns:
+        table["collisions_total"] = g["traffic.collisions"].sum()
+    if "traffic.iso15622_compliant" in d.columns:
+        table["iso15622_compliant_share"] = g["traffic.iso15622_compliant"].agg(
+            lambda s: s.dropna().astype(bool).mean() if s.notna().any() else None)
+    table.index.name = "penetration_pct"
+    return atomic_write_text(out_dir / "penetration.csv", table.to_csv(float_format="%.6g"))
+
+
 def write_plots(df: Any, out_dir: Path) -> list[Path]:
     """The sweep's plots that its grid allows; returns the files written."""
     written = []
     cols = set(df.columns)
+    if "traffic.penetration" in cols:
+        p = out_dir / "throughput_vs_penetration.png"
+        if plot_penetration(df, p):
+            written.append(p)
     if {"ego.time_gap_s", "ego.controller"} <= cols:
         p = out_dir / "gain_vs_time_gap.png"
         if plot_gain_vs_time_gap(df, p):
@@ -877,6 +964,7 @@ def run_sweep(
     write_summary(df, out)
     _remove_stale(runs_dir, [r.key for r in runs if is_finished(final.get(r.key))])
     write_plots(df, out)
+    write_penetration_table(df, out)
     return df
 
 

@@ -238,7 +238,7 @@ def test_list_names_every_bundled_scenario_and_sweep() -> None:
         assert e.description
         assert any(ln.split() and ln.split()[0] == e.name and e.description in ln
                    for ln in lines), e.name
-    assert {e.name for e in bundled_sweeps()} == {"time_gap"}
+    assert {e.name for e in bundled_sweeps()} == {"penetration", "time_gap"}
     assert {e.name for e in bundled_scenarios()} == {
         p.stem for p in (REPO / "scenarios").glob("*.toml")}
 

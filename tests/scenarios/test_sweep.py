@@ -13,6 +13,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -286,3 +287,58 @@ def test_two_runs_in_a_row_in_one_worker_process(tmp_path: Path) -> None:
     # the second run is not a copy of the first: the larger gap is kept
     gaps = df.set_index("ego.time_gap_s")["overall.min_gap_m"]
     assert gaps[1.8] > gaps[1.2] + 5.0
+
+
+# --------------------------------------------------------------------- mixed traffic
+def test_bundled_penetration_sweep_spans_0_to_100_percent() -> None:
+    path = Path(sw.__file__).resolve().parents[1] / "sweeps" / "penetration.toml"
+    runs = sw.expand_runs(sw.load_sweep(path))
+    assert all(r.error is None and r.scenario is not None for r in runs)
+    rates = sorted({r.params["traffic.penetration"] for r in runs})
+    assert rates[0] == 0.0 and rates[-1] == 1.0 and len(rates) >= 5
+    for r in runs:
+        assert r.scenario is not None
+        sc = r.scenario
+        assert sc["traffic"]["enabled"] is True and sc["output"]["recording"] is False
+        assert "count" not in sc["ego"]  # the penetration sets it
+    assert len({r.key for r in runs}) == len(runs)
+
+
+SHORT_PENETRATION = """\
+base = "mixed_traffic"
+
+[overrides]
+"traffic.vehicles" = 40
+"lead.start_pos_m" = 8700.0
+"traffic.detector_offset_m" = 200.0
+"simulation.duration_s" = 40.0
+"simulation.warmup_s" = 10.0
+"output.plots" = false
+
+[grid]
+"traffic.penetration" = [0.0, 0.5]
+"""
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_short_penetration_sweep_writes_its_table_and_figure(tmp_path: Path) -> None:
+    p = tmp_path / "pen.toml"
+    p.write_text(SHORT_PENETRATION)
+    out = tmp_path / "out"
+    df = sw.run_sweep(p, out, workers=2, progress=False)
+    assert (df["status"] == "complete").all(), df[["status", "error"]]
+    df = df.sort_values("traffic.penetration")
+    assert df["traffic.egos"].tolist() == [0, 20]
+    assert (df["traffic.collisions"] == 0).all()
+    assert (df["traffic.throughput_veh_per_h"] > 0).all()
+    assert df["traffic.mean_speed_mps"].between(5.0, 35.0).all()
+    assert (df["traffic.speed_var_m2ps2"] >= 0).all()
+    assert df["traffic.hev_fuel_l_per_vehicle_km"].isna().tolist() == [True, False]
+    assert df["traffic.iso15622_compliant"].tolist()[1] is True
+    assert (out / "throughput_vs_penetration.png").stat().st_size > 10_000
+    table = pd.read_csv(out / "penetration.csv")
+    assert table["penetration_pct"].tolist() == [0.0, 50.0]
+    np.testing.assert_allclose(table["throughput_veh_per_h_median"],
+                               df["traffic.throughput_veh_per_h"].to_numpy())
+    assert table["collisions_total"].tolist() == [0, 0]
