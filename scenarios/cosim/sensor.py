@@ -348,17 +348,21 @@ class SumoSensor:
         ends[:] = np.inf
         pos = state.pos_m[1:]
         near = (pos <= lane_end_m) & (pos >= lane_end_m - LANE_END_PREVIEW_M)
-        queues: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        queues: dict[int, tuple[dict[str, int], np.ndarray, np.ndarray]] = {}
         for j in np.flatnonzero(near).tolist():
             lane = self._get_lane_index(egos[j])
             if lane >= spread.lanes_after_drop \
                     and self._get_road_id(egos[j]) == spread.edge_ids[0]:
                 if lane not in queues:
-                    queues[lane] = self._lane_queue(f"{spread.edge_ids[0]}_{lane}")
-                at, room = queues[lane]
-                # what stands ahead of the ego once its lane's cars have stopped at the end
-                ahead = float(np.sum(room[at > pos[j]]))
-                ends[j] = lane_end_m - pos[j] - ahead
+                    queues[lane] = self._lane_queue(f"{spread.edge_ids[0]}_{lane}",
+                                                    lane_end_m - LANE_END_PREVIEW_M)
+                ids, at, room = queues[lane]
+                # what stands ahead of the ego once its lane's cars have stopped at the
+                # end (the ego itself by its lane position in the list, not its own)
+                own = ids.get(egos[j])
+                mine = at[own] if own is not None else pos[j]
+                ahead = float(np.sum(room[at > mine]))
+                ends[j] = lane_end_m - mine - ahead
         state.gap_m[1:] = gap
         state.has_leader[1:] = seen
         match = match_leaders(leader_ids, seen, self._predecessor_ids, self._index_of,
@@ -374,17 +378,32 @@ class SumoSensor:
                 state.leader_accel_mps2[j + 1] = self._get_acceleration(leader_ids[j])
         state.predecessor_is_leader[1:] = match.is_predecessor
 
-    def _lane_queue(self, lane_id: str) -> tuple[np.ndarray, np.ndarray]:
-        """Mixed traffic: the lane positions of the cars on a lane that ends, m, and the
-        room each takes in a queue at its end (length plus SUMO's default minGap), m."""
+    def _lane_queue(self, lane_id: str, from_m: float
+                    ) -> tuple[dict[str, int], np.ndarray, np.ndarray]:
+        """Mixed traffic: the cars on a lane that ends, from ``from_m`` on (their index
+        by id), their lane positions, m, and the room each takes in a queue at the
+        lane's end (length plus SUMO's default minGap), m.  SUMO lists a lane's cars
+        back to front: they are read from the front until one is behind ``from_m``
+        (every one of them, should the list come out of order)."""
         vids = self._get_lane_vehicles(lane_id)
+        get_pos = self._get_lane_position
+        near: list[str] = []
+        at: list[float] = []
+        for v in reversed(vids):
+            p = get_pos(v)
+            if at and p > at[-1]:  # not back to front after all
+                near, at = list(vids), [get_pos(u) for u in vids]
+                break
+            if p < from_m:
+                break
+            near.append(v)
+            at.append(p)
         lengths = self._lengths
-        for v in vids:
+        for v in near:
             if v not in lengths:
                 lengths[v] = self._get_length(v)
-        at = np.array([self._get_lane_position(v) for v in vids], dtype=float)
-        room = np.array([lengths[v] + SUMO_DEFAULT_MIN_GAP_M for v in vids], dtype=float)
-        return at, room
+        room = np.array([lengths[v] + SUMO_DEFAULT_MIN_GAP_M for v in near], dtype=float)
+        return {v: i for i, v in enumerate(near)}, np.array(at, dtype=float), room
 
     def lane_positions_m(self) -> list[float]:
         """Lane positions of the string (m), lead first."""
