@@ -25,6 +25,12 @@ Pure numpy on what a run records; no SUMO, no scenario.  Definitions:
     none until it recovers), counted at the recovery (`count_waves`).  A wave running
     upstream passes several sites, so the count is the largest over the sites
     (``waves_per_site`` lists them all; ``waves_open_at_end``: sites low at the end).
+    The defaults, 5 and 10 m/s (18 and 36 km/h): 5 m/s is well below the 30-60 km/h of
+    the synchronised flow that a bottleneck's queue moves at, so only a near-stop
+    counts; 10 m/s asks for a real "go" phase before the next "stop", so that a speed
+    hovering around 5 m/s is one wave, not many; averaging the vehicles of all lanes
+    over 100 m keeps one dawdling driver from being a wave.  A queue that stands (or
+    crawls) until the run ends is no wave: it never recovers.
 ``hev_fuel_l_per_vehicle_km``
     The egos' fuel (our powertrain) over their distance driven in the window, litres
     per vehicle-km (and charge-sustaining, ``hev_cs_fuel_l_per_vehicle_km``).

@@ -203,3 +203,15 @@ def test_same_seed_same_mixed_run(tmp_path: Path,
     df2 = pd.read_parquet(tmp_path / "again" / "timeseries.parquet")
     pd.testing.assert_frame_equal(df, df2)
     assert m2["traffic"] == m["traffic"]
+
+
+@pytest.mark.sumo
+def test_traci_gives_the_same_mixed_run(tmp_path: Path,
+                                        small_run: tuple[dict, pd.DataFrame, Path]) -> None:
+    # sumo-gui (--gui) talks traci: the same leaders, lane changes and numbers
+    m, df, _ = small_run
+    m2 = run_to_dir(mixed(**SMALL), tmp_path / "traci", progress=False, recording=False,
+                    use_traci=True)
+    assert m2["complete"], m2["error"]
+    pd.testing.assert_frame_equal(df, pd.read_parquet(tmp_path / "traci" / "timeseries.parquet"))
+    assert m2["traffic"] == m["traffic"]
