@@ -102,6 +102,15 @@ def apply_lane_ends(state: StringState, lane_end_gap_m: np.ndarray, standstill_m
     state.sensed_leader[1:][ahead] = True
 
 
+def stop_room_m(lane_end_m: float, ego_at_m: float, cars_at_m: np.ndarray,
+                cars_room_m: np.ndarray) -> float:
+    """The distance from an ego at ``ego_at_m`` to where it will have to stop on a lane
+    that ends at ``lane_end_m``: the end less the room (``cars_room_m``) of the cars
+    ahead of it on that lane (at ``cars_at_m``, m), once they have all stopped there."""
+    ahead = cars_at_m > ego_at_m
+    return float(lane_end_m - ego_at_m - np.sum(cars_room_m[ahead]))
+
+
 @dataclass(frozen=True)
 class Spread:
     """Mixed traffic: what the sensor needs to read egos that are no string.
@@ -360,9 +369,8 @@ class SumoSensor:
                 # what stands ahead of the ego once its lane's cars have stopped at the
                 # end (the ego itself by its lane position in the list, not its own)
                 own = ids.get(egos[j])
-                mine = at[own] if own is not None else pos[j]
-                ahead = float(np.sum(room[at > mine]))
-                ends[j] = lane_end_m - mine - ahead
+                mine = float(at[own]) if own is not None else float(pos[j])
+                ends[j] = stop_room_m(lane_end_m, mine, at, room)
         state.gap_m[1:] = gap
         state.has_leader[1:] = seen
         match = match_leaders(leader_ids, seen, self._predecessor_ids, self._index_of,

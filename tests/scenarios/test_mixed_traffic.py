@@ -17,7 +17,7 @@ from scenarios.config.schema import (
     scenario_from_dict,
 )
 from scenarios.cosim import traffic
-from scenarios.cosim.sensor import LANE_END_DECEL_MPS2, apply_lane_ends
+from scenarios.cosim.sensor import LANE_END_DECEL_MPS2, apply_lane_ends, stop_room_m
 from scenarios.cosim.state import StringState
 from scenarios.outputs.writer import run_to_dir
 
@@ -121,6 +121,15 @@ def test_lane_end_is_a_gentle_stop_merged_with_the_leader() -> None:
     apply_lane_ends(s2, np.array([3.0]), standstill_m=5.0, time_gap_s=1.5)
     assert s2.sensed_leader[1] and s2.sensed_gap_m[1] == 3.0  # the end, nearer than 35 m
     assert (s2.leader_speed_mps[1], s2.leader_accel_mps2[1]) == (0.0, 0.0)
+
+
+def test_stop_room_is_the_lane_end_less_the_queue_ahead() -> None:
+    at = np.array([8990.0, 8950.0, 8900.0, 8800.0])  # front to back
+    room = np.array([7.5, 7.5, 9.5, 7.5])  # length plus SUMO's default minGap
+    # the ego at 8900 m: the two cars ahead will stand in the last 15 m of the lane
+    assert stop_room_m(9000.0, 8900.0, at, room) == pytest.approx(100.0 - 15.0)
+    assert stop_room_m(9000.0, 8990.0, at, room) == pytest.approx(10.0)  # the front car
+    assert stop_room_m(9000.0, 8700.0, at, room) == pytest.approx(300.0 - 32.0)
 
 
 # ------------------------------------------------------------------ a real run
