@@ -1360,7 +1360,8 @@ def _check_traffic(sc: Scenario, col: Collector) -> None:
                     "not with traffic.enabled (the population sets the egos)")
     for name, values in {**sc.ego.per_ego.given(), "vtype": sc.ego.per_ego.vtype}.items():
         if values and col.ok(f"ego.per_ego.{name}"):
-            col.add(f"ego.per_ego.{name}", "[...]",
+            shown = [dict(t.values) for t in values] if name == "vtype" else list(values)
+            col.add(f"ego.per_ego.{name}", shown,
                     "not with traffic.enabled (the population sets the egos)")
 
 

@@ -763,6 +763,8 @@ def test_mixed_traffic_base_is_valid() -> None:
     (("ego", "count"), 5, "ego.count", "leave it out"),
     (("ego", "initial_gaps_m"), [40.0] * 120, "ego.initial_gaps_m", "not with traffic.enabled"),
     (("road", "reserved_lane"), True, "road.reserved_lane", "not with traffic.enabled"),
+    (("ego", "per_ego", "time_gap_s"), [1.2] * 120, "ego.per_ego.time_gap_s",
+     "not with traffic.enabled"),
     # found when the run is set up (the population, the network, the road's end)
     (("traffic", "demand_vehicles_per_hour"), 20000.0, "traffic.demand_vehicles_per_hour",
      "too dense"),
