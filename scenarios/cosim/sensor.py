@@ -313,7 +313,14 @@ class SumoSensor:
             leader_ids[j], gap[j] = result
         self.ego_leader_calls += int(np.count_nonzero(~led))
         seen = radar_gaps(gap, leader_ids, self._ego_min_gap_m, radar, self._ego_gap)
-        state.gap_m[1:] = self._ego_gap
+        self._set_leaders(state, self._ego_gap, seen, leader_ids)
+
+    def _set_leaders(self, state: StringState, gap_m: np.ndarray, seen: np.ndarray,
+                     leader_ids: Any) -> None:
+        """The egos' gaps and leaders into ``state``: a leader in the string is read
+        from the string's own arrays, any other (a cut-in, background traffic, a human
+        driver, an ego behind) from SUMO."""
+        state.gap_m[1:] = gap_m
         state.has_leader[1:] = seen
         match = match_leaders(leader_ids, seen, self._predecessor_ids, self._index_of,
                               self._rank)
@@ -323,7 +330,7 @@ class SumoSensor:
         if accel:
             state.leader_accel_mps2[1:] = np.where(match.in_string,
                                                    state.accel_mps2[match.index], 0.0)
-        for j in np.flatnonzero(match.foreign).tolist():  # a cut-in, background traffic
+        for j in np.flatnonzero(match.foreign).tolist():
             state.leader_speed_mps[j + 1] = self._get_speed(leader_ids[j])
             if accel:
                 state.leader_accel_mps2[j + 1] = self._get_acceleration(leader_ids[j])
@@ -371,20 +378,7 @@ class SumoSensor:
                 own = ids.get(egos[j])
                 mine = float(at[own]) if own is not None else float(pos[j])
                 ends[j] = stop_room_m(lane_end_m, mine, at, room)
-        state.gap_m[1:] = gap
-        state.has_leader[1:] = seen
-        match = match_leaders(leader_ids, seen, self._predecessor_ids, self._index_of,
-                              self._rank)
-        state.leader_speed_mps[1:] = np.where(match.in_string, state.speed_mps[match.index], 0.0)
-        accel = self._read_leader_accel
-        if accel:
-            state.leader_accel_mps2[1:] = np.where(match.in_string,
-                                                   state.accel_mps2[match.index], 0.0)
-        for j in np.flatnonzero(match.foreign).tolist():  # humans, egos behind
-            state.leader_speed_mps[j + 1] = self._get_speed(leader_ids[j])
-            if accel:
-                state.leader_accel_mps2[j + 1] = self._get_acceleration(leader_ids[j])
-        state.predecessor_is_leader[1:] = match.is_predecessor
+        self._set_leaders(state, gap, seen, leader_ids)
 
     def _lane_queue(self, lane_id: str, from_m: float
                     ) -> tuple[dict[str, int], np.ndarray, np.ndarray]:
