@@ -92,7 +92,10 @@ def _type_schema(tp: Any) -> dict[str, Any]:
         return {"type": "object", "description": "SUMO vType attributes (numbers)",
                 "additionalProperties": {"type": "number"}}
     if origin is tuple:
-        return {"type": "array", "items": _type_schema(get_args(tp)[0])}
+        inner = get_args(tp)[0]
+        if dataclasses.is_dataclass(inner):  # a list of tables ([[manoeuvre]])
+            return {"type": "array", "items": _section(inner)}  # type: ignore[arg-type]
+        return {"type": "array", "items": _type_schema(inner)}
     raise TypeError(f"no JSON Schema for {tp!r}")
 
 

@@ -17,6 +17,7 @@ kind are all reported at once, as `scenarios.config.errors.ConfigErrors` (a
 ``[v2v]``         the simulated V2V link for the cooperative mode.
 ``[background]``  SUMO background traffic.
 ``[cut_in]``      an optional cut-in by a background vehicle.
+``[[manoeuvre]]`` scripted platoon manoeuvres (``kind = "leave"``), one table each.
 ``[output]``      recording, plots, sampling and SUMO's own output files.
 ``[energy]``      which model gives the egos' energy figures (ours or FASTSim's).
 
@@ -926,6 +927,36 @@ class CutInConfig:
     duration_s: float = _within(3.0, 0.1, 10.0)
 
 
+ManoeuvreKind = Literal["leave"]
+
+
+@dataclass(frozen=True)
+class ManoeuvreConfig:
+    """A scripted platoon manoeuvre (one ``[[manoeuvre]]`` table).
+
+    Run by `scenarios.cosim.manoeuvres`, measured by `analysis.manoeuvres`.
+
+    ``leave``: at ``time_s`` the ego ``ego_index`` is asked to change to the adjacent
+    lane (the lead's lane + 1, or - 1 where that is the last lane); SUMO's lane-change
+    model decides when the change is safe while the ego's HEV plant keeps driving its
+    speed.  The ego behind it then follows the ego ahead of the leaver, and its spacing
+    policy closes the gap; the leaver drives on under its ACC in the other lane.
+
+    Attributes
+    ----------
+    kind : str
+        The manoeuvre: ``leave``.
+    ego_index : int
+        The ego that manoeuvres (0: the first behind the lead).
+    time_s : float
+        When the manoeuvre is commanded, s (within the run, after the warm-up).
+    """
+
+    kind: ManoeuvreKind = "leave"
+    ego_index: int = _nonneg(0)
+    time_s: float = _nonneg(60.0)
+
+
 @dataclass(frozen=True)
 class OutputConfig:
     """What a run writes.
@@ -1091,6 +1122,8 @@ class Scenario:
         ``[background]``.
     cut_in : table
         ``[cut_in]``.
+    manoeuvre : list of tables
+        ``[[manoeuvre]]``: scripted platoon manoeuvres (left out of files while empty).
     output : table
         ``[output]``.
     energy : table
@@ -1109,6 +1142,9 @@ class Scenario:
     v2v: V2VConfig = field(default_factory=V2VConfig)
     background: BackgroundConfig = field(default_factory=BackgroundConfig)
     cut_in: CutInConfig = field(default_factory=CutInConfig)
+    # Left out of files and hashes while empty: every scenario without manoeuvres keeps
+    # its hash.
+    manoeuvre: tuple[ManoeuvreConfig, ...] = field(default=(), metadata={"omit_empty": True})
     output: OutputConfig = field(default_factory=OutputConfig)
     energy: EnergyConfig = field(default_factory=EnergyConfig)
     # Left out of files and hashes while it is the default (disabled), so that every
@@ -1135,6 +1171,8 @@ class Scenario:
                 col.add_error(exc)
         _check_sensor_steps(self, col)
         _check_per_ego_delays(self, col)
+        if self.manoeuvre:
+            _check_manoeuvres(self, col)
         if self.traffic.enabled:
             _check_traffic(self, col)
 
@@ -1365,6 +1403,41 @@ def _check_traffic(sc: Scenario, col: Collector) -> None:
                     "not with traffic.enabled (the population sets the egos)")
 
 
+def _check_manoeuvres(sc: Scenario, col: Collector) -> None:
+    """``[[manoeuvre]]``: an ego that exists and drives the HEV plant, a second lane to
+    leave to, a time within the run, at most one manoeuvre per ego."""
+    if sc.traffic.enabled:
+        col.add("manoeuvre", [m.kind for m in sc.manoeuvre],
+                "not with traffic.enabled (mixed traffic has no string)")
+        return
+    if col.ok("road.lanes") and sc.road.lanes < 2:
+        col.add("manoeuvre[0].kind", sc.manoeuvre[0].kind, "needs road.lanes >= 2")
+    if col.ok("ego.controller") and sc.ego.controller not in ("pid", "smc"):
+        col.add("ego.controller", sc.ego.controller,
+                "a manoeuvre needs the HEV plant: pid or smc")
+    sim = sc.simulation
+    seen: dict[int, int] = {}
+    for i, m in enumerate(sc.manoeuvre):
+        where = f"manoeuvre[{i}]"
+        idx = f"{where}.ego_index"
+        if col.ok(idx, "ego.count"):
+            if m.ego_index >= sc.ego.count:
+                col.add(idx, m.ego_index, f"only {sc.ego.count} egos")
+            elif m.ego_index in seen:
+                col.add(idx, m.ego_index,
+                        f"ego {m.ego_index} already leaves in manoeuvre[{seen[m.ego_index]}]")
+            else:
+                seen[m.ego_index] = i
+        t = f"{where}.time_s"
+        if col.ok(t, "simulation.duration_s", "simulation.warmup_s"):
+            if m.time_s >= sim.duration_s:
+                col.add(t, m.time_s, f"must be before the run's end "
+                        f"(simulation.duration_s = {sim.duration_s:g} s)")
+            elif m.time_s < sim.warmup_s:
+                col.add(t, m.time_s, f"must be after the warm-up "
+                        f"(simulation.warmup_s = {sim.warmup_s:g} s)")
+
+
 def _check_sensor_steps(sc: Scenario, col: Collector) -> None:
     """The radar's given cycle and latency: whole multiples of the step."""
     step = sc.simulation.step_length_s
@@ -1500,9 +1573,10 @@ def _scalar(tp: Any, origin: Any, value: Any, fp: str, col: Collector) -> Any:
         (inner, _ell) = get_args(tp)
         out, bad = [], False
         for i, v in enumerate(value):
-            if inner is VTypeAttributes:  # a list of tables ([ego.per_ego] vtype)
+            if inner is VTypeAttributes or dataclasses.is_dataclass(inner):
+                # a list of tables ([ego.per_ego] vtype, [[manoeuvre]])
                 try:
-                    out.append(_build(inner, v, f"{fp}[{i}]", col))
+                    out.append(_build(inner, v, f"{fp}[{i}]", col))  # type: ignore[arg-type]
                 except _Bad:
                     bad = True
                 continue
@@ -1538,6 +1612,9 @@ def _validate_tree(obj: Any, path: str, col: Collector) -> None:
         child = getattr(obj, f.name)
         if dataclasses.is_dataclass(child) and not isinstance(child, VehicleOverrides):
             _validate_tree(child, _dotted(path, f.name), col)
+        elif f.name == "manoeuvre":  # a list of tables, each checked as a section
+            for i, item in enumerate(child):
+                _validate_tree(item, f"{_dotted(path, f.name)}[{i}]", col)
     _check_bounds(obj, path, col)
     rules = getattr(obj, "validate", None)
     if rules is not None:
@@ -1581,6 +1658,7 @@ def bundled_scenario_path(name: str) -> Path:
 __all__ = [
     "PROFILE_FIELDS", "BackgroundConfig", "ConfigError", "ConfigErrors", "Controller",
     "CutInConfig", "EgoConfig", "EnergyConfig", "HeterogeneityConfig", "LeadConfig",
+    "ManoeuvreConfig", "ManoeuvreKind",
     "OutputConfig", "PerEgoConfig", "PidConfig", "ProfileConfig", "ProfileKind", "RoadConfig",
     "Scenario", "SensorConfig", "SensorKind", "SimulationConfig",
     "SmcConfig", "SumoOutput", "TrafficConfig", "V2VConfig", "VTypeAttributes",

@@ -64,3 +64,9 @@ class SumoActuator:
         """Make ``vid`` change to ``lane`` now (its own lane changes off)."""
         self._vehicle.setLaneChangeMode(vid, LANE_CHANGE_MODE_NONE)
         self._vehicle.changeLane(vid, lane, duration_s)
+
+    def request_lane(self, vid: str, lane: int, mode: int, duration_s: float) -> None:
+        """Ask SUMO to move ``vid`` to ``lane`` under lane-change mode ``mode`` (which
+        says how the request treats the other cars' gaps), held for ``duration_s``."""
+        self._vehicle.setLaneChangeMode(vid, mode)
+        self._vehicle.changeLane(vid, lane, duration_s)

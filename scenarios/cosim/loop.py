@@ -5,7 +5,7 @@ A step reads like its diagram, and values flow one way through it::
     sensor.read -> road.sense -> radar.sense -> control.references   (what holds at t_k)
     control.decide -> actuator.act                         (the step t_k -> t_k+1)
     recorder.record (+ background samples)                 (row k)
-    cut_in.on_step -> SUMO step -> collisions              (advance)
+    cut_in.on_step -> manoeuvres.on_step -> SUMO step -> collisions   (advance)
 
 * `SumoSensor` makes every read-side SUMO call: the lead, the list of vehicles on the
   string's lane (the egos' radar leaders where the next vehicle on the lane is the
@@ -24,6 +24,8 @@ A step reads like its diagram, and values flow one way through it::
   speed mode (SUMO keeps it safe); plant-driven egos run in speed mode 0 with lane
   changes off, so the speed SUMO realises is the plant's.
 * `Recorder` keeps the rows, the background samples and the egos' energy.
+* `Manoeuvres` (``[[manoeuvre]]``, `scenarios.cosim.manoeuvres`): a leaver is asked
+  to change lane under SUMO's lane-change model; its events go into the run's list.
 * Egos under ``sumo-acc``, ``sumo-cacc``, ``idm`` or ``krauss`` are driven by SUMO's own
   models and only read.  Collisions come from ``simulation.getCollisions()`` and are
   counted (`CollisionLog`), never teleported away.
@@ -54,6 +56,7 @@ from scenarios.cosim.actuator import SumoActuator
 from scenarios.cosim.clock import StageClock
 from scenarios.cosim.control import ControlFault, StringControl
 from scenarios.cosim.events import CollisionLog, CutIn
+from scenarios.cosim.manoeuvres import Manoeuvres
 from scenarios.cosim.radar import RadarStage
 from scenarios.cosim.recorder import Recorder, RunData
 from scenarios.cosim.roads import RoadSensor
@@ -98,6 +101,7 @@ class _Pipeline:
     recorder: Recorder
     cut_in: CutIn
     collisions: CollisionLog
+    manoeuvres: Manoeuvres
     lane_ends: bool = False  # mixed traffic: the ACC law sees the dropped lanes' ends
 
 
@@ -194,6 +198,8 @@ def _loop(p: _Pipeline, held: list[int], hook: Any, bar: Any) -> None:
         if last:
             break
         p.cut_in.on_step(k * dt, state, p.sensor, p.actuator)
+        if p.manoeuvres.active:
+            p.manoeuvres.on_step(k * dt, p.sensor, p.actuator)
         p.sumo.step((k + 1) * dt)
         p.collisions.update(p.sensor.collisions(), (k + 1) * dt)
         if hook is not None:
@@ -292,7 +298,9 @@ def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: 
             run.time_s, len(run.ids), first_step=int(round(sc.simulation.warmup_s / dt)),
             background_every=every,
             powertrain=powertrain),
-        cut_in=CutIn(sc, run.ids, events), collisions=CollisionLog(), lane_ends=lane_ends,
+        cut_in=CutIn(sc, run.ids, events), collisions=CollisionLog(),
+        manoeuvres=Manoeuvres(sc, run.ids, events, sc.simulation.duration_s),
+        lane_ends=lane_ends,
     )
 
 

@@ -422,6 +422,16 @@ class SumoSensor:
         return np.array([self._get_speed(v) for v in self.ego_ids])
 
     # ------------------------------------------------------------------ the others
+    def lane_index(self, vid: str) -> int:
+        """The lane index ``vid`` is on now (the manoeuvres)."""
+        return int(self._get_lane_index(vid))
+
+    def leader_of(self, vid: str) -> str:
+        """The id of ``vid``'s leader within the radar range by SUMO's ``getLeader``
+        (``""``: none; the manoeuvres)."""
+        result = self._get_leader(vid, self._radar_range_m)
+        return result[0] if result else ""
+
     def vehicle_ids(self) -> tuple[str, ...]:
         """Every vehicle in the simulation now."""
         return tuple(self._get_id_list())

@@ -239,6 +239,12 @@ def run_metrics_of(run: RunData, df: pd.DataFrame | None, *,
         metrics["string_stability"] = string_stability
     if run.traffic is not None:
         metrics["traffic"] = traffic_block(run, metrics)
+    if sc.manoeuvre and "gap_m" in run.signals:  # `analysis.manoeuvres`
+        from analysis.manoeuvres import manoeuvre_events
+
+        metrics["manoeuvres"] = manoeuvre_events(
+            np.round(run.time_s, TIME_DECIMALS), run.signals, run.vehicle_ids, run.events,
+            h_set)
     metrics["provenance"] = provenance(resolved(sc).to_dict(), sc.simulation.seed,
                                        command_line)
     return metrics
@@ -280,9 +286,10 @@ def traffic_block(run: RunData, metrics: dict[str, Any]) -> dict[str, Any]:
 
 
 def has_string(sc: Scenario) -> bool:
-    """Whether a run has a string whose stability is judged: two or more egos, and no
-    mixed traffic (the egos there are spread among other cars)."""
-    return sc.ego.count >= 2 and not sc.traffic.enabled
+    """Whether a run has a string whose stability is judged: two or more egos, no
+    mixed traffic (the egos there are spread among other cars) and no manoeuvre (the
+    string changes during the run: a leave's gap closing is no response to the lead)."""
+    return sc.ego.count >= 2 and not sc.traffic.enabled and not sc.manoeuvre
 
 
 def _string_stability(run: RunData) -> dict[str, Any] | None:

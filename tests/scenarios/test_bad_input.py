@@ -781,3 +781,51 @@ def test_bad_mixed_traffic_gives_one_line(tmp_path: Path, path: tuple[str, ...],
     node[path[-1]] = value
     res = run_cli(tmp_path, str(write_scenario(d, tmp_path)))
     assert_rejected(res, field, repr(value), reason)
+
+
+# ------------------------------------------------------------------ manoeuvres
+def _platoon_leave() -> dict[str, Any]:
+    """The bundled platoon_leave scenario as a dict."""
+    import tomllib
+
+    return tomllib.loads(bundled_scenario_path("platoon_leave").read_text())
+
+
+def test_platoon_leave_base_is_valid() -> None:
+    sc = scenario_from_dict(_platoon_leave())
+    assert [(m.kind, m.ego_index) for m in sc.manoeuvre] == [("leave", 1)]
+
+
+@pytest.mark.parametrize(("change", "field", "value", "reason"), [
+    ({"manoeuvre": [{"kind": "join"}]}, "manoeuvre[0].kind", "'join'", "must be one of leave"),
+    ({"manoeuvre": [{"ego_index": 4}]}, "manoeuvre[0].ego_index", "4", "only 4 egos"),
+    ({"manoeuvre": [{"ego_index": -1}]}, "manoeuvre[0].ego_index", "-1", "must be >= 0"),
+    ({"manoeuvre": [{"ego_index": 1.5}]}, "manoeuvre[0].ego_index", "1.5", "integer"),
+    ({"manoeuvre": [{"time_s": 70.0}]}, "manoeuvre[0].time_s", "70.0", "run's end"),
+    ({"manoeuvre": [{"time_s": 5.0}], "simulation": {"duration_s": 70.0, "warmup_s": 10.0}},
+     "manoeuvre[0].time_s", "5.0", "warm-up"),
+    ({"manoeuvre": [{"time_s": float("nan")}]}, "manoeuvre[0].time_s", "nan", "finite"),
+    ({"manoeuvre": [{"ego_index": 2}, {"ego_index": 2, "time_s": 30.0}]},
+     "manoeuvre[1].ego_index", "2", "already leaves in manoeuvre[0]"),
+    ({"manoeuvre": [{"egoindex": 1}]}, "manoeuvre[0].egoindex", "1",
+     "did you mean manoeuvre[0].ego_index?"),
+    ({"manoeuvre": [3]}, "manoeuvre[0]", "3", "must be a table"),
+    ({"manoeuvre": {"kind": "leave"}}, "manoeuvre", "{'kind': 'leave'}", "must be a list"),
+    ({"road": {"lanes": 1}}, "manoeuvre[0].kind", "'leave'", "needs road.lanes >= 2"),
+    ({"ego": {"count": 4, "controller": "sumo-acc"}}, "ego.controller", "'sumo-acc'",
+     "needs the HEV plant"),
+])
+def test_bad_manoeuvres_give_one_line(tmp_path: Path, change: dict[str, Any], field: str,
+                                      value: str, reason: str) -> None:
+    d = _platoon_leave()
+    for section, v in change.items():
+        d[section] = v if section == "manoeuvre" else {**d.get(section, {}), **v}
+    res = run_cli(tmp_path, str(write_scenario(d, tmp_path)))
+    assert_rejected(res, field, value, reason)
+
+
+def test_no_manoeuvres_in_mixed_traffic(tmp_path: Path) -> None:
+    d = _mixed_traffic()
+    d["manoeuvre"] = [{"kind": "leave", "ego_index": 0, "time_s": 10.0}]
+    res = run_cli(tmp_path, str(write_scenario(d, tmp_path)))
+    assert_rejected(res, "manoeuvre", "['leave']", "not with traffic.enabled")

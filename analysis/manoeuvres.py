@@ -1,0 +1,174 @@
+"""``metrics.json``'s ``manoeuvres``: one event per scripted platoon manoeuvre, measured
+from the run's time series (numpy only, and `analysis.iso15622`).
+
+A ``leave`` (`scenarios.cosim.manoeuvres`) is found by its three run events
+(``manoeuvre_commanded``, ``manoeuvre_lane_changed``, ``manoeuvre_leader_changed``) and
+measured on the string's signals, ``(T, n)`` arrays of the lead and the egos:
+
+``time_s``              when it was commanded, s.
+``vehicles``            ``[leaver, follower]`` (the follower: the next ego behind the
+                        leaver; absent for the last ego), with ``new_leader``, the vehicle
+                        ahead of the leaver that the follower follows afterwards.
+``lane_change_s``       from the command to SUMO's lane change, s (None: never).
+``leader_change_s``     from the command to the follower's leader being ``new_leader``.
+``duration_s``          from the command until the follower's gap error ``gap - desired
+                        gap`` is back within the tolerance ``GAP_TOLERANCE_FRAC`` of its
+                        desired gap (5 %), and stays within it for ``SETTLE_HOLD_S``
+                        (5 s): the first sample after the leader change that starts such
+                        a stretch.  For a leaver without follower: until the lane change.
+                        None (and ``settled`` false) if the run ends first.
+``max_gap_error_m``     the follower's largest gap error in the window, m.
+``min_gap_m``           the smallest gap of the leaver and the follower from the command
+                        to the end of ``duration_s`` (to the run's end if unsettled), m.
+``min_time_gap_s``      the smallest ``gap / speed`` of the two in that window (above
+                        `MIN_SPEED_MPS`), s.
+``iso15622_compliant``  the two egos' motion in that window passes every clause of
+                        `analysis.iso15622` (``iso15622`` holds the worst case).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from analysis.iso15622 import iso15622_blocks, overall_block
+
+__all__ = ["GAP_TOLERANCE_FRAC", "MIN_SPEED_MPS", "SETTLE_HOLD_S", "manoeuvre_events",
+           "settle_index"]
+
+#: The follower's gap is closed when its error is within this fraction of its desired gap
+#: (the 5 % band of a settling time) ...
+GAP_TOLERANCE_FRAC = 0.05
+#: ... for at least this long, s.
+SETTLE_HOLD_S = 5.0
+#: Below this speed no time gap is measured (gap / v diverges at standstill), m/s.
+MIN_SPEED_MPS = 1.0
+
+
+def settle_index(within: np.ndarray, start: int, hold: int) -> int | None:
+    """The first index ``i >= start`` with ``within[i : i + hold + 1]`` all true (a
+    stretch of ``hold`` steps that the record still holds), or None."""
+    w = np.asarray(within, bool)
+    n = w.size
+    if start >= n or hold < 0 or start + hold >= n:
+        return None
+    c = np.concatenate([[0], np.cumsum(w)])
+    i = np.arange(start, n - hold)
+    full = (c[i + hold + 1] - c[i]) == hold + 1
+    hit = np.flatnonzero(full)
+    return int(i[hit[0]]) if hit.size else None
+
+
+def _find(events: Sequence[Mapping[str, Any]], name: str, vehicle: str) -> float | None:
+    for e in events:
+        if e.get("event") == name and e.get("vehicle") == vehicle:
+            return float(e["time_s"])
+    return None
+
+
+def manoeuvre_events(time_s: np.ndarray, signals: Mapping[str, np.ndarray],
+                     vehicle_ids: Sequence[str], events: Sequence[Mapping[str, Any]],
+                     time_gap_setting_s: float) -> list[dict[str, Any]]:
+    """The ``manoeuvres`` list of ``metrics.json`` (see the module docstring).
+
+    Parameters
+    ----------
+    time_s : ndarray (T,)
+        The rows' times, s (uniform).
+    signals : mapping
+        ``gap_m``, ``desired_gap_m``, ``speed_mps``, ``accel_mps2``,
+        ``leader_speed_mps``, ``gap_mode``, ``control_u``: ``(T, n)`` arrays, column
+        ``j`` the vehicle ``vehicle_ids[j]`` (the lead first).
+    vehicle_ids : sequence of str
+    events : sequence of dict
+        The run's events (``metrics.json``'s ``events``).
+    time_gap_setting_s : float
+        The scenario's time gap, s (ISO 15622's setting clause).
+    """
+    t = np.asarray(time_s, float)
+    col = {v: j for j, v in enumerate(vehicle_ids)}
+    out: list[dict[str, Any]] = []
+    if t.size < 2:
+        return out
+    dt = float((t[-1] - t[0]) / (t.size - 1))
+    hold = int(round(SETTLE_HOLD_S / dt))
+    for ev in events:
+        if ev.get("event") != "manoeuvre_commanded":
+            continue
+        leaver, follower, ahead = ev["vehicle"], ev.get("follower"), ev.get("ahead")
+        t0 = float(ev["time_s"])
+        t_lc = _find(events, "manoeuvre_lane_changed", leaver)
+        t_lead = _find(events, "manoeuvre_leader_changed", leaver)
+        i0 = int(np.searchsorted(t, t0 - 1e-9))
+        cols = [col[leaver]] + ([col[follower]] if follower is not None else [])
+        i_end: int | None = None
+        tol_m = None
+        max_err = None
+        if follower is None:
+            if t_lc is not None:
+                i_end = min(int(np.searchsorted(t, t_lc - 1e-9)), t.size - 1)
+        else:
+            f = col[follower]
+            err = signals["gap_m"][:, f] - signals["desired_gap_m"][:, f]
+            tol = GAP_TOLERANCE_FRAC * signals["desired_gap_m"][:, f]
+            with np.errstate(invalid="ignore"):
+                within = np.abs(err) <= tol
+            if t_lead is not None:
+                i_end = settle_index(within, int(np.searchsorted(t, t_lead - 1e-9)), hold)
+            last = t.size - 1 if i_end is None else i_end
+            seg = err[i0:last + 1]
+            seg = seg[np.isfinite(seg)]
+            max_err = float(np.max(np.abs(seg))) if seg.size else None
+            if i_end is not None:
+                tol_m = float(tol[i_end])
+        last = t.size - 1 if i_end is None else i_end
+        w = slice(i0, last + 1)
+        gap = signals["gap_m"][w][:, cols]
+        v = signals["speed_mps"][w][:, cols]
+        fin = np.isfinite(gap)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tg = np.where(fin & (v > MIN_SPEED_MPS), gap / v, np.inf)
+        iso = _iso(t[w], signals, w, cols, time_gap_setting_s)
+        rec: dict[str, Any] = {
+            "kind": ev.get("kind", "leave"),
+            "time_s": t0,
+            "vehicles": [leaver] + ([follower] if follower is not None else []),
+            "new_leader": ahead if follower is not None else None,
+            "lane_change_s": None if t_lc is None else round(t_lc - t0, 6),
+            "leader_change_s": None if t_lead is None else round(t_lead - t0, 6),
+            "duration_s": None if i_end is None else round(float(t[i_end]) - t0, 6),
+            "settled": i_end is not None,
+            "gap_tolerance_frac": GAP_TOLERANCE_FRAC,
+            "gap_tolerance_m": tol_m,
+            "settle_hold_s": SETTLE_HOLD_S,
+            "max_gap_error_m": max_err,
+            "min_gap_m": float(np.min(gap[fin])) if fin.any() else float("inf"),
+            "min_time_gap_s": float(np.min(tg)) if np.isfinite(tg).any() else None,
+            "iso15622_compliant": iso.get("compliant"),
+            "iso15622": iso,
+        }
+        out.append(rec)
+    return out
+
+
+def _iso(t: np.ndarray, signals: Mapping[str, np.ndarray], w: slice, cols: list[int],
+         time_gap_setting_s: float) -> dict[str, Any]:
+    """`analysis.iso15622`'s worst case over ``cols`` in the rows ``w``."""
+    if t.size < 2:
+        return {"compliant": None}
+
+    def get(name: str) -> np.ndarray:
+        if name not in signals:
+            return np.full((t.size, len(cols)), np.nan)
+        return np.asarray(signals[name], float)[w][:, cols]
+
+    mode = get("gap_mode")
+    blocks = iso15622_blocks(t, get("speed_mps"), get("accel_mps2"), get("gap_m"),
+                             get("leader_speed_mps"), np.nan_to_num(mode, nan=0.0) > 0.5,
+                             get("control_u"), float(time_gap_setting_s),
+                             desired_gap_m=get("desired_gap_m"))
+    block = overall_block(blocks)
+    return {k: block[k] for k in ("compliant", "pass", "max_accel_mps2", "max_decel_ratio",
+                                  "max_jerk_ratio", "min_steady_time_gap_s") if k in block}
