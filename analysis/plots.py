@@ -468,7 +468,8 @@ def _speed_bounds(v_max_mps: float) -> np.ndarray:
 
 
 def plot_time_space(data: pd.DataFrame | StringSeries,
-                    out_png: str | os.PathLike[str]) -> Figure:
+                    out_png: str | os.PathLike[str],
+                    events: Sequence[Mapping[str, Any]] = ()) -> Figure:
     """Time-space diagram: each string vehicle's position along the road over time,
     coloured by its speed (red: slow), the picture in which stop-and-go waves are seen.
 
@@ -488,6 +489,10 @@ def plot_time_space(data: pd.DataFrame | StringSeries,
         ``speed_mps`` (m/s), or its `string_series`.
     out_png : path-like
         Output file.
+    events : sequence of dict, optional
+        The run's events (``metrics.json``'s ``events``): each manoeuvre
+        (`scenarios.cosim.manoeuvres`) is marked where its vehicle was when it was
+        commanded (a circle, labelled) and when SUMO changed its lane (a triangle).
     """
     s = _as_series(data)
     if s.pos_m is None:
@@ -532,8 +537,34 @@ def plot_time_space(data: pd.DataFrame | StringSeries,
     ax.set_xlabel("time (s)")
     ax.set_ylabel("position along the road (m)")
     ax.grid(True, alpha=0.3)
+    _mark_manoeuvres(ax, s, events)
     _save(fig, out_png)
     return fig
+
+
+#: Markers of a manoeuvre's events in the time-space diagram.
+_MANOEUVRE_MARKS = {"manoeuvre_commanded": "o", "manoeuvre_lane_changed": "v"}
+
+
+def _mark_manoeuvres(ax: Any, s: StringSeries, events: Sequence[Mapping[str, Any]]) -> None:
+    """Each manoeuvre event at its vehicle's position then (`plot_time_space`)."""
+    for ev in events:
+        marker = _MANOEUVRE_MARKS.get(str(ev.get("event", "")))
+        vid = ev.get("vehicle")
+        if marker is None or vid not in s.vehicles or s.pos_m is None or s.time_s.size < 2:
+            continue
+        j = s.vehicles.index(vid)
+        t_ev = float(ev["time_s"])
+        pos = float(np.interp(t_ev, s.time_s, s.pos_m[:, j]))
+        ax.plot([t_ev], [pos], marker=marker, markersize=7, color="black",
+                markerfacecolor="none" if marker == "o" else "black", linestyle="none",
+                zorder=5)
+        if ev.get("event") == "manoeuvre_commanded":
+            to = ev.get("to_lane")
+            text = f"{vid} {ev.get('kind', '')}s" + ("" if to is None else f" to lane {to}")
+            ax.axvline(t_ev, color="black", linewidth=0.6, linestyle=":", zorder=4)
+            ax.annotate(text, (t_ev, pos), xytext=(6, 8), textcoords="offset points",
+                        fontsize="small", zorder=6)
 
 
 # --- string amplification ---------------------------------------------------------------
@@ -631,7 +662,8 @@ def plot_string_amplification(string_stability: Mapping[str, Any],
 # --- all figures of a run ---------------------------------------------------------------
 
 def write_run_figures(tidy: pd.DataFrame | StringSeries, out_dir: str | os.PathLike[str],
-                      string_stability: Mapping[str, Any] | None = None) -> list[Path]:
+                      string_stability: Mapping[str, Any] | None = None,
+                      events: Sequence[Mapping[str, Any]] = ()) -> list[Path]:
     """The figures of a run directory; returns the files written.
 
     ``speed_gap.png`` (`plot_speed_gap`) always, ``time_space.png``
@@ -639,7 +671,7 @@ def write_run_figures(tidy: pd.DataFrame | StringSeries, out_dir: str | os.PathL
     (`plot_string_amplification`) when ``string_stability`` (the run's
     ``metrics["string_stability"]``) has pairs, i.e. for strings of two or more egos.
     A table is pivoted once for all of them; a `StringSeries` (a run's arrays) is
-    drawn as it is.
+    drawn as it is.  ``events`` (the run's) mark the manoeuvres in ``time_space.png``.
     """
     d = Path(out_dir)
     s = _as_series(tidy)
@@ -647,7 +679,7 @@ def write_run_figures(tidy: pd.DataFrame | StringSeries, out_dir: str | os.PathL
     plot_speed_gap(s, written[-1])
     if s.pos_m is not None:
         written.append(d / "time_space.png")
-        plot_time_space(s, written[-1])
+        plot_time_space(s, written[-1], events)
     if isinstance(string_stability, Mapping) and string_stability.get("pairs"):
         written.append(d / "string_amplification.png")
         plot_string_amplification(string_stability, written[-1])

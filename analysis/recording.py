@@ -24,6 +24,13 @@ egos; see `analysis.string_stability`):
   lead down to position ``k``.
   A link whose predecessor is not excited has no gain: it is drawn as 0.
 
+Manoeuvres (``[[manoeuvre]]``; `scenarios.cosim.manoeuvres`), when the run had any:
+
+- ``events/manoeuvres``: `rerun.TextLog`, one line per event at its time (commanded,
+  lane changed, the follower's new leader), shown in a text-log view beside the
+  3-D scene.  (The 3-D scene draws every string vehicle in the string's lane, the
+  leaver too: its lane change is in this log and in ``time_space.png``.)
+
 3-D scene under ``world`` (Z up, m), at most `SCENE_RATE_HZ` samples per second and
 at most `SCENE_MAX_POSES` vehicle poses of the string in all (every `scene_stride`-th
 sample: every sample at the default 0.1 s step, every 10th at 0.01 s; a 500-ego
@@ -585,8 +592,41 @@ def _send_gains(rec: rr.RecordingStream, gains: dict[str, np.ndarray]) -> None:
 
 
 # ----------------------------------------------------------------------------- blueprint
+#: The manoeuvres' text log (`_send_manoeuvres`).
+MANOEUVRE_ENTITY = "events/manoeuvres"
+
+
+def manoeuvre_text(ev: Mapping[str, Any]) -> str | None:
+    """One line of the recording's manoeuvre log for a run event (None: not one)."""
+    kind, vid = ev.get("kind", "manoeuvre"), ev.get("vehicle")
+    name = ev.get("event")
+    if name == "manoeuvre_commanded":
+        behind = ev.get("follower")
+        return (f"{vid}: {kind} commanded, to lane {ev.get('to_lane')}"
+                + (f" ({behind} will follow {ev.get('ahead')})" if behind else ""))
+    if name == "manoeuvre_lane_changed":
+        return f"{vid}: in lane {ev.get('to_lane')} (SUMO's lane change)"
+    if name == "manoeuvre_leader_changed":
+        return f"{ev.get('follower')}: follows {ev.get('leader')} ({vid} has left)"
+    return None
+
+
+def _send_manoeuvres(rec: rr.RecordingStream, events: Sequence[Mapping[str, Any]]) -> bool:
+    """The manoeuvres' events as `rerun.TextLog` lines at their times on the sim_time
+    timeline only (one columnar send); whether there were any."""
+    lines = [(float(ev["time_s"]), text) for ev in events
+             if (text := manoeuvre_text(ev)) is not None]
+    if lines:
+        t_s, texts = zip(*lines, strict=True)
+        rec.send_columns(MANOEUVRE_ENTITY,
+                         indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(t_s))],
+                         columns=rr.TextLog.columns(text=list(texts),
+                                                    level=["INFO"] * len(texts)))
+    return bool(lines)
+
+
 def _blueprint(paths: Iterable[str], n_egos: int, lead: str | None, eye: _Eye | None,
-               gains: bool) -> rrb.Blueprint:
+               gains: bool, *, manoeuvres: bool = False) -> rrb.Blueprint:
     written = set(paths)
 
     def entities(role: str, *subs: str) -> list[str]:
@@ -657,8 +697,10 @@ def _blueprint(paths: Iterable[str], n_egos: int, lead: str | None, eye: _Eye | 
             rrb.BarChartView(name="Amplification from the lead (position)",
                              origin="/string", contents="+ /string/amplification"),
         ))
+    if manoeuvres:
+        right.append(rrb.TextLogView(name="Manoeuvres", origin=f"/{MANOEUVRE_ENTITY}"))
     return rrb.Blueprint(
-        rrb.Horizontal(series, rrb.Vertical(*right, row_shares=[3, 2][:len(right)]),
+        rrb.Horizontal(series, rrb.Vertical(*right, row_shares=[3, 2, 1][:len(right)]),
                        column_shares=[3, 2]),
         collapse_panels=False,
     )
@@ -674,6 +716,7 @@ def write_recording(
     layout: RoadLayout | None = None,
     vehicle_lengths_m: Mapping[str, float] | None = None,
     string_stability: Mapping[str, Any] | None = None,
+    events: Sequence[Mapping[str, Any]] = (),
 ) -> Path:
     """Write a run to a ``.rrd`` file, atomically (the layout of the module docstring).
 
@@ -701,6 +744,8 @@ def write_recording(
         Length of the lead and each ego (m; default `SUMO_CAR_SIZE_M`).
     string_stability : mapping, optional
         A string-stability result (see `string_gains`): the string-gain bar charts.
+    events : sequence of dict, optional
+        The run's events (``metrics.json``'s ``events``): the manoeuvres' log.
 
     Returns
     -------
@@ -710,7 +755,7 @@ def write_recording(
     _check_tidy(tidy)
     bg = tidy[tidy["role"] == "background"]
     return _write(path, _string_blocks_from_tidy(tidy, vehicle_lengths_m), bg, road_xyz,
-                  application_id, recording_name, layout, string_stability)
+                  application_id, recording_name, layout, string_stability, events)
 
 
 def write_recording_arrays(
@@ -723,6 +768,7 @@ def write_recording_arrays(
     *,
     layout: RoadLayout | None = None,
     string_stability: Mapping[str, Any] | None = None,
+    events: Sequence[Mapping[str, Any]] = (),
 ) -> Path:
     """`write_recording` from wide arrays (what the co-simulation holds): no table.
 
@@ -735,6 +781,8 @@ def write_recording_arrays(
         pos_m``), sampled at their own rate.
     path, road_xyz, application_id, recording_name, layout, string_stability :
         As in `write_recording`.
+    events : sequence of dict, optional
+        The run's manoeuvre events (``metrics.json``'s ``events``): ``events/manoeuvres``.
     """
     for blk in blocks:
         if blk.role not in ("lead", "ego"):
@@ -742,7 +790,7 @@ def write_recording_arrays(
     bg = background if background is not None else pd.DataFrame(
         {"time_s": [], "vehicle": [], "speed_mps": []})
     return _write(path, list(blocks), bg, road_xyz, application_id, recording_name, layout,
-                  string_stability)
+                  string_stability, events)
 
 
 def _scene_origin(road: np.ndarray | None, blocks: list[StringSignals]) -> np.ndarray:
@@ -769,6 +817,7 @@ def _write(
     recording_name: str | None,
     layout: RoadLayout | None,
     string_stability: Mapping[str, Any] | None,
+    events: Sequence[Mapping[str, Any]] = (),
 ) -> Path:
     road = None
     if road_xyz is not None:
@@ -810,8 +859,10 @@ def _write(
         _send_background(rec, bg, frame, origin)
         if gains is not None:
             _send_gains(rec, gains)
+        noted = _send_manoeuvres(rec, events)
         n_egos = sum(len(b.vehicles) for b in blocks if b.role == "ego")
-        rec.send_blueprint(_blueprint(paths, n_egos, lead, eye, gains is not None),
+        rec.send_blueprint(_blueprint(paths, n_egos, lead, eye, gains is not None,
+                                      manoeuvres=noted),
                            make_active=True, make_default=True)
         rec.flush()
         rec.disconnect()  # closes the file sink and writes the footer

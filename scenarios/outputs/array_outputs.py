@@ -243,7 +243,14 @@ def outputs_job(run: Any, out_dir: Path, string_stability: dict[str, Any] | None
         "recording": recording,
         "plots": plots,
         "parquet": parquet,
+        "events": manoeuvre_events_of(run.events),
     }
+
+
+def manoeuvre_events_of(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The manoeuvres' events of a run (`scenarios.cosim.manoeuvres`): what the
+    time-space diagram marks and the recording notes."""
+    return [e for e in events if str(e.get("event", "")).startswith("manoeuvre_")]
 
 
 def write_worker_outputs(*, out_dir: str, time_s: np.ndarray, steps: np.ndarray,
@@ -252,7 +259,8 @@ def write_worker_outputs(*, out_dir: str, time_s: np.ndarray, steps: np.ndarray,
                          background: dict[str, np.ndarray] | None, recording_name: str,
                          layout: tuple[int, float, int],
                          string_stability: dict[str, Any] | None, recording: bool,
-                         plots: bool, parquet: bool) -> dict[str, float]:
+                         plots: bool, parquet: bool,
+                         events: list[dict[str, Any]] | None = None) -> dict[str, float]:
     """``timeseries.parquet`` (``parquet``), ``recording.rrd`` (``recording``) and the
     figures (``plots``) of a run into ``out_dir``; returns the wall time (s) of each:
     ``parquet_s`` (the table included), ``recording_s``, ``figures_s`` (each with its
@@ -267,7 +275,8 @@ def write_worker_outputs(*, out_dir: str, time_s: np.ndarray, steps: np.ndarray,
     if recording:
         t0 = time.perf_counter()
         _write_recording(d / "recording.rrd", time_s, vehicle_ids, signals, lengths_m,
-                         road_xyz, background, recording_name, layout, string_stability)
+                         road_xyz, background, recording_name, layout, string_stability,
+                         events or [])
         timings["recording_s"] = time.perf_counter() - t0
     if plots:
         t0 = time.perf_counter()
@@ -279,7 +288,7 @@ def write_worker_outputs(*, out_dir: str, time_s: np.ndarray, steps: np.ndarray,
                               speed_mps=signals["speed_mps"], pos_m=signals["pos_m"],
                               gap_m=np.where(np.isinf(gap), np.nan, gap),
                               desired_gap_m=signals["desired_gap_m"])
-        write_run_figures(series, d, string_stability)
+        write_run_figures(series, d, string_stability, events or ())
         timings["figures_s"] = time.perf_counter() - t0
     return timings
 
@@ -288,7 +297,8 @@ def _write_recording(path: Path, time_s: np.ndarray, ids: list[str],
                      signals: dict[str, np.ndarray], lengths: np.ndarray | None,
                      road_xyz: np.ndarray | None, background: dict[str, np.ndarray] | None,
                      name: str, layout: tuple[int, float, int],
-                     string_stability: dict[str, Any] | None) -> None:
+                     string_stability: dict[str, Any] | None,
+                     events: list[dict[str, Any]] | None = None) -> None:
     import pandas as pd
 
     from analysis.recording import RoadLayout, StringSignals, write_recording_arrays
@@ -303,4 +313,5 @@ def _write_recording(path: Path, time_s: np.ndarray, ids: list[str],
     bg = None if background is None else pd.DataFrame(
         {k: background[k] for k in _BACKGROUND_RECORDED})
     write_recording_arrays(path, blocks, bg, road_xyz, recording_name=name,
-                           layout=RoadLayout(*layout), string_stability=string_stability)
+                           layout=RoadLayout(*layout), string_stability=string_stability,
+                           events=events or ())

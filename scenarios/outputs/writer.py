@@ -400,7 +400,8 @@ class Result:
                 write_recording(d / "recording.rrd", self.timeseries, self.road_xyz,
                                 recording_name=sc.name, layout=_road_layout(sc),
                                 vehicle_lengths_m=self.lengths_m,
-                                string_stability=self.metrics.get("string_stability"))
+                                string_stability=self.metrics.get("string_stability"),
+                                events=self.metrics.get("events") or ())
             _write_files(d, sc, self.timeseries, self.metrics,
                          plots=sc.output.plots if plots is None else plots)
             self.saved_to = stage.commit()
@@ -452,7 +453,7 @@ def _write_files(d: Path, sc: Scenario, df: pd.DataFrame, metrics: dict[str, Any
     if plots:
         from analysis.plots import write_run_figures
 
-        write_run_figures(df, d, metrics.get("string_stability"))
+        write_run_figures(df, d, metrics.get("string_stability"), metrics.get("events") or ())
     (d / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
 
 

@@ -188,3 +188,99 @@ def test_a_leave_in_sumo(tmp_path: Path) -> None:
     for name, arr in run.signals.items():
         np.testing.assert_array_equal(arr, again.signals[name], err_msg=name)
     assert again.events == run.events
+
+
+# ------------------------------------------------------------------ figure, recording
+def _series_and_events() -> tuple[Any, list[dict[str, Any]]]:
+    from analysis.plots import StringSeries
+
+    t = np.round(np.arange(0.0, 30.01, 0.1), 9)
+    v = np.full((t.size, 3), 25.0)
+    pos = 25.0 * t[:, None] + np.array([300.0, 250.0, 200.0])
+    series = StringSeries(time_s=t, vehicles=("lead", "ego0", "ego1"), n_lead=1,
+                          speed_mps=v, pos_m=pos, gap_m=None, desired_gap_m=None)
+    base = {"kind": "leave", "vehicle": "ego0", "follower": "ego1", "ahead": "lead"}
+    events = [{**base, "time_s": 10.0, "event": "manoeuvre_commanded", "to_lane": 1},
+              {**base, "time_s": 10.1, "event": "manoeuvre_lane_changed", "to_lane": 1},
+              {**base, "time_s": 10.1, "event": "manoeuvre_leader_changed", "leader": "lead"},
+              {"time_s": 5.0, "event": "cut_in_added"}]
+    return series, events
+
+
+def test_the_time_space_diagram_marks_the_manoeuvre(tmp_path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    from analysis.plots import plot_time_space
+
+    series, events = _series_and_events()
+    fig = plot_time_space(series, tmp_path / "ts.png", events)
+    ax = fig.axes[0]
+    assert [t.get_text() for t in ax.texts] == ["ego0 leaves to lane 1"]
+    marks = {ln.get_marker(): (ln.get_xdata()[0], ln.get_ydata()[0]) for ln in ax.lines
+             if ln.get_marker() in ("o", "v")}
+    assert marks["o"] == pytest.approx((10.0, 250.0 + 25.0 * 10.0))   # where ego0 was
+    assert marks["v"] == pytest.approx((10.1, 250.0 + 25.0 * 10.1))
+    plain = plot_time_space(series, tmp_path / "plain.png")
+    assert not plain.axes[0].texts
+    plt.close("all")
+
+
+def test_the_recording_notes_the_manoeuvre(tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    from analysis.recording import (
+        MANOEUVRE_ENTITY,
+        StringSignals,
+        read_blueprint,
+        read_recording_summary,
+        write_recording_arrays,
+    )
+
+    series, events = _series_and_events()
+    t = series.time_s
+    blocks = [StringSignals("lead", t, ["lead"], {"speed_mps": series.speed_mps[:, :1]}),
+              StringSignals("ego", t, ["ego0", "ego1"], {"speed_mps": series.speed_mps[:, 1:]})]
+    path = write_recording_arrays(tmp_path / "m.rrd", blocks, None, None, events=events)
+    info = read_recording_summary(path)["entities"][MANOEUVRE_ENTITY]
+    assert info["rows"] == 3 and info["timelines"] == ["sim_time"]
+    reader = RrdReader(path)
+    texts = []
+    for chunk in reader.stream(store=reader.recordings()[0]).to_chunks():
+        if chunk.entity_path.lstrip("/") == MANOEUVRE_ENTITY:
+            batch = chunk.to_record_batch()
+            col = [f.name for f in batch.schema if f.name.endswith("text")][0]
+            texts += [str(x[0]) for x in batch.column(col).to_pylist()]
+    assert texts == ["ego0: leave commanded, to lane 1 (ego1 will follow lead)",
+                     "ego0: in lane 1 (SUMO's lane change)", "ego1: follows lead (ego0 has left)"]
+    views = [v for v in read_blueprint(path).values()
+             if v.get("ViewBlueprint:class_identifier") == ["TextLog"]]
+    assert len(views) == 1
+    # without manoeuvres: neither the log nor its view
+    plain = write_recording_arrays(tmp_path / "p.rrd", blocks, None, None)
+    assert MANOEUVRE_ENTITY not in read_recording_summary(plain)["entities"]
+    assert not [v for v in read_blueprint(plain).values()
+                if v.get("ViewBlueprint:class_identifier") == ["TextLog"]]
+
+
+@pytest.mark.sumo
+def test_a_leave_run_writes_its_event_figure_and_recording(tmp_path: Path) -> None:
+    import json
+
+    from analysis.recording import MANOEUVRE_ENTITY, read_recording_summary
+    from scenarios.outputs.writer import run_scenario
+
+    sc = leave_scenario(**{"simulation.duration_s": 30.0})  # the gap has not closed yet
+    res = run_scenario(sc, tmp_path / "run", progress=False, recording=True)
+    d = tmp_path / "run"
+    m = json.loads((d / "metrics.json").read_text())
+    (ev,) = m["manoeuvres"]
+    assert ev["vehicles"] == ["ego1", "ego2"] and ev["settled"] is False
+    assert ev["duration_s"] is None and ev["min_gap_m"] > 0.0
+    assert m["overall"]["collisions"] == 0 and "string_stability" not in m
+    assert [e["event"] for e in m["events"]] == [
+        "manoeuvre_commanded", "manoeuvre_lane_changed", "manoeuvre_leader_changed"]
+    assert res.metrics["manoeuvres"][0]["max_gap_error_m"] == ev["max_gap_error_m"]
+    assert load_scenario(d / "scenario.toml").manoeuvre == sc.manoeuvre
+    assert (d / "time_space.png").is_file()
+    assert read_recording_summary(d / "recording.rrd")["entities"][MANOEUVRE_ENTITY][
+        "rows"] == 3
