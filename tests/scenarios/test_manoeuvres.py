@@ -284,3 +284,39 @@ def test_a_leave_run_writes_its_event_figure_and_recording(tmp_path: Path) -> No
     assert (d / "time_space.png").is_file()
     assert read_recording_summary(d / "recording.rrd")["entities"][MANOEUVRE_ENTITY][
         "rows"] == 3
+
+
+@pytest.mark.sumo
+def test_the_leaver_waits_for_a_safe_gap_in_the_other_lane(tmp_path: Path) -> None:
+    """A car comes up fast in lane 1 beside the leaver (29 m/s against its 25 m/s, its
+    own speed forced, so it neither brakes nor swerves): SUMO's lane-change model holds
+    the request until the car has passed; asked with lane-change mode 0 instead (the
+    request ignores the others' gaps), the leaver moves at once and is run into."""
+    from scenarios.cosim.loop import run_cosim
+    from scenarios.cosim.routes import ROUTE_ID
+
+    sc = leave_scenario(**{"simulation.duration_s": 30.0, "output.plots": False,
+                           "output.recording": False})
+    ahead_m: dict[float, float] = {}
+
+    def hook(k: int, conn: Any) -> None:
+        v = conn.vehicle
+        if k == 189:  # SUMO at 19.0 s: the car 20 m behind the leaver, in lane 1
+            p = v.getLanePosition("ego1")
+            v.add("blocker", ROUTE_ID, typeID="DEFAULT_VEHTYPE", departLane="1",
+                  departPos=f"{p - 20.0:.2f}", departSpeed="29")
+            v.setLaneChangeMode("blocker", 0)
+            v.setSpeedMode("blocker", 0)
+        if k >= 190 and "blocker" in v.getIDList():
+            v.setSpeed("blocker", 29.0)
+            ahead_m[round((k + 1) * 0.1, 6)] = (v.getLanePosition("blocker")
+                                                - v.getLanePosition("ego1"))
+
+    (tmp_path / "run").mkdir()
+    run = run_cosim(sc, tmp_path / "run", progress=False, step_hook=hook)
+    assert run.complete and run.collisions == []
+    changed = [e["time_s"] for e in run.events if e["event"] == "manoeuvre_lane_changed"]
+    assert len(changed) == 1 and changed[0] - 20.0 > 3.0  # it waited
+    # it changed only once the car was past it and clear ahead (its length and more)
+    assert ahead_m[changed[0]] > 5.0
+    assert all(d < 5.0 for t, d in ahead_m.items() if t < 20.5)  # blocked at the command
