@@ -239,6 +239,12 @@ def run_metrics_of(run: RunData, df: pd.DataFrame | None, *,
         metrics["string_stability"] = string_stability
     if run.traffic is not None:
         metrics["traffic"] = traffic_block(run, metrics)
+    if sc.manoeuvre and "gap_m" in run.signals:  # `analysis.manoeuvres`
+        from analysis.manoeuvres import manoeuvre_events
+
+        metrics["manoeuvres"] = manoeuvre_events(
+            np.round(run.time_s, TIME_DECIMALS), run.signals, run.vehicle_ids, run.events,
+            h_set)
     metrics["provenance"] = provenance(resolved(sc).to_dict(), sc.simulation.seed,
                                        command_line)
     return metrics
@@ -280,9 +286,10 @@ def traffic_block(run: RunData, metrics: dict[str, Any]) -> dict[str, Any]:
 
 
 def has_string(sc: Scenario) -> bool:
-    """Whether a run has a string whose stability is judged: two or more egos, and no
-    mixed traffic (the egos there are spread among other cars)."""
-    return sc.ego.count >= 2 and not sc.traffic.enabled
+    """Whether a run has a string whose stability is judged: two or more egos, no
+    mixed traffic (the egos there are spread among other cars) and no manoeuvre (the
+    string changes during the run: a leave's gap closing is no response to the lead)."""
+    return sc.ego.count >= 2 and not sc.traffic.enabled and not sc.manoeuvre
 
 
 def _string_stability(run: RunData) -> dict[str, Any] | None:
@@ -393,7 +400,8 @@ class Result:
                 write_recording(d / "recording.rrd", self.timeseries, self.road_xyz,
                                 recording_name=sc.name, layout=_road_layout(sc),
                                 vehicle_lengths_m=self.lengths_m,
-                                string_stability=self.metrics.get("string_stability"))
+                                string_stability=self.metrics.get("string_stability"),
+                                events=self.metrics.get("events") or ())
             _write_files(d, sc, self.timeseries, self.metrics,
                          plots=sc.output.plots if plots is None else plots)
             self.saved_to = stage.commit()
@@ -445,7 +453,7 @@ def _write_files(d: Path, sc: Scenario, df: pd.DataFrame, metrics: dict[str, Any
     if plots:
         from analysis.plots import write_run_figures
 
-        write_run_figures(df, d, metrics.get("string_stability"))
+        write_run_figures(df, d, metrics.get("string_stability"), metrics.get("events") or ())
     (d / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
 
 
