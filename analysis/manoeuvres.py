@@ -24,6 +24,25 @@ measured on the string's signals, ``(T, n)`` arrays of the lead and the egos:
                         `MIN_SPEED_MPS`), s.
 ``iso15622_compliant``  the two egos' motion in that window passes every clause of
                         `analysis.iso15622` (``iso15622`` holds the worst case).
+
+A ``lane_change`` of the whole string is one event, from its run events (one
+``manoeuvre_commanded`` and one ``manoeuvre_lane_changed`` per vehicle, back to front,
+and ``manoeuvre_string_reformed``), measured the same way over every ego:
+
+``time_s``              when the last ego was asked, s.
+``vehicles``            the string in the order it was asked (the last ego first, the
+                        lead last); ``to_lane`` the lane it went to.
+``commanded_s``         per vehicle, from ``time_s`` to its request, s.
+``lane_change_s``       per vehicle, from ``time_s`` to SUMO's lane change, s (None:
+                        never); ``wait_s`` from its own request to it (the time SUMO's
+                        model waited for a safe gap).
+``leader_change_s``     from ``time_s`` until the string is re-formed (every ego's
+                        leader its string predecessor), s.
+``duration_s``          from ``time_s`` until every ego's gap error is within the
+                        tolerance (as for a leave) at once, held for ``SETTLE_HOLD_S``:
+                        the first sample from the re-forming that starts such a stretch.
+``max_gap_error_m``, ``min_gap_m``, ``min_time_gap_s``, ``iso15622_compliant``
+                        as for a leave, over every ego in that window.
 """
 
 from __future__ import annotations
@@ -94,8 +113,15 @@ def manoeuvre_events(time_s: np.ndarray, signals: Mapping[str, np.ndarray],
         return out
     dt = float((t[-1] - t[0]) / (t.size - 1))
     hold = int(round(SETTLE_HOLD_S / dt))
+    lane_change_done = False
     for ev in events:
         if ev.get("event") != "manoeuvre_commanded":
+            continue
+        if ev.get("kind") == "lane_change":
+            if not lane_change_done:
+                out.append(_lane_change_event(t, signals, col, events, hold,
+                                              time_gap_setting_s))
+                lane_change_done = True
             continue
         leaver, follower, ahead = ev["vehicle"], ev.get("follower"), ev.get("ahead")
         t0 = float(ev["time_s"])
@@ -151,6 +177,64 @@ def manoeuvre_events(time_s: np.ndarray, signals: Mapping[str, np.ndarray],
         }
         out.append(rec)
     return out
+
+
+def _lane_change_event(t: np.ndarray, signals: Mapping[str, np.ndarray],
+                       col: Mapping[str, int], events: Sequence[Mapping[str, Any]],
+                       hold: int, time_gap_setting_s: float) -> dict[str, Any]:
+    """The one event of the string's lane change (see the module docstring)."""
+    mine = [e for e in events if e.get("kind") == "lane_change"]
+    asked = {str(e["vehicle"]): float(e["time_s"]) for e in mine
+             if e.get("event") == "manoeuvre_commanded"}
+    moved = {str(e["vehicle"]): float(e["time_s"]) for e in mine
+             if e.get("event") == "manoeuvre_lane_changed"}
+    order = list(asked)  # the run's events are in time order: as asked
+    t0 = min(asked.values())
+    t_ref = next((float(e["time_s"]) for e in mine
+                  if e.get("event") == "manoeuvre_string_reformed"), None)
+    egos = sorted(col[v] for v in asked if col.get(v, 0) > 0)  # the egos' columns
+    i0 = int(np.searchsorted(t, t0 - 1e-9))
+    err = signals["gap_m"][:, egos] - signals["desired_gap_m"][:, egos]
+    tol = GAP_TOLERANCE_FRAC * signals["desired_gap_m"][:, egos]
+    with np.errstate(invalid="ignore"):
+        within = np.all(np.abs(err) <= tol, axis=1)
+    i_end = None
+    if t_ref is not None:
+        i_end = settle_index(within, int(np.searchsorted(t, t_ref - 1e-9)), hold)
+    last = t.size - 1 if i_end is None else i_end
+    w = slice(i0, last + 1)
+    seg = err[w]
+    seg = seg[np.isfinite(seg)]
+    gap = signals["gap_m"][w][:, egos]
+    v = signals["speed_mps"][w][:, egos]
+    fin = np.isfinite(gap)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tg = np.where(fin & (v > MIN_SPEED_MPS), gap / v, np.inf)
+    iso = _iso(t[w], signals, w, egos, time_gap_setting_s)
+
+    def since(x: float | None) -> float | None:
+        return None if x is None else round(x - t0, 6)
+
+    return {
+        "kind": "lane_change",
+        "time_s": t0,
+        "vehicles": order,
+        "to_lane": next((e.get("to_lane") for e in mine), None),
+        "commanded_s": {vid: since(asked[vid]) for vid in order},
+        "lane_change_s": {vid: since(moved.get(vid)) for vid in order},
+        "wait_s": {vid: (None if vid not in moved else round(moved[vid] - asked[vid], 6))
+                   for vid in order},
+        "leader_change_s": since(t_ref),
+        "duration_s": None if i_end is None else round(float(t[i_end]) - t0, 6),
+        "settled": i_end is not None,
+        "gap_tolerance_frac": GAP_TOLERANCE_FRAC,
+        "settle_hold_s": SETTLE_HOLD_S,
+        "max_gap_error_m": float(np.max(np.abs(seg))) if seg.size else None,
+        "min_gap_m": float(np.min(gap[fin])) if fin.any() else float("inf"),
+        "min_time_gap_s": float(np.min(tg)) if np.isfinite(tg).any() else None,
+        "iso15622_compliant": iso.get("compliant"),
+        "iso15622": iso,
+    }
 
 
 def _iso(t: np.ndarray, signals: Mapping[str, np.ndarray], w: slice, cols: list[int],

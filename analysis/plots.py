@@ -492,7 +492,8 @@ def plot_time_space(data: pd.DataFrame | StringSeries,
     events : sequence of dict, optional
         The run's events (``metrics.json``'s ``events``): each manoeuvre
         (`scenarios.cosim.manoeuvres`) is marked where its vehicle was when it was
-        commanded (a circle, labelled) and when SUMO changed its lane (a triangle).
+        commanded (a circle, labelled) and when SUMO changed its lane (a triangle);
+        a string's lane change is labelled once, at its first request.
     """
     s = _as_series(data)
     if s.pos_m is None:
@@ -561,7 +562,13 @@ def _mark_manoeuvres(ax: Any, s: StringSeries, events: Sequence[Mapping[str, Any
                 zorder=5)
         if ev.get("event") == "manoeuvre_commanded":
             to = ev.get("to_lane")
-            text = f"{vid} {ev.get('kind', '')}s" + ("" if to is None else f" to lane {to}")
+            kind = ev.get("kind", "")
+            if kind == "lane_change":  # one label for the string, at its first request
+                if ev.get("order", 0) != 0:
+                    continue
+                text = f"string to lane {to}, back to front (from {vid})"
+            else:
+                text = f"{vid} {kind}s" + ("" if to is None else f" to lane {to}")
             ax.axvline(t_ev, color="black", linewidth=0.6, linestyle=":", zorder=4)
             ax.annotate(text, (t_ev, pos), xytext=(6, 8), textcoords="offset points",
                         fontsize="small", zorder=6)

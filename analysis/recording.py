@@ -27,9 +27,10 @@ egos; see `analysis.string_stability`):
 Manoeuvres (``[[manoeuvre]]``; `scenarios.cosim.manoeuvres`), when the run had any:
 
 - ``events/manoeuvres``: `rerun.TextLog`, one line per event at its time (commanded,
-  lane changed, the follower's new leader), shown in a text-log view beside the
-  3-D scene.  (The 3-D scene draws every string vehicle in the string's lane, the
-  leaver too: its lane change is in this log and in ``time_space.png``.)
+  lane changed, the follower's new leader, a lane change's re-formed string), shown
+  in a text-log view beside the 3-D scene.  (The 3-D scene draws every string
+  vehicle in the string's lane, a leaver or a string changing lane too: the lane
+  changes are in this log and in ``time_space.png``.)
 
 3-D scene under ``world`` (Z up, m), at most `SCENE_RATE_HZ` samples per second and
 at most `SCENE_MAX_POSES` vehicle poses of the string in all (every `scene_stride`-th
@@ -608,6 +609,9 @@ def manoeuvre_text(ev: Mapping[str, Any]) -> str | None:
         return f"{vid}: in lane {ev.get('to_lane')} (SUMO's lane change)"
     if name == "manoeuvre_leader_changed":
         return f"{ev.get('follower')}: follows {ev.get('leader')} ({vid} has left)"
+    if name == "manoeuvre_string_reformed":
+        return (f"string re-formed in lane {ev.get('to_lane')} "
+                "(every ego behind its predecessor)")
     return None
 
 

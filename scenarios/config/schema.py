@@ -17,7 +17,8 @@ kind are all reported at once, as `scenarios.config.errors.ConfigErrors` (a
 ``[v2v]``         the simulated V2V link for the cooperative mode.
 ``[background]``  SUMO background traffic.
 ``[cut_in]``      an optional cut-in by a background vehicle.
-``[[manoeuvre]]`` scripted platoon manoeuvres (``kind = "leave"``), one table each.
+``[[manoeuvre]]`` scripted platoon manoeuvres (``kind = "leave"`` or ``"lane_change"``),
+                  one table each.
 ``[output]``      recording, plots, sampling and SUMO's own output files.
 ``[energy]``      which model gives the egos' energy figures (ours or FASTSim's).
 
@@ -927,7 +928,7 @@ class CutInConfig:
     duration_s: float = _within(3.0, 0.1, 10.0)
 
 
-ManoeuvreKind = Literal["leave"]
+ManoeuvreKind = Literal["leave", "lane_change"]
 
 
 @dataclass(frozen=True)
@@ -937,24 +938,36 @@ class ManoeuvreConfig:
     Run by `scenarios.cosim.manoeuvres`, measured by `analysis.manoeuvres`.
 
     ``leave``: at ``time_s`` the ego ``ego_index`` is asked to change to the adjacent
-    lane (the lead's lane + 1, or - 1 where that is the last lane); SUMO's lane-change
-    model decides when the change is safe while the ego's HEV plant keeps driving its
-    speed.  The ego behind it then follows the ego ahead of the leaver, and its spacing
-    policy closes the gap; the leaver drives on under its ACC in the other lane.
+    lane (``to_lane``; by default the lead's lane + 1, or - 1 where that is the last
+    lane); SUMO's lane-change model decides when the change is safe while the ego's
+    HEV plant keeps driving its speed.  The ego behind it then follows the ego ahead of
+    the leaver, and its spacing policy closes the gap; the leaver drives on under its
+    ACC in the other lane.
+
+    ``lane_change``: the whole string (the egos and the lead) changes to the adjacent
+    lane ``to_lane``, back to front: at ``time_s`` the last ego is asked, each next
+    vehicle towards the front once the one behind it is across, each moved by SUMO's
+    lane-change model when the gaps there are safe.  The string re-forms in the new
+    lane.  It is a scenario's only manoeuvre and takes no ``ego_index``.
 
     Attributes
     ----------
     kind : str
-        The manoeuvre: ``leave``.
+        The manoeuvre: ``leave`` or ``lane_change``.
     ego_index : int
-        The ego that manoeuvres (0: the first behind the lead).
+        ``leave``: the ego that leaves (0: the first behind the lead; 0 if left out).
     time_s : float
         When the manoeuvre is commanded, s (within the run, after the warm-up).
+    to_lane : int
+        The lane to change to, next to the lead's (left out: the lead's lane + 1, or
+        - 1 where that is the last lane).
     """
 
     kind: ManoeuvreKind = "leave"
-    ego_index: int = _nonneg(0)
+    # None (left out of files): 0 for a leave; a lane change has none.
+    ego_index: int | None = _nonneg(None)
     time_s: float = _nonneg(60.0)
+    to_lane: int | None = _nonneg(None)
 
 
 @dataclass(frozen=True)
@@ -1405,7 +1418,8 @@ def _check_traffic(sc: Scenario, col: Collector) -> None:
 
 def _check_manoeuvres(sc: Scenario, col: Collector) -> None:
     """``[[manoeuvre]]``: an ego that exists and drives the HEV plant, a second lane to
-    leave to, a time within the run, at most one manoeuvre per ego."""
+    change to (next to the lead's), a time within the run, at most one manoeuvre per
+    ego; a ``lane_change`` alone and without ``ego_index``."""
     if sc.traffic.enabled:
         col.add("manoeuvre", [m.kind for m in sc.manoeuvre],
                 "not with traffic.enabled (mixed traffic has no string)")
@@ -1417,17 +1431,33 @@ def _check_manoeuvres(sc: Scenario, col: Collector) -> None:
                 "a manoeuvre needs the HEV plant: pid or smc")
     sim = sc.simulation
     seen: dict[int, int] = {}
+    kinds = [m.kind for m in sc.manoeuvre]
     for i, m in enumerate(sc.manoeuvre):
         where = f"manoeuvre[{i}]"
         idx = f"{where}.ego_index"
-        if col.ok(idx, "ego.count"):
-            if m.ego_index >= sc.ego.count:
-                col.add(idx, m.ego_index, f"only {sc.ego.count} egos")
-            elif m.ego_index in seen:
+        if m.kind == "lane_change":
+            if len(kinds) > 1 and col.ok(f"{where}.kind"):
+                col.add(f"{where}.kind", m.kind,
+                        f"a lane_change is a scenario's only manoeuvre (here: {kinds})")
+            if m.ego_index is not None and col.ok(idx):
                 col.add(idx, m.ego_index,
-                        f"ego {m.ego_index} already leaves in manoeuvre[{seen[m.ego_index]}]")
+                        "not for kind lane_change (the whole string changes lane)")
+        elif col.ok(idx, "ego.count"):
+            ego = 0 if m.ego_index is None else m.ego_index
+            if ego >= sc.ego.count:
+                col.add(idx, ego, f"only {sc.ego.count} egos")
+            elif ego in seen:
+                col.add(idx, ego, f"ego {ego} already leaves in manoeuvre[{seen[ego]}]")
             else:
-                seen[m.ego_index] = i
+                seen[ego] = i
+        lane = f"{where}.to_lane"
+        if (m.to_lane is not None and col.ok(lane, "road.lanes", "lead.lane")
+                and sc.road.lanes >= 2):  # one lane: reported above
+            if m.to_lane >= sc.road.lanes:
+                col.add(lane, m.to_lane, f"road has {sc.road.lanes} lanes")
+            elif abs(m.to_lane - sc.lead.lane) != 1:
+                col.add(lane, m.to_lane,
+                        f"must be next to the lead's lane (lead.lane = {sc.lead.lane})")
         t = f"{where}.time_s"
         if col.ok(t, "simulation.duration_s", "simulation.warmup_s"):
             if m.time_s >= sim.duration_s:

@@ -65,6 +65,12 @@ class SumoActuator:
         self._vehicle.setLaneChangeMode(vid, LANE_CHANGE_MODE_NONE)
         self._vehicle.changeLane(vid, lane, duration_s)
 
+    def set_gap_judgement(self, vid: str, tau_s: float, decel_mps2: float) -> None:
+        """The headway and deceleration SUMO's models read for ``vid`` (its own lane-change
+        model judges a gap ahead by them; speed mode 0 keeps its speed the plant's)."""
+        self._vehicle.setTau(vid, tau_s)
+        self._vehicle.setDecel(vid, decel_mps2)
+
     def request_lane(self, vid: str, lane: int, mode: int, duration_s: float) -> None:
         """Ask SUMO to move ``vid`` to ``lane`` under lane-change mode ``mode`` (which
         says how the request treats the other cars' gaps), held for ``duration_s``."""

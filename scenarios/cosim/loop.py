@@ -24,8 +24,10 @@ A step reads like its diagram, and values flow one way through it::
   speed mode (SUMO keeps it safe); plant-driven egos run in speed mode 0 with lane
   changes off, so the speed SUMO realises is the plant's.
 * `Recorder` keeps the rows, the background samples and the egos' energy.
-* `Manoeuvres` (``[[manoeuvre]]``, `scenarios.cosim.manoeuvres`): a leaver is asked
-  to change lane under SUMO's lane-change model; its events go into the run's list.
+* `Manoeuvres` (``[[manoeuvre]]``, `scenarios.cosim.manoeuvres`): a leaver, or the
+  whole string back to front, is asked to change lane under SUMO's lane-change model;
+  during a string's lane change the front-most ego across reads its predecessor in
+  the old lane (`Manoeuvres.sense`); the events go into the run's list.
 * Egos under ``sumo-acc``, ``sumo-cacc``, ``idm`` or ``krauss`` are driven by SUMO's own
   models and only read.  Collisions come from ``simulation.getCollisions()`` and are
   counted (`CollisionLog`), never teleported away.
@@ -185,6 +187,8 @@ def _loop(p: _Pipeline, held: list[int], hook: Any, bar: Any) -> None:
             p.radar.sense(state, k)
         if p.lane_ends:  # mixed traffic: the ends of the dropped lanes, from the map
             _lane_ends(p, state)
+        if p.manoeuvres.guiding:  # a string's lane change: an ego across keeps its place
+            p.manoeuvres.sense(state, copy_truth=p.radar is None)
         control.references(state, k)
         if control.plant_driven and k > 0 and recorder.wants_check(k):
             recorder.check_realised(p.sensor.realised_speeds_mps(), state.speed_mps[1:])
@@ -279,7 +283,8 @@ def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: 
     state = StringState(len(run.ids))
     radar = _radar(run, state)
     lane_ends = sc.traffic.enabled and control.plant_driven
-    if lane_ends and radar is None:  # the sensed leader apart from the true one
+    lane_change = any(m.kind == "lane_change" for m in sc.manoeuvre)
+    if (lane_ends or lane_change) and radar is None:  # the sensed leader apart from the true one
         state.sensed_gap_m = np.full(state.n, np.inf)
         state.sensed_leader = np.zeros(state.n, dtype=bool)
     return _Pipeline(
@@ -299,7 +304,7 @@ def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: 
             background_every=every,
             powertrain=powertrain),
         cut_in=CutIn(sc, run.ids, events), collisions=CollisionLog(),
-        manoeuvres=Manoeuvres(sc, run.ids, events, sc.simulation.duration_s),
+        manoeuvres=Manoeuvres(sc, run.ids, events, sc.simulation.duration_s, run.lengths_m),
         lane_ends=lane_ends,
     )
 

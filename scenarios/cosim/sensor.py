@@ -420,6 +420,11 @@ class SumoSensor:
         """The lane index ``vid`` is on now (the manoeuvres)."""
         return int(self._get_lane_index(vid))
 
+    def set_string_lane(self, vid: str) -> None:
+        """The string's lane is now ``vid``'s (after a lane change of the whole string):
+        the lane whose list the sensor reads for the egos' leaders."""
+        self._lane_id = self._get_lane_id(vid)
+
     def leader_of(self, vid: str) -> str:
         """The id of ``vid``'s leader within the radar range by SUMO's ``getLeader``
         (``""``: none; the manoeuvres)."""

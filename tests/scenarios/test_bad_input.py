@@ -797,7 +797,13 @@ def test_platoon_leave_base_is_valid() -> None:
 
 
 @pytest.mark.parametrize(("change", "field", "value", "reason"), [
-    ({"manoeuvre": [{"kind": "join"}]}, "manoeuvre[0].kind", "'join'", "must be one of leave"),
+    ({"manoeuvre": [{"kind": "join"}]}, "manoeuvre[0].kind", "'join'",
+     "must be one of leave, lane_change"),
+    ({"manoeuvre": [{"to_lane": 2}]}, "manoeuvre[0].to_lane", "2", "road has 2 lanes"),
+    ({"manoeuvre": [{"to_lane": 0}]}, "manoeuvre[0].to_lane", "0",
+     "must be next to the lead's lane (lead.lane = 0)"),
+    ({"manoeuvre": [{"to_lane": -1}]}, "manoeuvre[0].to_lane", "-1", "must be >= 0"),
+    ({"manoeuvre": [{"to_lane": 1.0}]}, "manoeuvre[0].to_lane", "1.0", "integer"),
     ({"manoeuvre": [{"ego_index": 4}]}, "manoeuvre[0].ego_index", "4", "only 4 egos"),
     ({"manoeuvre": [{"ego_index": -1}]}, "manoeuvre[0].ego_index", "-1", "must be >= 0"),
     ({"manoeuvre": [{"ego_index": 1.5}]}, "manoeuvre[0].ego_index", "1.5", "integer"),
@@ -820,6 +826,45 @@ def test_bad_manoeuvres_give_one_line(tmp_path: Path, change: dict[str, Any], fi
     d = _platoon_leave()
     for section, v in change.items():
         d[section] = v if section == "manoeuvre" else {**d.get(section, {}), **v}
+    res = run_cli(tmp_path, str(write_scenario(d, tmp_path)))
+    assert_rejected(res, field, value, reason)
+
+
+def _platoon_lane_change() -> dict[str, Any]:
+    """The bundled platoon_lane_change scenario as a dict."""
+    import tomllib
+
+    return tomllib.loads(bundled_scenario_path("platoon_lane_change").read_text())
+
+
+def test_platoon_lane_change_base_is_valid() -> None:
+    sc = scenario_from_dict(_platoon_lane_change())
+    assert [(m.kind, m.ego_index, m.to_lane) for m in sc.manoeuvre] == [("lane_change", None, 1)]
+
+
+@pytest.mark.parametrize(("change", "field", "value", "reason"), [
+    ({"manoeuvre": [{"ego_index": 1}]}, "manoeuvre[0].ego_index", "1",
+     "not for kind lane_change (the whole string changes lane)"),
+    ({"manoeuvre": [{}, {"kind": "leave", "ego_index": 1, "time_s": 30.0}]},
+     "manoeuvre[0].kind", "'lane_change'", "a lane_change is a scenario's only manoeuvre"),
+    ({"manoeuvre": [{"to_lane": 3}], "road": {"lanes": 3}, "lead": {"lane": 1}},
+     "manoeuvre[0].to_lane", "3", "road has 3 lanes"),
+    ({"manoeuvre": [{"to_lane": 1}], "road": {"lanes": 3}, "lead": {"lane": 1}},
+     "manoeuvre[0].to_lane", "1", "must be next to the lead's lane (lead.lane = 1)"),
+    ({"manoeuvre": [{"to_lane": "left"}]}, "manoeuvre[0].to_lane", "'left'", "integer"),
+    ({"manoeuvre": [{"time_s": 75.0}]}, "manoeuvre[0].time_s", "75.0", "run's end"),
+    ({"road": {"lanes": 1}}, "manoeuvre[0].kind", "'lane_change'", "needs road.lanes >= 2"),
+    ({"ego": {"count": 4, "controller": "idm"}}, "ego.controller", "'idm'",
+     "needs the HEV plant"),
+])
+def test_bad_lane_changes_give_one_line(tmp_path: Path, change: dict[str, Any], field: str,
+                                        value: str, reason: str) -> None:
+    d = _platoon_lane_change()
+    for section, v in change.items():
+        if section == "manoeuvre":  # each table changes the bundled one
+            d[section] = [{**d["manoeuvre"][0], **t} for t in v]
+        else:
+            d[section] = {**d.get(section, {}), **v}
     res = run_cli(tmp_path, str(write_scenario(d, tmp_path)))
     assert_rejected(res, field, value, reason)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -320,3 +321,259 @@ def test_the_leaver_waits_for_a_safe_gap_in_the_other_lane(tmp_path: Path) -> No
     # it changed only once the car was past it and clear ahead (its length and more)
     assert ahead_m[changed[0]] > 5.0
     assert all(d < 5.0 for t, d in ahead_m.items() if t < 20.5)  # blocked at the command
+
+
+# ------------------------------------------------------------- the string's lane change
+def lane_change_scenario(**overrides: object):
+    return apply_overrides(load_scenario(bundled_scenario_path("platoon_lane_change")),
+                           overrides)
+
+
+def test_a_lane_change_round_trips_without_an_ego_index() -> None:
+    sc = lane_change_scenario()
+    (m,) = sc.manoeuvre
+    assert (m.kind, m.ego_index, m.time_s, m.to_lane) == ("lane_change", None, 15.0, 1)
+    d = sc.to_dict()
+    assert d["manoeuvre"] == [{"kind": "lane_change", "time_s": 15.0, "to_lane": 1}]
+    assert scenario_from_dict(d, base_dir=sc.base_dir) == sc
+    assert target_lane(sc, m) == 1
+    three = lane_change_scenario(**{"road.lanes": 3, "lead.lane": 1, "manoeuvre": []})
+    assert target_lane(three, dataclasses.replace(m, to_lane=0)) == 0
+    assert target_lane(three, dataclasses.replace(m, to_lane=None)) == 2
+
+
+def _lane_change_synthetic() -> tuple[np.ndarray, dict[str, np.ndarray], list[dict[str, Any]]]:
+    """A lead and three egos at 20 m/s change lane from 10 s: ego2 across at 10.1 s,
+    ego1 waits for a gap until 12.0 s, ego0 and the lead follow at once; re-formed at
+    12.5 s.  From there ego0's gap error decays as 20 exp(-s / 3) m and ego1's as
+    -12 exp(-s / 5) m (s from 12.5 s); ego2's is 0."""
+    dt = 0.1
+    t = np.round(np.arange(0.0, 60.0 + dt / 2, dt), 9)
+    n_t = t.size
+    v = np.full((n_t, 4), 20.0)
+    des = np.full((n_t, 4), 35.0)
+    gap = des.copy()
+    s = np.clip(t - 12.5, 0.0, None)
+    after = t >= 12.5
+    gap[:, 1] += np.where(after, 20.0 * np.exp(-s / 3.0), 0.0)
+    gap[:, 2] += np.where(after, -12.0 * np.exp(-s / 5.0), 0.0)
+    gap[(t >= 10.1) & (t < 12.0), 3] = np.inf  # ego2 across, nobody ahead in lane 1
+    gap[(t >= 11.0) & (t < 11.5), 2] = 20.0    # ego1's closest approach
+    sig = {"gap_m": gap, "desired_gap_m": des, "speed_mps": v,
+           "accel_mps2": np.zeros((n_t, 4)), "leader_speed_mps": v.copy(),
+           "gap_mode": np.ones((n_t, 4)), "control_u": np.zeros((n_t, 4))}
+    base = {"kind": "lane_change", "to_lane": 1}
+    events: list[dict[str, Any]] = []
+    for i, (vid, asked, moved) in enumerate([("ego2", 10.0, 10.1), ("ego1", 10.1, 12.0),
+                                             ("ego0", 12.0, 12.1), ("lead", 12.1, 12.2)]):
+        events += [{**base, "time_s": asked, "event": "manoeuvre_commanded", "vehicle": vid,
+                    "order": i},
+                   {**base, "time_s": moved, "event": "manoeuvre_lane_changed",
+                    "vehicle": vid, "order": i}]
+    events.append({**base, "time_s": 12.5, "event": "manoeuvre_string_reformed",
+                   "vehicle": None})
+    return t, sig, events
+
+
+def test_the_lane_change_event_against_the_analytic_decays() -> None:
+    t, sig, events = _lane_change_synthetic()
+    (ev,) = manoeuvre_events(t, sig, ["lead", "ego0", "ego1", "ego2"], events, 1.5)
+    assert ev["kind"] == "lane_change" and ev["time_s"] == 10.0 and ev["to_lane"] == 1
+    assert ev["vehicles"] == ["ego2", "ego1", "ego0", "lead"]
+    assert ev["lane_change_s"] == pytest.approx({"ego2": 0.1, "ego1": 2.0, "ego0": 2.1,
+                                                 "lead": 2.2})
+    assert ev["wait_s"] == pytest.approx({"ego2": 0.1, "ego1": 1.9, "ego0": 0.1, "lead": 0.1})
+    assert ev["commanded_s"]["ego1"] == pytest.approx(0.1)
+    assert ev["leader_change_s"] == pytest.approx(2.5)
+    # every ego within 5 % of 35 m: the later of 3 ln(20 / 1.75) and 5 ln(12 / 1.75)
+    tol = GAP_TOLERANCE_FRAC * 35.0
+    s_settle = max(3.0 * np.log(20.0 / tol), 5.0 * np.log(12.0 / tol))
+    assert s_settle == pytest.approx(5.0 * np.log(12.0 / tol))  # ego1's is the later
+    expect = np.ceil(round((12.5 + s_settle) / 0.1, 6)) * 0.1 - 10.0
+    assert ev["duration_s"] == pytest.approx(expect, abs=1e-6) and ev["settled"]
+    assert ev["max_gap_error_m"] == pytest.approx(20.0)
+    assert ev["min_gap_m"] == pytest.approx(20.0)
+    assert ev["min_time_gap_s"] == pytest.approx(20.0 / 20.0)
+    assert ev["iso15622_compliant"] is True
+    # a hard brake of ego2 (the first across) in the window is not compliant
+    sig["accel_mps2"][(t > 11.0) & (t < 11.5), 3] = -6.0
+    (ev,) = manoeuvre_events(t, sig, ["lead", "ego0", "ego1", "ego2"], events, 1.5)
+    assert ev["iso15622_compliant"] is False
+    # not re-formed before the run ends: no duration
+    (ev,) = manoeuvre_events(t, sig, ["lead", "ego0", "ego1", "ego2"], events[:-1], 1.5)
+    assert ev["leader_change_s"] is None and ev["duration_s"] is None and not ev["settled"]
+
+
+def test_the_ego_across_follows_its_predecessor_in_the_old_lane() -> None:
+    """`Manoeuvres.sense`: ego2 is across, ego1 (its predecessor) still in the old lane;
+    ego2's law reads ego1 as if ahead in its lane unless its own leader is nearer."""
+    from scenarios.cosim.manoeuvres import LaneChangePhase, Manoeuvres
+    from scenarios.cosim.state import StringState
+
+    sc = lane_change_scenario(**{"ego.count": 3})
+    ids = ["lead", "ego0", "ego1", "ego2"]
+    lengths = np.array([4.5, 4.0, 4.2, 4.4])
+    man = Manoeuvres(sc, ids, [], 60.0, lengths)
+    lc = man._lane_change
+    assert lc is not None and lc.order == ["ego2", "ego1", "ego0", "lead"]
+    assert not man.guiding  # before its time
+    lc.phase, lc.asked = LaneChangePhase.CHANGING, 1
+    assert man.guiding
+    state = StringState(4)
+    state.sensed_gap_m = np.full(4, np.inf)
+    state.sensed_leader = np.zeros(4, dtype=bool)
+    state.pos_m[:] = [300.0, 260.0, 220.0, 180.0]
+    state.speed_mps[:] = [25.0, 24.0, 23.0, 22.0]
+    state.accel_mps2[:] = [0.0, 0.1, -0.3, 0.2]
+    state.gap_m[:] = [np.inf, 35.5, 35.8, np.inf]  # ego2: nobody ahead in lane 1
+    state.has_leader[:] = [False, True, True, False]
+    man.sense(state, copy_truth=True)
+    assert state.sensed_gap_m[3] == pytest.approx(220.0 - 4.2 - 180.0)
+    assert state.sensed_leader[3]
+    assert (state.leader_speed_mps[3], state.leader_accel_mps2[3]) == (23.0, -0.3)
+    assert state.gap_m[3] == np.inf  # the record keeps the truth
+    np.testing.assert_array_equal(state.sensed_gap_m[:3], state.gap_m[:3])
+    # a background car 20 m ahead of ego2 in lane 1 is nearer: it stays the leader
+    state.gap_m[3], state.has_leader[3] = 20.0, True
+    state.leader_speed_mps[3] = 30.0
+    man.sense(state, copy_truth=True)
+    assert (state.sensed_gap_m[3], state.leader_speed_mps[3]) == (20.0, 30.0)
+    lc.phase = LaneChangePhase.REFORMING
+    assert not man.guiding
+
+
+@pytest.mark.sumo
+def test_a_lane_change_in_sumo(tmp_path: Path) -> None:
+    from scenarios.outputs.writer import run_metrics_of
+
+    string = ["lead", "ego0", "ego1", "ego2", "ego3"]
+    lanes: list[list[int]] = []
+    leaders: list[list[str]] = []
+    # the nearest background car behind ego2 in lane 1: (how far behind, m; its speed)
+    behind2: list[tuple[float, float]] = []
+
+    def hook(k: int, conn: Any) -> None:  # after SUMO's step k -> k + 1
+        v = conn.vehicle
+        lanes.append([v.getLaneIndex(x) for x in string])
+        leaders.append([(v.getLeader(x, 300.0) or ("", -1.0))[0] for x in string[1:]])
+        x2 = v.getLanePosition("ego2")
+        back = [(x2 - v.getLanePosition(b), v.getSpeed(b)) for b in v.getIDList()
+                if b.startswith("bg") and v.getLaneIndex(b) == 1 and v.getLanePosition(b) < x2]
+        behind2.append(min(back, default=(np.inf, np.nan)))
+
+    sc = lane_change_scenario(**{"output.plots": False, "output.recording": False})
+    (tmp_path / "a").mkdir()
+    run = run_cosim_(sc, tmp_path / "a", hook)
+    assert run.complete and run.collisions == []
+    assert run.position_mismatch_m == 0.0  # the lane change moves nobody along the road
+    m = run_metrics_of(run, None, string_stability=None)
+    assert m["overall"]["collisions"] == 0 and "string_stability" not in m
+    (ev,) = m["manoeuvres"]
+    assert ev["vehicles"] == ["ego3", "ego2", "ego1", "ego0", "lead"] and ev["to_lane"] == 1
+    t_after = np.round(run.time_s, 9)[1:]  # the hook's samples
+    lane = np.array(lanes)
+    # SUMO's lane indices: all in lane 0 before the command, all in lane 1 at the end,
+    # nobody ever back; each first in lane 1 when the event says, back to front
+    assert np.all(lane[t_after <= 15.0] == 0) and np.all(lane[-1] == 1)
+    assert np.all(np.diff(lane, axis=0) >= 0)
+    first = {vid: float(t_after[np.argmax(lane[:, j] == 1)]) for j, vid in enumerate(string)}
+    order = sorted(string, key=lambda x: first[x])
+    assert order == ev["vehicles"]
+    assert all(first[a] < first[b] for a, b in zip(order[:-1], order[1:], strict=True))
+    for vid in string:
+        assert first[vid] - ev["time_s"] == pytest.approx(ev["lane_change_s"][vid], abs=1e-6)
+    # each asked in the step the one behind it was across, not before
+    for behind, ahead in zip(order[:-1], order[1:], strict=True):
+        assert ev["commanded_s"][ahead] == pytest.approx(ev["lane_change_s"][behind])
+    # the gaps matter: when asked, ego2 had a faster car close behind it in lane 1;
+    # SUMO held the change until that car (cooperating, by SUMO's model) had slowed
+    # below ego2's speed, then let ego2 in ahead of it
+    assert ev["wait_s"]["ego2"] > 1.0
+    v2 = run.signals["speed_mps"][1:, 3]
+    i_ask = int(np.searchsorted(t_after, ev["time_s"] + ev["commanded_s"]["ego2"] - 1e-9))
+    i_in = int(np.searchsorted(t_after, first["ego2"] - 1e-9))
+    assert behind2[i_ask][0] < 15.0 and behind2[i_ask][1] > v2[i_ask] + 5.0
+    assert behind2[i_in - 1][1] < v2[i_in - 1]
+    # the string re-formed: every ego behind its predecessor, from then on
+    # (SUMO's getLeader, in the new lane) and from then on
+    lead_ok = np.array([ld == string[:-1] for ld in leaders]) & np.all(lane == 1, axis=1)
+    i_ref = int(np.argmax(lead_ok))
+    assert t_after[i_ref] - ev["time_s"] == pytest.approx(ev["leader_change_s"], abs=1e-6)
+    assert lead_ok[i_ref:].all() and ev["leader_change_s"] > ev["lane_change_s"]["lead"]
+    # duration: every ego inside the band from there for the hold, not just before
+    t = np.round(run.time_s, 9)
+    gap, des = run.signals["gap_m"][:, 1:], run.signals["desired_gap_m"][:, 1:]
+    err = gap - des
+    band = GAP_TOLERANCE_FRAC * des
+    i0 = int(np.searchsorted(t, ev["time_s"]))
+    i_s = int(np.searchsorted(t, ev["time_s"] + ev["duration_s"] - 1e-9))
+    hold = int(round(SETTLE_HOLD_S / 0.1))
+    assert ev["settled"] and 10.0 < ev["duration_s"] < 75.0 - 15.0 - SETTLE_HOLD_S
+    assert np.all(np.abs(err[i_s:i_s + hold + 1]) <= band[i_s:i_s + hold + 1])
+    assert not np.all(np.abs(err[i_s - 1]) <= band[i_s - 1])
+    assert np.all(np.abs(err[-1]) <= band[-1])
+    # the minima over every ego in the window
+    w = slice(i0, i_s + 1)
+    g, v = gap[w], run.signals["speed_mps"][w, 1:]
+    assert ev["min_gap_m"] == pytest.approx(np.min(g[np.isfinite(g)]), rel=1e-12)
+    tg = g / v
+    assert ev["min_time_gap_s"] == pytest.approx(np.min(tg[np.isfinite(tg)]), rel=1e-12)
+    assert ev["min_time_gap_s"] >= 0.8 and ev["iso15622_compliant"] is True
+    # determinism: the same scenario and seed, the same numbers
+    (tmp_path / "b").mkdir()
+    again = run_cosim_(sc, tmp_path / "b")
+    for name, arr in run.signals.items():
+        np.testing.assert_array_equal(arr, again.signals[name], err_msg=name)
+    assert again.events == run.events
+
+
+def run_cosim_(sc: Any, work: Path, hook: Any = None) -> Any:
+    from scenarios.cosim.loop import run_cosim
+
+    return run_cosim(sc, work, progress=False, step_hook=hook)
+
+
+def test_the_time_space_diagram_labels_a_lane_change_once(tmp_path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    from analysis.plots import plot_time_space
+
+    series, _ = _series_and_events()
+    base = {"kind": "lane_change", "to_lane": 1}
+    events = [{**base, "time_s": 10.0, "event": "manoeuvre_commanded", "vehicle": "ego1",
+               "order": 0},
+              {**base, "time_s": 10.1, "event": "manoeuvre_lane_changed", "vehicle": "ego1",
+               "order": 0},
+              {**base, "time_s": 10.1, "event": "manoeuvre_commanded", "vehicle": "ego0",
+               "order": 1},
+              {**base, "time_s": 12.0, "event": "manoeuvre_string_reformed", "vehicle": None}]
+    ax = plot_time_space(series, tmp_path / "ts.png", events).axes[0]
+    assert [t.get_text() for t in ax.texts] == ["string to lane 1, back to front (from ego1)"]
+    circles = [ln for ln in ax.lines if ln.get_marker() == "o"]
+    assert len(circles) == 2
+    plt.close("all")
+
+
+@pytest.mark.sumo
+def test_a_lane_change_run_writes_its_event_figure_and_recording(tmp_path: Path) -> None:
+    import json
+
+    from analysis.recording import MANOEUVRE_ENTITY, manoeuvre_text, read_recording_summary
+    from scenarios.outputs.writer import run_scenario
+
+    sc = lane_change_scenario(**{"simulation.duration_s": 30.0})  # not yet settled
+    run_scenario(sc, tmp_path / "run", progress=False, recording=True)
+    d = tmp_path / "run"
+    m = json.loads((d / "metrics.json").read_text())
+    (ev,) = m["manoeuvres"]
+    assert ev["kind"] == "lane_change" and ev["settled"] is False
+    assert m["overall"]["collisions"] == 0
+    names = [e["event"] for e in m["events"]]
+    assert names == ["manoeuvre_commanded", "manoeuvre_lane_changed"] * 5 + [
+        "manoeuvre_string_reformed"]
+    assert load_scenario(d / "scenario.toml").manoeuvre == sc.manoeuvre
+    assert (d / "time_space.png").is_file()
+    assert read_recording_summary(d / "recording.rrd")["entities"][MANOEUVRE_ENTITY][
+        "rows"] == 11
+    assert manoeuvre_text(m["events"][-1]) == (
+        "string re-formed in lane 1 (every ego behind its predecessor)")
