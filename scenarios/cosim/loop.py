@@ -187,7 +187,7 @@ def _loop(p: _Pipeline, held: list[int], hook: Any, bar: Any) -> None:
             p.radar.sense(state, k)
         if p.lane_ends:  # mixed traffic: the ends of the dropped lanes, from the map
             _lane_ends(p, state)
-        if p.manoeuvres.guiding:  # a string's lane change: an ego across keeps its place
+        if p.manoeuvres.senses:  # a string's lane change: an ego across keeps its place
             p.manoeuvres.sense(state, copy_truth=p.radar is None)
         control.references(state, k)
         if control.plant_driven and k > 0 and recorder.wants_check(k):

@@ -150,16 +150,25 @@ class Manoeuvres:
         lc = self._lane_change
         return lc is not None and lc.phase is LaneChangePhase.CHANGING and lc.asked > 0
 
+    @property
+    def senses(self) -> bool:
+        """Whether `sense` runs every step (a string's lane change: ``state.sensed_*``
+        are then arrays of their own, apart from the record's truth)."""
+        return self._lane_change is not None
+
     def sense(self, state: StringState, copy_truth: bool) -> None:
-        """The front-most ego across follows its predecessor still in the old lane, as if
-        that drove ahead in the new lane, unless its own leader there is nearer (the
-        module docstring).  ``state.sensed_*`` must be arrays of their own; with the
-        ideal sensor (``copy_truth``) they are first set to the truth."""
+        """Every step of a run with a string's lane change, after the sensor (and the
+        radar): with the ideal sensor (``copy_truth``) the ACC law's view of the leader
+        is first set to the truth; then, while `guiding`, the front-most ego across
+        follows its predecessor still in the old lane, as if that drove ahead in the
+        new lane, unless its own leader there is nearer (the module docstring)."""
         lc = self._lane_change
         assert lc is not None
         if copy_truth:
             state.sensed_gap_m[:] = state.gap_m
             state.sensed_leader[:] = state.has_leader
+        if not self.guiding:
+            return
         j = lc.index[lc.order[lc.asked - 1]]  # the ego across
         p = lc.index[lc.order[lc.asked]]      # its predecessor, in the old lane
         gap_m = state.pos_m[p] - self._lengths_m[p] - state.pos_m[j]

@@ -439,7 +439,32 @@ def test_the_ego_across_follows_its_predecessor_in_the_old_lane() -> None:
     man.sense(state, copy_truth=True)
     assert (state.sensed_gap_m[3], state.leader_speed_mps[3]) == (20.0, 30.0)
     lc.phase = LaneChangePhase.REFORMING
-    assert not man.guiding
+    assert not man.guiding and man.senses
+    # not guiding: the ideal sensor's view is still the truth, every step
+    state.gap_m[:] = [np.inf, 30.0, 31.0, 32.0]
+    man.sense(state, copy_truth=True)
+    np.testing.assert_array_equal(state.sensed_gap_m, state.gap_m)
+    assert not Manoeuvres(lane_change_scenario(**{"manoeuvre": []}), ids, [], 60.0,
+                          lengths).senses
+
+
+@pytest.mark.sumo
+def test_a_lane_change_behind_the_ideal_sensor(tmp_path: Path) -> None:
+    """The ideal sensor (no radar stage): the ACC law still sees its leader before,
+    during and after the change (its view apart from the record's truth)."""
+    sc = lane_change_scenario(**{"ego.sensor.kind": "ideal", "simulation.duration_s": 40.0,
+                                 "output.plots": False, "output.recording": False})
+    (tmp_path / "a").mkdir()
+    run = run_cosim_(sc, tmp_path / "a")
+    assert run.complete and run.collisions == []
+    t = np.round(run.time_s, 9)
+    err = run.signals["gap_m"][:, 1:] - run.signals["desired_gap_m"][:, 1:]
+    assert np.all(np.abs(err[(t > 5.0) & (t < 15.0)]) < 1.0)  # following, not free
+    assert [e["event"] for e in run.events][-1] == "manoeuvre_string_reformed"
+    # at 40 s the front three are back in the band; ego3, held up behind a background
+    # car, closes its gap (SUMO's leader is again its predecessor: the law sees it)
+    assert np.all(np.abs(err[-1, :3]) <= GAP_TOLERANCE_FRAC * run.signals["desired_gap_m"][-1, 1:4])
+    assert 0.0 < err[-1, 3] < err[-50, 3] - 2.0
 
 
 @pytest.mark.sumo
