@@ -151,12 +151,7 @@ def manoeuvre_events(time_s: np.ndarray, signals: Mapping[str, np.ndarray],
                 tol_m = float(tol[i_end])
         last = t.size - 1 if i_end is None else i_end
         w = slice(i0, last + 1)
-        gap = signals["gap_m"][w][:, cols]
-        v = signals["speed_mps"][w][:, cols]
-        fin = np.isfinite(gap)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            tg = np.where(fin & (v > MIN_SPEED_MPS), gap / v, np.inf)
-        iso = _iso(t[w], signals, w, cols, time_gap_setting_s)
+        window = _window(t, signals, w, cols, time_gap_setting_s)
         rec: dict[str, Any] = {
             "kind": ev.get("kind", "leave"),
             "time_s": t0,
@@ -170,10 +165,7 @@ def manoeuvre_events(time_s: np.ndarray, signals: Mapping[str, np.ndarray],
             "gap_tolerance_m": tol_m,
             "settle_hold_s": SETTLE_HOLD_S,
             "max_gap_error_m": max_err,
-            "min_gap_m": float(np.min(gap[fin])) if fin.any() else float("inf"),
-            "min_time_gap_s": float(np.min(tg)) if np.isfinite(tg).any() else None,
-            "iso15622_compliant": iso.get("compliant"),
-            "iso15622": iso,
+            **window,
         }
         out.append(rec)
     return out
@@ -205,12 +197,7 @@ def _lane_change_event(t: np.ndarray, signals: Mapping[str, np.ndarray],
     w = slice(i0, last + 1)
     seg = err[w]
     seg = seg[np.isfinite(seg)]
-    gap = signals["gap_m"][w][:, egos]
-    v = signals["speed_mps"][w][:, egos]
-    fin = np.isfinite(gap)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        tg = np.where(fin & (v > MIN_SPEED_MPS), gap / v, np.inf)
-    iso = _iso(t[w], signals, w, egos, time_gap_setting_s)
+    window = _window(t, signals, w, egos, time_gap_setting_s)
 
     def since(x: float | None) -> float | None:
         return None if x is None else round(x - t0, 6)
@@ -230,11 +217,24 @@ def _lane_change_event(t: np.ndarray, signals: Mapping[str, np.ndarray],
         "gap_tolerance_frac": GAP_TOLERANCE_FRAC,
         "settle_hold_s": SETTLE_HOLD_S,
         "max_gap_error_m": float(np.max(np.abs(seg))) if seg.size else None,
-        "min_gap_m": float(np.min(gap[fin])) if fin.any() else float("inf"),
-        "min_time_gap_s": float(np.min(tg)) if np.isfinite(tg).any() else None,
-        "iso15622_compliant": iso.get("compliant"),
-        "iso15622": iso,
+        **window,
     }
+
+
+def _window(t: np.ndarray, signals: Mapping[str, np.ndarray], w: slice, cols: list[int],
+            time_gap_setting_s: float) -> dict[str, Any]:
+    """The smallest gap (m) and time gap (s) of the vehicles ``cols`` in the rows ``w``
+    (a time gap only where the car moves faster than `MIN_SPEED_MPS`) and their ISO
+    15622 compliance there."""
+    gap = signals["gap_m"][w][:, cols]
+    v = signals["speed_mps"][w][:, cols]
+    fin = np.isfinite(gap)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tg = np.where(fin & (v > MIN_SPEED_MPS), gap / v, np.inf)
+    iso = _iso(t[w], signals, w, cols, time_gap_setting_s)
+    return {"min_gap_m": float(np.min(gap[fin])) if fin.any() else float("inf"),
+            "min_time_gap_s": float(np.min(tg)) if np.isfinite(tg).any() else None,
+            "iso15622_compliant": iso.get("compliant"), "iso15622": iso}
 
 
 def _iso(t: np.ndarray, signals: Mapping[str, np.ndarray], w: slice, cols: list[int],

@@ -62,6 +62,18 @@ def _window(p: Platoon, t0: float, t1: float) -> Platoon:
         position_m=None if p.position_m is None else p.position_m[keep])
 
 
+def _sumo_equals_numpy(model, vt: dict, sc, tmp: Path):  # type: ignore[no-untyped-def]
+    """One follower of ``model`` with the vType ``vt`` behind the lead of ``sc``: SUMO's
+    run and the numpy model agree to `TOL`; SUMO's speeds and gaps."""
+    sc = apply_overrides(sc, {"ego.per_ego.vtype": [vt], "ego.radar_range_m": 500.0})
+    pos, v, gap = _run(sc, tmp)
+    speed, g = model.simulate(model.row_from_vtype(vt)[None], pos[:, 0], v[:, 0], 4.5,
+                              gap[0, 1], v[0, 1], 0.1, speed_limit_mps=sc.road.speed_limit_mps)
+    np.testing.assert_allclose(speed[0], v[:, 1], rtol=0, atol=TOL)
+    np.testing.assert_allclose(g[0], gap[:, 1], rtol=0, atol=TOL)
+    return v, gap
+
+
 def _run(sc, tmp: Path):  # type: ignore[no-untyped-def]
     from scenarios.cosim.loop import run_cosim
 
@@ -124,12 +136,7 @@ def test_acc_mode_switching_and_low_speed_margin_are_sumos(
     vt = {"minGap": 2.0, "accel": 5.0, "tau": 1.2}
     sc = replay_scenario(_synthetic(lead_mps, follower_mps, gap_m), "sumo-acc",
                          recording=False)
-    sc = apply_overrides(sc, {"ego.per_ego.vtype": [vt], "ego.radar_range_m": 500.0})
-    pos, v, gap = _run(sc, tmp_path)
-    speed, g = model.simulate(model.row_from_vtype(vt)[None], pos[:, 0], v[:, 0], 4.5,
-                              gap[0, 1], v[0, 1], 0.1, speed_limit_mps=sc.road.speed_limit_mps)
-    np.testing.assert_allclose(speed[0], v[:, 1], rtol=0, atol=TOL)
-    np.testing.assert_allclose(g[0], gap[:, 1], rtol=0, atol=TOL)
+    _sumo_equals_numpy(model, vt, sc, tmp_path)
 
 
 # ------------------------------------------------------------------ the CACC
@@ -215,12 +222,7 @@ def test_cacc_mode_switching_is_sumos(lead_mps: float, follower_mps: float, gap_
     vt = {**_CACC, **vtype}
     sc = replay_scenario(_synthetic(lead_mps, follower_mps, gap_m, n=400), "sumo-cacc",
                          recording=False)
-    sc = apply_overrides(sc, {"ego.per_ego.vtype": [vt], "ego.radar_range_m": 500.0})
-    pos, v, gap = _run(sc, tmp_path)
-    speed, g = model.simulate(model.row_from_vtype(vt)[None], pos[:, 0], v[:, 0], 4.5,
-                              gap[0, 1], v[0, 1], 0.1, speed_limit_mps=sc.road.speed_limit_mps)
-    np.testing.assert_allclose(speed[0], v[:, 1], rtol=0, atol=TOL)
-    np.testing.assert_allclose(g[0], gap[:, 1], rtol=0, atol=TOL)
+    v, gap = _sumo_equals_numpy(model, vt, sc, tmp_path)
     assert laws <= set(_cacc_laws(vt, v[:, 1], gap[:, 1], False)), laws
 
 
