@@ -100,6 +100,7 @@ class BankRun:
 
 def _lead(sc: Scenario, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The replay's lead as SUMO drives it: speed, acceleration and position on the grid."""
+    from acc_ctrl.car_following import leader_positions_m
     from scenarios.config.profiles import sample_profile
     from scenarios.config.resolve import initial_lead_speed_mps
 
@@ -107,9 +108,7 @@ def _lead(sc: Scenario, time_s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.
     v = sample_profile(sc.lead.profile, time_s, sc.base_dir).speed_mps.copy()
     v[0] = float(f"{initial_lead_speed_mps(sc):.{DEPART_SPEED_DECIMALS}f}")  # as SUMO got it
     a = np.concatenate([[0.0], np.diff(v) / dt])
-    # SUMO's Euler update: x_(k+1) = x_k + v_(k+1) dt
-    x = float(sc.lead.start_pos_m) + np.concatenate([[0.0], np.cumsum(v[1:]) * dt])
-    return v, a, x
+    return v, a, leader_positions_m(v, dt, float(sc.lead.start_pos_m))
 
 
 def run_bank(followers: list[tuple[Scenario, np.ndarray]]) -> BankRun:

@@ -101,6 +101,14 @@ def _snap_delay(rows: np.ndarray, substep_s: float) -> np.ndarray:
     return out
 
 
+def _spacing_rmse_m(gap_m: np.ndarray, measured_m: np.ndarray) -> np.ndarray:
+    """The cost ``(F, m)``: spacing RMSE of candidate spacings ``(n_t, F, m)`` against
+    the measured ``(n_t, F)``, m; `FAILED_COST_M` where a run is not finite."""
+    err = gap_m - measured_m[:, :, None]
+    cost = np.sqrt(np.mean(err * err, axis=0))
+    return np.where(np.isfinite(cost), cost, FAILED_COST_M)
+
+
 class _HevCost:
     """The swarms' cost for the HEV models: every candidate of every follower in one
     `run_bank`; its spacing RMSE against the follower's measured spacing."""
@@ -123,11 +131,10 @@ class _HevCost:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         gap, _, complete = self.simulate(x)
-        err = gap - self.measured[:, :, None]
-        cost = np.sqrt(np.mean(err * err, axis=0))  # (F, m)
+        cost = _spacing_rmse_m(gap, self.measured)
         if not complete:  # a plant fault stopped the bank: no candidate is trusted
             return np.full_like(cost, FAILED_COST_M)
-        return np.where(np.isfinite(cost), cost, FAILED_COST_M)
+        return cost
 
 
 class _SumoModelCost:
@@ -136,13 +143,15 @@ class _SumoModelCost:
 
     def __init__(self, model: Any, scenarios: list[Scenario], platoon: Platoon,
                  time_s: np.ndarray, measured_spacing_m: np.ndarray) -> None:
+        from acc_ctrl.car_following import leader_positions_m
+
         self.model = model
         self.measured = measured_spacing_m
         self.dt_s = scenarios[0].simulation.step_length_s
         self.inputs = []
         for j, sc in enumerate(scenarios, start=1):
             v = np.interp(time_s, platoon.time_s, platoon.speed_mps[:, j - 1])
-            x = np.concatenate([[0.0], np.cumsum(v[1:]) * self.dt_s]) + float(sc.lead.start_pos_m)
+            x = leader_positions_m(v, self.dt_s, float(sc.lead.start_pos_m))
             self.inputs.append((x, v, float(platoon.lengths_m[j - 1]),
                                 float(platoon.spacing_m[0, j - 1]),
                                 float(platoon.speed_mps[0, j]),
@@ -159,9 +168,7 @@ class _SumoModelCost:
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         gap, _, _ = self.simulate(x)
-        err = gap - self.measured[:, :, None]
-        cost = np.sqrt(np.mean(err * err, axis=0))
-        return np.where(np.isfinite(cost), cost, FAILED_COST_M)
+        return _spacing_rmse_m(gap, self.measured)
 
 
 def bounds_of(model: str) -> dict[str, tuple[float, float, str]]:

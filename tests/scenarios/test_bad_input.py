@@ -733,14 +733,20 @@ def test_bad_road_csv_is_rejected_naming_the_row(
 
 
 # ------------------------------------------------------------------ mixed traffic
-def _mixed_traffic() -> dict[str, Any]:
-    """The bundled mixed_traffic scenario as a dict, its road file by absolute path."""
+def _bundled(name: str) -> dict[str, Any]:
+    """A bundled scenario as a dict, its road file (if any) by absolute path, so that
+    the dict can be written anywhere."""
     import tomllib
 
-    path = bundled_scenario_path("mixed_traffic")
+    path = bundled_scenario_path(name)
     d = tomllib.loads(path.read_text())
-    d["road"]["csv"] = str((path.parent / d["road"]["csv"]).resolve())
+    if "csv" in d.get("road", {}):
+        d["road"]["csv"] = str((path.parent / d["road"]["csv"]).resolve())
     return d
+
+
+def _mixed_traffic() -> dict[str, Any]:
+    return _bundled("mixed_traffic")
 
 
 def test_mixed_traffic_base_is_valid() -> None:
@@ -785,10 +791,7 @@ def test_bad_mixed_traffic_gives_one_line(tmp_path: Path, path: tuple[str, ...],
 
 # ------------------------------------------------------------------ manoeuvres
 def _platoon_leave() -> dict[str, Any]:
-    """The bundled platoon_leave scenario as a dict."""
-    import tomllib
-
-    return tomllib.loads(bundled_scenario_path("platoon_leave").read_text())
+    return _bundled("platoon_leave")
 
 
 def test_platoon_leave_base_is_valid() -> None:
@@ -831,10 +834,7 @@ def test_bad_manoeuvres_give_one_line(tmp_path: Path, change: dict[str, Any], fi
 
 
 def _platoon_lane_change() -> dict[str, Any]:
-    """The bundled platoon_lane_change scenario as a dict."""
-    import tomllib
-
-    return tomllib.loads(bundled_scenario_path("platoon_lane_change").read_text())
+    return _bundled("platoon_lane_change")
 
 
 def test_platoon_lane_change_base_is_valid() -> None:

@@ -62,22 +62,33 @@ def test_settle_index_needs_the_whole_hold() -> None:
     assert settle_index(w, 9, 0) is None
 
 
+def _steady_string() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """60 s at 0.1 s of a lead and three egos at 20 m/s, each at its desired 35 m:
+    time, speeds, desired gaps and gaps (columns: the lead, ego0, ego1, ego2)."""
+    dt = 0.1
+    t = np.round(np.arange(0.0, 60.0 + dt / 2, dt), 9)
+    v = np.full((t.size, 4), 20.0)
+    des = np.full((t.size, 4), 35.0)
+    return t, v, des, des.copy()
+
+
+def _signals(v: np.ndarray, des: np.ndarray, gap: np.ndarray) -> dict[str, np.ndarray]:
+    """The run's signals the event measures read, for speeds, desired gaps and gaps."""
+    shape = v.shape
+    return {"gap_m": gap, "desired_gap_m": des, "speed_mps": v,
+            "accel_mps2": np.zeros(shape), "leader_speed_mps": v.copy(),
+            "gap_mode": np.ones(shape), "control_u": np.zeros(shape)}
+
+
 def _synthetic() -> tuple[np.ndarray, dict[str, np.ndarray], list[dict[str, Any]]]:
     """A lead and three egos at 20 m/s; ego1 leaves at 10 s; ego2's gap error decays
     as 30 exp(-(t - 10.5) / 4) m from its leader change at 10.5 s."""
-    dt = 0.1
-    t = np.round(np.arange(0.0, 60.0 + dt / 2, dt), 9)
-    n_t = t.size
-    v = np.full((n_t, 4), 20.0)
-    des = np.full((n_t, 4), 35.0)
-    gap = des.copy()
+    t, v, des, gap = _steady_string()
     err = np.where(t >= 10.5, 30.0 * np.exp(-(t - 10.5) / 4.0), 0.0)
     gap[:, 3] += err            # ego2 (column 3; the lead is column 0)
     gap[t >= 10.5, 2] = np.inf  # the leaver ego1: nobody ahead in its new lane
     gap[t < 10.5, 2] = 33.0     # its closest approach while still in the string
-    sig = {"gap_m": gap, "desired_gap_m": des, "speed_mps": v,
-           "accel_mps2": np.zeros((n_t, 4)), "leader_speed_mps": v.copy(),
-           "gap_mode": np.ones((n_t, 4)), "control_u": np.zeros((n_t, 4))}
+    sig = _signals(v, des, gap)
     base = {"kind": "leave", "vehicle": "ego1", "follower": "ego2", "ahead": "ego0"}
     events = [{**base, "time_s": 10.0, "event": "manoeuvre_commanded"},
               {**base, "time_s": 10.2, "event": "manoeuvre_lane_changed"},
@@ -347,21 +358,14 @@ def _lane_change_synthetic() -> tuple[np.ndarray, dict[str, np.ndarray], list[di
     ego1 waits for a gap until 12.0 s, ego0 and the lead follow at once; re-formed at
     12.5 s.  From there ego0's gap error decays as 20 exp(-s / 3) m and ego1's as
     -12 exp(-s / 5) m (s from 12.5 s); ego2's is 0."""
-    dt = 0.1
-    t = np.round(np.arange(0.0, 60.0 + dt / 2, dt), 9)
-    n_t = t.size
-    v = np.full((n_t, 4), 20.0)
-    des = np.full((n_t, 4), 35.0)
-    gap = des.copy()
+    t, v, des, gap = _steady_string()
     s = np.clip(t - 12.5, 0.0, None)
     after = t >= 12.5
     gap[:, 1] += np.where(after, 20.0 * np.exp(-s / 3.0), 0.0)
     gap[:, 2] += np.where(after, -12.0 * np.exp(-s / 5.0), 0.0)
     gap[(t >= 10.1) & (t < 12.0), 3] = np.inf  # ego2 across, nobody ahead in lane 1
     gap[(t >= 11.0) & (t < 11.5), 2] = 20.0    # ego1's closest approach
-    sig = {"gap_m": gap, "desired_gap_m": des, "speed_mps": v,
-           "accel_mps2": np.zeros((n_t, 4)), "leader_speed_mps": v.copy(),
-           "gap_mode": np.ones((n_t, 4)), "control_u": np.zeros((n_t, 4))}
+    sig = _signals(v, des, gap)
     base = {"kind": "lane_change", "to_lane": 1}
     events: list[dict[str, Any]] = []
     for i, (vid, asked, moved) in enumerate([("ego2", 10.0, 10.1), ("ego1", 10.1, 12.0),
