@@ -236,7 +236,13 @@ def calibrate(data: str | Path, model: str, out: str | Path, *,
         raise ConfigError("--model", model, "must be one of " + ", ".join(MODELS))
     platoon = read_platoon(data, labels)
     check_duration(platoon, duration_s)
-    cfg = PsoConfig(n_particles=particles, n_iterations=iterations, seed=seed)
+    try:
+        cfg = PsoConfig(n_particles=particles, n_iterations=iterations, seed=seed)
+    except ConfigError as exc:  # name the flag, not the field of PsoConfig
+        flag = {"n_particles": "--particles", "n_iterations": "--iterations"}.get(exc.field)
+        if flag is None:
+            raise
+        raise ConfigError(flag, exc.value, exc.reason) from None
     protect = [Path(data)] + ([Path(labels)] if labels is not None else [])
     check_output_dir(Path(out), KIND, overwrite=overwrite, protect=protect)
     scenarios = _followers(platoon, model, duration_s, seed)

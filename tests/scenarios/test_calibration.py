@@ -413,7 +413,11 @@ def test_calibrate_bad_input(tmp_path: Path) -> None:
     assert code == 2 and "--model" in err
     code, _, err = _calibrate_cli(str(EXCERPT), "--model", "pid", "--out", str(out),
                                   "--particles", "1")
-    assert code == 2 and "n_particles: 1: must be >= 2" in err and not out.exists()
+    assert code == 2 and "--particles: 1: must be >= 2" in err and not out.exists()
+    code, _, err = _calibrate_cli(str(EXCERPT), "--model", "pid", "--out", str(out),
+                                  "--iterations", "0")
+    assert code == 2 and err.startswith("hev-acc: error: --iterations: 0:") \
+        and len(err.strip().splitlines()) == 1 and not out.exists()
     code, _, err = _calibrate_cli(str(EXCERPT), "--model", "pid", "--out", str(out),
                                   "--duration", "900")
     assert code == 2 and "--duration: 900.0: longer than the record" in err
