@@ -38,6 +38,7 @@ finite ``FitnessConfig.penalty_cost``.
 from __future__ import annotations
 
 import dataclasses
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -218,12 +219,20 @@ def _plant_coefficients(plant: Any) -> tuple[np.ndarray, np.ndarray]:
 # ---------------------------------------------------------------------------------
 
 
-def _grid_cost(t_s: np.ndarray, err: np.ndarray, fit: FitnessConfig) -> np.ndarray:
-    """Eq. 21 from sampled errors ``err`` of shape ``(n, n_t)``; penalty if not settled."""
+def _grid_cost(t_s: np.ndarray, err: np.ndarray, fit: FitnessConfig,
+               work: _Workspace | None = None) -> np.ndarray:
+    """Eq. 21 from sampled errors ``err`` of shape ``(n, n_t)``; penalty if not settled.
+
+    Every operation is row by row, so a row's cost does not depend on the other rows.
+    ``work``: buffers reused between calls (`_Workspace`), the same values."""
     dt = t_s[1] - t_s[0]
-    a = np.abs(err)
+    if work is None:
+        a = np.abs(err)
+        out = a > fit.settling_band
+    else:
+        a = np.abs(err, out=work.get("abs", err.shape, float))
+        out = np.greater(a, fit.settling_band, out=work.get("out", err.shape, bool))
     iae = dt * (a.sum(axis=1) - 0.5 * (a[:, 0] + a[:, -1]))
-    out = a > fit.settling_band
     n_t = t_s.size
     # index of the last sample outside the band (-1 if always inside)
     last = np.where(out.any(axis=1), n_t - 1 - np.argmax(out[:, ::-1], axis=1), -1)
@@ -237,6 +246,27 @@ def _grid_cost(t_s: np.ndarray, err: np.ndarray, fit: FitnessConfig) -> np.ndarr
     cost = fit.w1 * iae + fit.w2 * ts
     bad = ~settled | ~np.isfinite(cost)
     return np.where(bad, fit.penalty_cost, cost)
+
+
+class _Workspace(threading.local):
+    """The batch cost's large arrays, kept between calls of one thread.
+
+    The swarm evaluates arrays of the same few shapes (about 3 MB at 40 candidates)
+    every iteration; allocated afresh, the C allocator hands large blocks back to the
+    system and the next call faults the pages in again (measured: the paper's tune
+    0.60 s against 0.23 s with reused buffers).  Reusing them changes no value."""
+
+    def __init__(self) -> None:
+        self._arrays: dict[str, np.ndarray] = {}
+
+    def get(self, name: str, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        a = self._arrays.get(name)
+        if a is None or a.shape != shape or a.dtype != np.dtype(dtype):
+            a = self._arrays[name] = np.empty(shape, dtype)
+        return a
+
+
+_WORK = _Workspace()
 
 
 # ---------------------------------------------------------------------------------
@@ -321,8 +351,8 @@ def _modal_errors(
     with np.errstate(over="ignore", invalid="ignore"):
         inner = np.exp(poles[:, :, None] * t_in)  # (n, m, B)
         outer = np.exp(poles[:, None, :] * t_out[:, None]) * safe_res[:, None, :]  # (n, J, m)
-        grid = np.matmul(outer, inner).reshape(n, n_blk * block)[:, :n_t]
-    return grid.real, ill, poles
+        grid = np.matmul(outer, inner, out=_WORK.get("grid", (n, n_blk, block), complex))
+    return grid.reshape(n, n_blk * block)[:, :n_t].real, ill, poles
 
 
 def expm_taylor(a: np.ndarray, terms: int = 18) -> np.ndarray:
@@ -440,7 +470,9 @@ def _batch_cost_polys(g: np.ndarray, fit: FitnessConfig, polys: _Poly, *,
     use = stable & ~ill
     if np.any(use):
         assert err is not None
-        cost[idx[use]] = _grid_cost(t, err[use], fit)
+        # every row (its cost is row by row; the others' values are discarded)
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            cost[idx[use]] = _grid_cost(t, err, fit, _WORK)[use]
     redo = stable & ill
     if np.any(redo):
         cost[idx[redo]] = _grid_cost(t, _expm_errors(p[ok][redo], q[ok][redo], t), fit)

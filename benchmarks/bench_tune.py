@@ -8,6 +8,10 @@ tuned gains (which must be the same for both: the seed is the default one).  Med
 over the repeats; the ratio is taken repeat by repeat.  Run it from a directory
 outside both checkouts (an older checkout's output worker is found on the current
 directory first).
+
+The processes run with Python's bytecode cache on, as an installed package has it
+(``PYTHONDONTWRITEBYTECODE`` is left out of their environment: with it every run
+compiles the project's modules again, ~0.05 s).
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ from pathlib import Path
 
 def one(exe: str, out: Path) -> dict:
     t0 = time.perf_counter()
-    proc = subprocess.Popen([exe, "tune", "--out", str(out), "-q"])
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    proc = subprocess.Popen([exe, "tune", "--out", str(out), "-q"], env=env)
     _, status, usage = os.wait4(proc.pid, 0)
     wall = time.perf_counter() - t0
     if os.waitstatus_to_exitcode(status) != 0:

@@ -736,7 +736,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     from scenarios.experiments.tune import run_tune
 
     res = run_tune(args.out, seed=args.seed, particles=args.particles, iterations=args.iterations,
-                   overwrite=args.overwrite)
+                   overwrite=args.overwrite, figure_worker=args.figure_worker)
     _say(f"Kp={res['kp']:.4f} Ki={res['ki']:.4f} Kd={res['kd']:.4f} cost={res['cost']:.4f} "
          f"({res['elapsed_s']:.2f} s)", f"outputs: {args.out}")
     return 0
@@ -864,6 +864,19 @@ def _os_error_line(exc: OSError) -> str:
     return f"{where}: {reason}" if where is not None else reason
 
 
+def _prestarted_worker(argv: Sequence[str]) -> Any:
+    """``hev-acc tune``: the output worker of its figure, started before the flags are
+    parsed, so that its matplotlib import (the command's longest part, ~0.5 s) begins
+    as early as it can; None for other commands, or where no CPU is idle (`scenarios.
+    outputs.worker.idle_cpu`).  `main` closes it, whatever happens."""
+    if list(argv[:1]) != ["tune"]:
+        return None
+    from analysis.convergence_plot import PRELOAD
+    from scenarios.outputs.worker import OutputWorker, idle_cpu
+
+    return OutputWorker(PRELOAD) if idle_cpu() else None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``hev-acc``; returns the exit status.
 
@@ -872,6 +885,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     SIGTERM, SIGHUP) ended it.  Every failure is one line on stderr (bad input: one
     line per error).
     """
+    words = list(sys.argv[1:] if argv is None else argv)
+    worker = _prestarted_worker(words)
+    try:
+        return _main(argv, words, worker)
+    finally:
+        if worker is not None:
+            worker.close()
+
+
+def _main(argv: Sequence[str] | None, words: list[str], worker: Any) -> int:
     from scenarios.config import settings
     from scenarios.config.errors import error_list
 
@@ -879,7 +902,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parse_args(argv)
     except SystemExit as exc:  # --help, --version, or a bad flag (already printed)
         return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
-    args.command_line = shlex.join([PROG, *(sys.argv[1:] if argv is None else argv)])
+    args.command_line = shlex.join([PROG, *words])
+    args.figure_worker = worker
     try:
         with settings.verbosity_set(_verbosity(args)), _terminate_like_interrupt():
             return int(args.func(args))

@@ -130,7 +130,7 @@ def write_tune_outputs(stage: StagedOutput, tune: dict[str, Any],
 
 def run_tune(
     out_dir: str | os.PathLike[str], seed: int = 0, particles: int = 30, iterations: int = 100,
-    *, overwrite: bool = False,
+    *, overwrite: bool = False, figure_worker: OutputWorker | None = None,
 ) -> dict[str, Any]:
     """Tune ``[Kp, Ki, Kd]`` by hybrid chaotic PSO on ``H(s)`` at 20 m/s (Fig. 6).
 
@@ -143,6 +143,12 @@ def run_tune(
         Seed of the swarm (the tune is deterministic for a seed).
     particles, iterations : int
         Swarm size and number of iterations (the paper: 30 particles; 100 iterations).
+    overwrite : bool
+        Replace a previous output of ``tune`` in ``out_dir``.
+    figure_worker : OutputWorker, optional
+        A worker for the figure already started by the caller, which also closes it
+        (the command line starts it before it parses the flags); without it, one is
+        started here where a CPU is idle, else the figure is drawn in the process.
 
     Returns
     -------
@@ -154,7 +160,9 @@ def run_tune(
             contextlib.ExitStack() as stack:
         # matplotlib (~0.4 s to import) is imported by a second process meanwhile, if a
         # CPU is idle (niced: it does not slow the swarm; the figure's job lifts it)
-        worker = stack.enter_context(OutputWorker(FIGURE_PRELOAD)) if idle_cpu() else None
+        worker = figure_worker
+        if worker is None and idle_cpu():
+            worker = stack.enter_context(OutputWorker(FIGURE_PRELOAD))
         tune = tune_summary(seed, particles, iterations)
         write_tune_outputs(stage, tune, worker)
         stage.commit()

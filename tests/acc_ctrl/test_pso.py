@@ -176,3 +176,33 @@ def test_expm_taylor_equals_scipy():
     fit = FitnessConfig()
     assert exact_cost(PAPER_GAINS, fit) == pytest.approx(reference_cost(PAPER_GAINS, fit),
                                                          rel=1e-9)
+
+
+def test_batch_cost_reuses_its_buffers_without_changing_a_value():
+    # The batch reuses its large arrays between calls and costs every row of the modal
+    # grid, then keeps the usable ones.  Its costs must be, bit for bit, those of the
+    # usable rows costed alone from a fresh grid (the way before the buffers), whatever
+    # the shapes of the calls before; and each candidate's cost the one it has alone in
+    # a batch (to rounding: batched eigenvalues and products round per batch size).
+    from acc_ctrl import pso
+
+    rng = np.random.default_rng(7)
+    gains = rng.uniform([-2.0, -1.0, -2.0], [20.0, 5.0, 20.0], (60, 3))
+    gains[5] = [1.0, 0.5, -3.0]  # unstable
+    gains[9] = [np.nan, 0.1, 1.0]  # not finite
+    fit = FitnessConfig()
+    alone = np.array([batch_cost(g[None, :])[0] for g in gains])
+    assert alone[5] == fit.penalty_cost and alone[9] == fit.penalty_cost
+    assert (alone < fit.penalty_cost).sum() > 20  # most of them are costed
+    first = {n: batch_cost(gains[:n]) for n in (60, 17, 3)}
+    for n in (3, 60, 17, 60, 3):
+        np.testing.assert_array_equal(batch_cost(gains[:n]), first[n])
+        np.testing.assert_allclose(first[n], alone[:n], rtol=1e-12)
+    polys = pso._closed_loop_polys(fit)
+    g = gains[np.isfinite(gains).all(axis=1)]
+    p = polys.p0[None, :] + g @ polys.p_gain
+    q = polys.q0[None, :] + g[:, 2:3] * polys.q_kd[None, :]
+    err, ill, poles = pso._modal_errors(p, q, fit.time_grid_s)
+    use = np.all(poles.real < 0.0, axis=1) & ~ill
+    fresh = pso._grid_cost(fit.time_grid_s, np.array(err[use]), fit)
+    np.testing.assert_array_equal(batch_cost(g)[use], fresh)

@@ -580,3 +580,51 @@ def test_arrow_table_and_array_metrics_equal_the_tidy_frames(tmp_path: Path) -> 
     from_table = writer.run_metrics_of(run, tidy, string_stability=None)
     assert from_arrays.pop("provenance") == from_table.pop("provenance")
     assert from_arrays == from_table
+
+
+def _children() -> set[int]:
+    me = os.getpid()
+    kids = set()
+    for task in Path(f"/proc/{me}/task").iterdir():
+        text = (task / "children").read_text().split()
+        kids.update(int(k) for k in text)
+    return kids
+
+
+@pytest.mark.parametrize("argv", [["tune", "--bogus"], ["tune", "--help"], ["tune"]])
+def test_tune_figure_worker_started_before_the_flags_is_closed_on_exit(
+        argv: list[str], monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    # `hev-acc tune` starts its figure's worker before it parses the flags: a bad flag,
+    # --help or a missing --out must not leave it behind.
+    from scenarios import cli
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "1")
+    started = _count_workers(monkeypatch)
+    before = _children()
+    assert cli.main(argv) in (0, 2)
+    capsys.readouterr()
+    assert len(started) == 1
+    assert _gone_within(started[0], 3.0)
+    assert _children() <= before
+
+
+def test_tune_command_draws_its_figure_in_the_early_worker(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from scenarios import cli
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "1")
+    started = _count_workers(monkeypatch)
+    args = ["--seed", "3", "--particles", "6", "--iterations", "8", "-q"]
+    assert cli.main(["tune", "--out", str(tmp_path / "w"), *args]) == 0
+    assert len(started) == 1  # the early one, not a second
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "0")
+    assert cli.main(["tune", "--out", str(tmp_path / "p"), *args]) == 0
+    assert len(started) == 1
+    png = [(d / "convergence.png").read_bytes() for d in (tmp_path / "w", tmp_path / "p")]
+    assert png[0] == png[1]
+    assert json.loads((tmp_path / "w" / "gains.json").read_text())["kp"] == json.loads(
+        (tmp_path / "p" / "gains.json").read_text())["kp"]
