@@ -28,9 +28,10 @@ Manoeuvres (``[[manoeuvre]]``; `scenarios.cosim.manoeuvres`), when the run had a
 
 - ``events/manoeuvres``: `rerun.TextLog`, one line per event at its time (commanded,
   lane changed, the follower's new leader, a lane change's re-formed string), shown
-  in a text-log view beside the 3-D scene.  (The 3-D scene draws every string
-  vehicle in the string's lane, a leaver or a string changing lane too: the lane
-  changes are in this log and in ``time_space.png``.)
+  in a text-log view beside the 3-D scene.  The 3-D scene draws a vehicle that
+  changed lane in a manoeuvre (a leaver, a string changing lane) in the lane it was
+  in at each time, from these events (`lane_offsets_m`): the box moves across at the
+  step SUMO moved it (SUMO's lane change is instantaneous, as its vehicles are).
 
 3-D scene under ``world`` (Z up, m), at most `SCENE_RATE_HZ` samples per second and
 at most `SCENE_MAX_POSES` vehicle poses of the string in all (every `scene_stride`-th
@@ -63,7 +64,8 @@ direction (heading and grade) on the segment of the centre line under the front
 bumper, found from ``pos_m`` (SUMO's lane position, a 3-D arc length); without
 ``pos_m`` or a road a box faces east.  Colours by role: lead red, egos blue,
 background grey.  The lead and the egos are drawn in their lane
-(`RoadLayout.string_lane`: their recorded ``x_m, y_m`` lie on the centre line);
+(`RoadLayout.string_lane`, or the lane a manoeuvre moved them to: their recorded
+``x_m, y_m`` lie on the centre line);
 background positions are SUMO's own, in their lanes.
 
 Blueprint (the layout the viewer opens on):
@@ -111,6 +113,7 @@ __all__ = [
     "SCENE_MAX_POSES",
     "SUMO_CAR_SIZE_M",
     "RoadLayout",
+    "lane_offsets_m",
     "read_blueprint",
     "scene_stride",
     "string_gains",
@@ -362,16 +365,24 @@ def _segment(frame: _RoadFrame, pos_m: np.ndarray | None, shape: tuple[int, ...]
 
 def _box_poses(frame: _RoadFrame, front_xyz: np.ndarray, seg: np.ndarray,
                length_m: np.ndarray | float, height_m: float,
-               offset_m: float) -> tuple[np.ndarray, np.ndarray]:
+               offset_m: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centres ``(..., 3)`` and rotations ``(..., 4)`` (xyzw), float32, of boxes whose
     front is at ``front_xyz`` (float32, m; overwritten by the centres) moved
-    ``offset_m`` to the right, on segments ``seg``."""
+    ``offset_m`` to the right (one offset, or one per box: ``seg``'s shape), on
+    segments ``seg``."""
     # In place, through one scratch array: at 500 egos x 6000 samples each (..., 3)
     # float32 array is 36 MB, and the run's buffers are all in memory.
-    shift = (offset_m * frame.right + 0.5 * height_m * frame.up).astype(np.float32)
     centre = front_xyz
-    scratch = np.take(shift, seg, axis=0)
-    centre += scratch
+    if np.ndim(offset_m) == 0:
+        shift = (offset_m * frame.right + 0.5 * height_m * frame.up).astype(np.float32)
+        scratch = np.take(shift, seg, axis=0)
+        centre += scratch
+    else:  # per box (vehicles that changed lane)
+        scratch = np.take(frame.right.astype(np.float32), seg, axis=0)
+        scratch *= np.asarray(offset_m, dtype=np.float32)[..., None]
+        centre += scratch
+        np.take((0.5 * height_m * frame.up).astype(np.float32), seg, axis=0, out=scratch)
+        centre += scratch
     np.take(frame.tangent.astype(np.float32), seg, axis=0, out=scratch)
     scratch *= (0.5 * np.asarray(length_m, dtype=np.float32))[..., None]
     centre -= scratch
@@ -427,11 +438,41 @@ class _Eye:
     position: np.ndarray
 
 
+def lane_offsets_m(vehicles: Sequence[str], time_s: np.ndarray,
+                   events: Sequence[Mapping[str, Any]],
+                   layout: RoadLayout) -> np.ndarray | None:
+    """Each vehicle's offset right of the centre line at each time ``(T, n)``, m, from
+    the manoeuvres' lane changes (``manoeuvre_lane_changed`` events: ``vehicle``,
+    ``time_s``, ``to_lane``; the lane before a vehicle's first change is the event's
+    ``from_lane`` where it has one, else the string's); None where none of
+    ``vehicles`` changed lane (every box in the string's lane)."""
+    index = {v: j for j, v in enumerate(vehicles)}
+    changes = sorted((ev for ev in events
+                      if ev.get("event") == "manoeuvre_lane_changed"
+                      and ev.get("vehicle") in index and ev.get("to_lane") is not None),
+                     key=lambda ev: float(ev["time_s"]))
+    if not changes:
+        return None
+    t = np.asarray(time_s, dtype=float)
+    lane = np.full((t.size, len(vehicles)), float(layout.string_lane))
+    seen: set[int] = set()
+    for ev in changes:
+        j = index[ev["vehicle"]]
+        if j not in seen and ev.get("from_lane") is not None:
+            lane[:, j] = float(ev["from_lane"])
+        seen.add(j)
+        lane[t >= float(ev["time_s"]) - 1e-9, j] = float(ev["to_lane"])
+    return ((layout.lanes - 1) / 2 - lane) * layout.lane_width_m
+
+
 def _send_string_scene(rec: rr.RecordingStream, blk: StringSignals, frame: _RoadFrame,
-                       layout: RoadLayout, origin: np.ndarray,
-                       stride: int) -> tuple[str | None, _Eye | None]:
+                       layout: RoadLayout, origin: np.ndarray, stride: int,
+                       events: Sequence[Mapping[str, Any]] = ()
+                       ) -> tuple[str | None, _Eye | None]:
     """The vehicles of a block as boxes in their lane (the lead: a transform and a box),
-    in the scene's coordinates (less ``origin``, m), every ``stride``-th sample."""
+    in the scene's coordinates (less ``origin``, m), every ``stride``-th sample; a
+    vehicle that changed lane in a manoeuvre (``events``, `lane_offsets_m`) in the lane
+    it was in at each time."""
     if not {"x_m", "y_m"} <= set(blk.signals):
         return None, None
     rows = slice(None, None, stride)
@@ -446,8 +487,9 @@ def _send_string_scene(rec: rr.RecordingStream, blk: StringSignals, frame: _Road
     seg = _segment(frame, None if pos is None else np.asarray(pos, dtype=float)[rows], x.shape)
     n = len(blk.vehicles)
     half = _half_sizes(blk.lengths_m, n)
+    offsets = lane_offsets_m(blk.vehicles, t, events, layout)
     centre, quat = _box_poses(frame, front, seg, 2 * half[:, 0], SUMO_CAR_SIZE_M[2],
-                              layout.string_offset_m)
+                              layout.string_offset_m if offsets is None else offsets)
     color = _ROLE_COLORS[blk.role]
     if blk.role != "lead":
         del seg, front  # (front is now the centres)
@@ -855,7 +897,8 @@ def _write(
             if blocks else 1
         for blk in blocks:
             paths += _send_series(rec, blk)
-            scene_path, blk_eye = _send_string_scene(rec, blk, frame, layout, origin, stride)
+            scene_path, blk_eye = _send_string_scene(rec, blk, frame, layout, origin, stride,
+                                                     events)
             if len(blk.vehicles) * blk.time_s.size >= _FLUSH_VALUES:
                 rec.flush()
             if blk.role == "lead":

@@ -265,6 +265,7 @@ class StringControl:
             self._controller = make_controller(self._sc, self._ego_params, n_ego)
         if self._sc.ego.cooperative:
             self._v2v = make_v2v(self._sc, n_ego + 1, rng)
+            self._predecessor_index = np.arange(n_ego + 1) - 1
 
     def references(self, state: StringState, k: int) -> None:
         """What every step records: the lead's reference speed, the egos' desired gaps."""
@@ -283,12 +284,16 @@ class StringControl:
             return
         ff_on = None
         if self._v2v is not None:
-            # Where the radar leader is the string predecessor and a message from it
-            # has arrived, the acceleration received over V2V replaces the radar's and
-            # feeds forward; elsewhere (nothing received yet, every packet lost, a
-            # leader from outside the string) the law runs radar-only.
-            received = self._v2v.step(k, state.accel_mps2)
-            ff_on = state.predecessor_is_leader[1:] & self._v2v.valid[1:]
+            # Where the radar leader is a vehicle of the string (the predecessor, or
+            # the one ahead of it after a leave) and a message from it has arrived, the
+            # acceleration received over V2V replaces the radar's and feeds forward;
+            # elsewhere (nothing received yet, every packet lost, a leader from outside
+            # the string) the law runs radar-only.  An ego listens to its radar leader
+            # where that is of the string, else to its predecessor.
+            in_string = state.leader_index >= 0
+            source = np.where(in_string, state.leader_index, self._predecessor_index)
+            received = self._v2v.step(k, state.accel_mps2, source)
+            ff_on = in_string[1:] & self._v2v.valid[1:]
             state.leader_accel_mps2[1:] = np.where(ff_on, received[1:],
                                                    state.leader_accel_mps2[1:])
         ref_v, ref_a, mode = acc_law(

@@ -21,8 +21,9 @@ event (``time_s``, ``event``, the vehicles) to the run's event list at each chan
 After the change the leaver drives on under its own ACC law in the other lane: it
 follows whatever SUMO reports ahead of it there, else it runs at its set speed
 (``ego.set_speed_mps``).  It stays one of the run's egos (its rows, its metrics).
-The follower's V2V feed-forward (cooperative mode) applies only behind its string
-predecessor, so after the leave the follower runs radar-only.
+In the cooperative mode the follower then listens to the V2V messages of its new
+leader (`acc_ctrl.v2v`: the value held from the leaver is dropped; the feed-forward
+resumes with the new leader's next message).
 
 A ``lane_change`` moves the whole string, back to front, to the lane next to the
 lead's (``to_lane``), each vehicle under the same lane-change mode as a leaver:

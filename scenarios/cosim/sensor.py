@@ -304,6 +304,10 @@ class SumoSensor:
                 la[:] = state.accel_mps2[:-1]
                 la[unseen] = 0.0
             state.predecessor_is_leader[1:] = seen
+            li = state.leader_index[1:]
+            li[:] = self._rank
+            li -= 1
+            li[unseen] = -1
             return
         leader_ids = self._predecessor_ids.copy()
         for j in np.flatnonzero(~led).tolist():  # SUMO tells who is ahead of these
@@ -335,6 +339,7 @@ class SumoSensor:
             if accel:
                 state.leader_accel_mps2[j + 1] = self._get_acceleration(leader_ids[j])
         state.predecessor_is_leader[1:] = match.is_predecessor
+        state.leader_index[1:] = match.index
 
     def _read_spread(self, state: StringState, plant: Any) -> None:
         """Mixed traffic: every ego's route position and leader from SUMO."""

@@ -18,6 +18,8 @@ class StringState:
         ``accel_mps2``, ``gap_m`` (inf: no leader in radar range), ``has_leader``,
         ``leader_speed_mps``, ``leader_accel_mps2`` (0 without a leader),
         ``predecessor_is_leader`` (the radar leader is the string predecessor),
+        ``leader_index`` (the radar leader's string index, -1: none or not of the
+        string),
         ``grade_rad`` (under the car),
         ``grade_ahead_rad`` (ahead by one step of travel, the grade rate, or by the SMC's
         grade-filter preview).
@@ -43,6 +45,7 @@ class StringState:
         self.leader_speed_mps = np.zeros(n)
         self.leader_accel_mps2 = np.zeros(n)
         self.predecessor_is_leader = np.zeros(n, dtype=bool)
+        self.leader_index = np.full(n, -1)
         self.sensed_gap_m = self.gap_m  # the ideal sensor; the radar stage replaces them
         self.sensed_leader = self.has_leader
         self.grade_rad = np.zeros(n)

@@ -161,6 +161,7 @@ def run_bank(followers: list[tuple[Scenario, np.ndarray]]) -> BankRun:
     range_m = float(bank.ego.radar_range_m)
     complete = True
     speed0 = ego_speeds0_mps(bank)
+    predecessor = np.arange(p)  # each ego's string predecessor (as the sensor reports it)
     for k in range(n_steps + 1):
         # the lead of the bank's string (index 0) is not anyone's leader here
         state.pos_m[0] = state.dist_m[0] = 0.0
@@ -177,6 +178,7 @@ def run_bank(followers: list[tuple[Scenario, np.ndarray]]) -> BankRun:
         state.gap_m[1:] = np.where(seen, gap, np.inf)
         state.has_leader[1:] = seen
         state.predecessor_is_leader[1:] = seen
+        state.leader_index[1:] = np.where(seen, predecessor, -1)
         state.leader_speed_mps[1:] = np.where(seen, lead_v[k], 0.0)
         state.leader_accel_mps2[1:] = np.where(seen, lead_a[k], 0.0)
         if radar is not None:

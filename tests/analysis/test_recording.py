@@ -332,7 +332,8 @@ def _arc_frame(s_h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return tangent, up, right
 
 
-def _scene_run(tmp_path: Path, dt_s: float = 0.05, t_end_s: float = 20.0) -> dict[str, Any]:
+def _scene_run(tmp_path: Path, dt_s: float = 0.05, t_end_s: float = 20.0,
+               events: tuple[dict[str, Any], ...] = ()) -> dict[str, Any]:
     """Lead, three egos and two background cars on a climbing curve (the string in
     lane 0 of 3, its positions on the centre line, as the co-simulation records)."""
     road_s = np.linspace(0.0, 1000.0, 401)  # 2.5 m pieces: 0.5 degree each
@@ -358,7 +359,8 @@ def _scene_run(tmp_path: Path, dt_s: float = 0.05, t_end_s: float = 20.0) -> dic
                                   "y_m": p[:, 1], "z_m": p[:, 2],
                                   "pos_m": sb * math.sqrt(1 + GRADE**2)}))
     bg = pd.concat(rows, ignore_index=True)
-    out = write_recording_arrays(tmp_path / "scene.rrd", blocks, bg, road, layout=LAYOUT)
+    out = write_recording_arrays(tmp_path / "scene.rrd", blocks, bg, road, layout=LAYOUT,
+                                 events=events)
     return {"path": out, "t": t, "s_h": s_h, "xyz": xyz, "bg": bg, "road": road,
             "road_s": road_s}
 
@@ -420,6 +422,43 @@ def test_string_boxes_in_their_lane_along_a_curved_climbing_road(scene) -> None:
     _check_boxes(centre, quat, np.broadcast_to(half[0], centre.shape), s_h[rows3d, 0],
                  xyz[rows3d, 0], offset)
     assert lead["static"]["Boxes3D:labels"] == ["lead"]
+
+
+def test_a_vehicle_that_changed_lane_is_drawn_in_its_new_lane(tmp_path) -> None:
+    # ego1 leaves to lane 1 at 8 s; ego2 joins from lane 2 at 12 s (an event with a
+    # from_lane); the lead and ego0 stay in the string's lane 0.
+    events = ({"time_s": 8.0, "event": "manoeuvre_commanded", "kind": "leave",
+               "vehicle": "ego1", "to_lane": 1},
+              {"time_s": 8.0, "event": "manoeuvre_lane_changed", "kind": "leave",
+               "vehicle": "ego1", "to_lane": 1},
+              {"time_s": 12.0, "event": "manoeuvre_lane_changed", "kind": "join",
+               "vehicle": "ego2", "from_lane": 2, "to_lane": 0})
+    run = _scene_run(tmp_path, events=events)
+    path, t, xyz, s_h = run["path"], run["t"], run["xyz"], run["s_h"]
+    origin = _origin(path)
+    rows3d = slice(None, None, 2)
+    egos = _entity(path, "world/vehicles/ego")
+    centre = np.array([r["Boxes3D:centers"] for r in egos["rows"]]) + origin
+    quat = np.array([r["Boxes3D:quaternions"] for r in egos["rows"]])
+    half = np.broadcast_to(np.array(egos["static"]["Boxes3D:half_sizes"]), centre.shape)
+    t3 = t[rows3d]
+    lane = np.zeros((t3.size, 3))
+    lane[t3 >= 8.0, 1] = 1.0
+    lane[t3 < 12.0, 2] = 2.0
+    offset = ((LAYOUT.lanes - 1) / 2 - lane) * LAYOUT.lane_width_m
+    for j in range(3):
+        for before in (True, False):
+            at = (t3 < (8.0, 8.0, 12.0)[j]) if before else (t3 >= (8.0, 8.0, 12.0)[j])
+            (value,) = set(offset[at, j])
+            _check_boxes(centre[at, j], quat[at, j], half[at, j], s_h[rows3d][at, j + 1],
+                         xyz[rows3d][at, j + 1], value)
+    assert offset[0, 1] - offset[-1, 1] == pytest.approx(LAYOUT.lane_width_m)
+    lead = _entity(path, "world/vehicles/lead")
+    lead_c = np.array([r["Transform3D:translation"][0] for r in lead["rows"]]) + origin
+    lead_q = np.array([r["Transform3D:quaternion"][0] for r in lead["rows"]])
+    _check_boxes(lead_c, lead_q, np.broadcast_to(np.array(lead["static"]["Boxes3D:half_sizes"])[0],
+                                                 lead_c.shape),
+                 s_h[rows3d, 0], xyz[rows3d, 0], offset[0, 0])
 
 
 def test_background_boxes_where_sumo_put_them(scene) -> None:

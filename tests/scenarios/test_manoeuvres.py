@@ -606,3 +606,30 @@ def test_a_lane_change_run_writes_its_event_figure_and_recording(tmp_path: Path)
         "rows"] == 11
     assert manoeuvre_text(m["events"][-1]) == (
         "string re-formed in lane 1 (every ego behind its predecessor)")
+
+
+@pytest.mark.sumo
+def test_after_a_leave_v2v_comes_from_the_new_leader(tmp_path: Path) -> None:
+    # Cooperative string, ideal sensor, a lossless link (0.1 s period, 0.1 s latency):
+    # what the follower's ACC law reads of its leader's acceleration is the V2V
+    # message, its sender's acceleration one step earlier: ego1's before the leave,
+    # ego0's once ego0 is its leader (not the radar's current value: radar-only).
+    from scenarios.cosim.loop import run_cosim
+
+    sc = leave_scenario(**{"output.plots": False, "output.recording": False,
+                           "simulation.duration_s": 35.0, "ego.cooperative": True,
+                           "ego.sensor.kind": "ideal", "v2v.packet_loss": 0.0,
+                           "v2v.period_s": 0.1, "v2v.latency_s": 0.1})
+    (tmp_path / "a").mkdir()
+    run = run_cosim(sc, tmp_path / "a", progress=False)
+    assert run.complete and run.collisions == []
+    changed = next(e for e in run.events if e["event"] == "manoeuvre_leader_changed")
+    t = np.round(run.time_s, 9)
+    k0 = int(np.searchsorted(t, changed["time_s"] - 1e-9))
+    la, acc = run.signals["leader_accel_mps2"], run.signals["accel_mps2"]
+    before = slice(5, int(np.searchsorted(t, 19.0)))
+    np.testing.assert_array_equal(la[before, 3], acc[before.start - 1:before.stop - 1, 2])
+    after = slice(k0 + 2, len(t) - 1)  # the last row has no control (NaN)
+    assert after.stop - after.start > 100
+    np.testing.assert_array_equal(la[after, 3], acc[after.start - 1:after.stop - 1, 1])
+    assert np.abs(np.diff(acc[after, 1])).max() > 0  # ego0 does accelerate

@@ -188,6 +188,7 @@ def _following(state: StringState, v_mps: float, gap_error_m: np.ndarray, sc) ->
     state.leader_speed_mps[1:] = v_mps
     state.leader_accel_mps2[1:] = 0.0
     state.predecessor_is_leader[1:] = True
+    state.leader_index[1:] = np.arange(state.n - 1)
     state.grade_rad[:] = 0.0
     state.grade_ahead_rad[:] = 0.0
 
@@ -255,6 +256,7 @@ def test_v2v_feeds_forward_only_where_the_predecessor_leads() -> None:
     ctl.start(state, 20.0, np.random.default_rng(1))
     radar_accel = np.array([0.0, -0.4, 0.3, -0.2])
     state.predecessor_is_leader[:] = [False, True, False, True]  # ego1 follows a cut-in
+    state.leader_index[:] = [-1, 0, -1, 2]
     own_accel = np.array([-1.0, 0.5, 0.25, 0.125])  # what each vehicle broadcasts
     state.accel_mps2[:] = own_accel
     for k in range(3):  # the first message needs the latency (one step) to arrive
@@ -265,6 +267,34 @@ def test_v2v_feeds_forward_only_where_the_predecessor_leads() -> None:
     # ego0 and ego2 use their predecessor's broadcast acceleration, ego1 its radar's.
     np.testing.assert_array_equal(state.leader_accel_mps2[1:],
                                   [own_accel[0], radar_accel[2], own_accel[2]])
+
+
+def test_v2v_follows_the_leader_of_the_string_after_a_leave() -> None:
+    # ego1 has left: ego2's radar leader is ego0 (string index 1), not its predecessor.
+    # ego2 drops what it held from ego1 and waits for ego0's next message, then feeds
+    # ego0's acceleration forward; ego0 keeps the lead's.  Broadcasts every 3 steps
+    # (k = 0, 3, ...), delivered one step later (k = 1, 4, ...).
+    ctl, sc = _control(3, **{"ego.controller": "sumo-acc", "ego.cooperative": True,
+                             "v2v.latency_s": 0.1, "v2v.period_s": 0.3})
+    state = StringState(4)
+    _following(state, 20.0, np.zeros(3), sc)
+    ctl.start(state, 20.0, np.random.default_rng(1))
+    radar_accel = np.array([0.0, -0.4, 0.3, -0.2])
+    own_accel = np.array([-1.0, 0.5, 0.25, 0.125])
+    state.accel_mps2[:] = own_accel
+    seen = []
+    for k in range(6):
+        if k == 2:  # the leave
+            state.leader_index[3] = 1
+            state.predecessor_is_leader[3] = False
+        state.leader_accel_mps2[:] = radar_accel
+        ctl.decide(state, k)
+        seen.append(state.leader_accel_mps2[1:].copy())
+    np.testing.assert_array_equal(seen[1], own_accel[:3])  # the first delivery
+    for k in (2, 3):  # ego2 radar-only until ego0's next message
+        np.testing.assert_array_equal(seen[k], [own_accel[0], own_accel[1], radar_accel[3]])
+    for k in (4, 5):
+        np.testing.assert_array_equal(seen[k], [own_accel[0], own_accel[1], own_accel[1]])
 
 
 # ----------------------------------------------------------------------------- the radar
