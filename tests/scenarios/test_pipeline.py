@@ -6,6 +6,7 @@ the code."""
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -248,17 +249,27 @@ def test_smc_raises_the_force_ahead_of_a_climb() -> None:
     assert us[1] > us[0] + 1e-3
 
 
-def test_v2v_feeds_forward_only_where_the_predecessor_leads() -> None:
+#: What the radar reports of each leader's acceleration and what each vehicle
+#: broadcasts over V2V, m/s^2 (the lead first).
+RADAR_ACCEL = np.array([0.0, -0.4, 0.3, -0.2])
+OWN_ACCEL = np.array([-1.0, 0.5, 0.25, 0.125])
+
+
+def _cooperative_three(period_s: float) -> tuple[Any, StringState, np.ndarray, np.ndarray]:
+    """Three cooperative egos following at 20 m/s, a lossless link of 0.1 s latency."""
     ctl, sc = _control(3, **{"ego.controller": "sumo-acc", "ego.cooperative": True,
-                             "v2v.latency_s": 0.1, "v2v.period_s": 0.1})
+                             "v2v.latency_s": 0.1, "v2v.period_s": period_s})
     state = StringState(4)
     _following(state, 20.0, np.zeros(3), sc)
     ctl.start(state, 20.0, np.random.default_rng(1))
-    radar_accel = np.array([0.0, -0.4, 0.3, -0.2])
+    state.accel_mps2[:] = OWN_ACCEL
+    return ctl, state, RADAR_ACCEL, OWN_ACCEL
+
+
+def test_v2v_feeds_forward_only_where_the_predecessor_leads() -> None:
+    ctl, state, radar_accel, own_accel = _cooperative_three(0.1)
     state.predecessor_is_leader[:] = [False, True, False, True]  # ego1 follows a cut-in
     state.leader_index[:] = [-1, 0, -1, 2]
-    own_accel = np.array([-1.0, 0.5, 0.25, 0.125])  # what each vehicle broadcasts
-    state.accel_mps2[:] = own_accel
     for k in range(3):  # the first message needs the latency (one step) to arrive
         state.leader_accel_mps2[:] = radar_accel
         ctl.decide(state, k)
@@ -274,14 +285,7 @@ def test_v2v_follows_the_leader_of_the_string_after_a_leave() -> None:
     # ego2 drops what it held from ego1 and waits for ego0's next message, then feeds
     # ego0's acceleration forward; ego0 keeps the lead's.  Broadcasts every 3 steps
     # (k = 0, 3, ...), delivered one step later (k = 1, 4, ...).
-    ctl, sc = _control(3, **{"ego.controller": "sumo-acc", "ego.cooperative": True,
-                             "v2v.latency_s": 0.1, "v2v.period_s": 0.3})
-    state = StringState(4)
-    _following(state, 20.0, np.zeros(3), sc)
-    ctl.start(state, 20.0, np.random.default_rng(1))
-    radar_accel = np.array([0.0, -0.4, 0.3, -0.2])
-    own_accel = np.array([-1.0, 0.5, 0.25, 0.125])
-    state.accel_mps2[:] = own_accel
+    ctl, state, radar_accel, own_accel = _cooperative_three(0.3)
     seen = []
     for k in range(6):
         if k == 2:  # the leave
