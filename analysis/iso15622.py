@@ -210,24 +210,40 @@ def control_swing_reversals_per_s(time_s: np.ndarray, control_u: np.ndarray,
     covered = (ok[1:] & ok[:-1]).sum(axis=0) * dt
     # One pass over time, vectorised over the vehicles: direction 0 (not yet set),
     # +1 (rising: hi is the running maximum) or -1 (falling: lo the running minimum).
-    count = np.zeros(n_veh)
+    # Both extrema are carried every step (fmax/fmin: a NaN one takes x): the one of
+    # the other direction is never read before a reversal sets it to x.  In place, on
+    # buffers of the step: about 20 array operations a step instead of 45.
+    x_all = np.where(ok, u, np.nan)
+    breaks = ~ok.all(axis=1)
+    count = np.zeros(n_veh, dtype=np.int64)
     direction = np.zeros(n_veh)
     hi = np.full(n_veh, np.nan)
     lo = np.full(n_veh, np.nan)
+    up = np.empty(n_veh, bool)
+    down = np.empty(n_veh, bool)
+    move = np.empty(n_veh)
+    flag = np.empty(n_veh, bool)
     for i in range(u.shape[0]):
-        on = ok[i]
-        x = np.where(on, u[i], np.nan)
-        direction[~on] = 0.0  # a break: start afresh
-        hi[~on] = np.nan
-        lo[~on] = np.nan
-        hi = np.where(on & ((direction >= 0) & ~(x <= hi)), x, hi)  # NaN hi: take x
-        lo = np.where(on & ((direction <= 0) & ~(x >= lo)), x, lo)
-        up = on & (direction <= 0) & (x - lo > swing_u)
-        down = on & (direction >= 0) & (hi - x > swing_u)
-        count += (up & (direction < 0)) + (down & (direction > 0))
-        direction = np.where(up, 1.0, np.where(down, -1.0, direction))
-        hi = np.where(up, x, hi)
-        lo = np.where(down, x, lo)
+        x = x_all[i]  # NaN off the mask: no comparison holds
+        np.fmax(hi, x, out=hi)
+        np.fmin(lo, x, out=lo)
+        np.greater(np.subtract(x, lo, out=move), swing_u, out=up)
+        up &= np.less_equal(direction, 0.0, out=flag)
+        np.greater(np.subtract(hi, x, out=move), swing_u, out=down)
+        down &= np.greater_equal(direction, 0.0, out=flag)
+        # a reversal: up while falling or down while rising (never both at once)
+        np.logical_or(up, down, out=flag)
+        flag &= direction != 0.0
+        count += flag
+        np.copyto(direction, 1.0, where=up)
+        np.copyto(direction, -1.0, where=down)
+        np.copyto(hi, x, where=up)
+        np.copyto(lo, x, where=down)
+        if breaks[i]:  # a break: start afresh
+            off = ~ok[i]
+            direction[off] = 0.0
+            hi[off] = np.nan
+            lo[off] = np.nan
     has = covered > 0
     out[has] = count[has] / covered[has]
     return out

@@ -172,6 +172,37 @@ def test_swing_reversals_count_only_swings_beyond_the_hysteresis() -> None:
     assert control_swing_reversals_per_s(T, vee, mask[:, None])[0] == 0.0
 
 
+def test_swing_reversals_with_gaps_and_masks_equal_the_reference_per_stretch() -> None:
+    # Random walks, noisy sines and rounded noise (ties, plateaus) with NaN samples and
+    # a random mask: each column's count is the reference's summed over its unbroken
+    # stretches of finite, masked-in samples.
+    rng = np.random.default_rng(5)
+    for trial in range(24):
+        n_t, n = int(rng.integers(3, 400)), int(rng.integers(1, 6))
+        t = np.arange(n_t) * DT
+        kind = trial % 3
+        if kind == 0:
+            u = np.cumsum(rng.normal(0.0, 0.05, (n_t, n)), axis=0)
+        elif kind == 1:
+            u = (np.sin(t[:, None] * rng.uniform(0.1, 3.0, n)) * rng.uniform(0.02, 0.5, n)
+                 + rng.normal(0.0, 0.02, (n_t, n)))
+        else:
+            u = np.round(rng.normal(0.0, 0.1, (n_t, n)), 1)
+        u[rng.random((n_t, n)) < 0.03] = np.nan
+        mask = rng.random((n_t, n)) > 0.05
+        got = control_swing_reversals_per_s(t, u, mask)
+        ok = np.isfinite(u) & mask
+        for j in range(n):
+            runs = np.split(np.arange(n_t), np.flatnonzero(np.diff(ok[:, j].astype(int))) + 1)
+            want = sum(_swing_reference(u[r, j], REVERSAL_SWING_U) for r in runs
+                       if ok[r[0], j])
+            covered = (ok[1:, j] & ok[:-1, j]).sum() * DT
+            if covered == 0:
+                assert np.isnan(got[j])
+            else:
+                assert got[j] * covered == pytest.approx(want), (trial, j)
+
+
 def test_vehicles_are_independent_columns_and_overall_is_the_worst() -> None:
     rng = np.random.default_rng(0)
     v = 20.0 + rng.normal(0.0, 0.5, (T.size, 3)).cumsum(axis=0) * 0.01
