@@ -885,6 +885,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     SIGTERM, SIGHUP) ended it.  Every failure is one line on stderr (bad input: one
     line per error).
     """
+    from scenarios.allocator import keep_freed_memory
+
+    keep_freed_memory()
     words = list(sys.argv[1:] if argv is None else argv)
     worker = _prestarted_worker(words)
     try:

@@ -555,7 +555,10 @@ def is_finished(record: dict[str, Any] | None) -> bool:
 
 def _child_main(outcome_file: str) -> int:
     """Entry of a run's child process: job JSON on stdin, outcome JSON to a file."""
+    from scenarios.allocator import keep_freed_memory
+
     _die_with_parent()
+    keep_freed_memory()
     job = json.loads(sys.stdin.read())
     outcome = _run_here(job)
     atomic_write_text(Path(outcome_file), json.dumps(jsonable(outcome)))
