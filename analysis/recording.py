@@ -31,7 +31,9 @@ Manoeuvres (``[[manoeuvre]]``; `scenarios.cosim.manoeuvres`), when the run had a
   in a text-log view beside the 3-D scene.  The 3-D scene draws a vehicle that
   changed lane in a manoeuvre (a leaver, a string changing lane) in the lane it was
   in at each time, from these events (`lane_offsets_m`): the box moves across at the
-  step SUMO moved it (SUMO's lane change is instantaneous, as its vehicles are).
+  step SUMO moved it (SUMO's lane change is instantaneous, as its vehicles are).  In
+  mixed traffic the lead and the egos are drawn the same way from the lanes they
+  departed in and SUMO's lane-change output.
 
 3-D scene under ``world`` (Z up, m), at most `SCENE_RATE_HZ` samples per second and
 at most `SCENE_MAX_POSES` vehicle poses of the string in all (every `scene_stride`-th
@@ -438,24 +440,33 @@ class _Eye:
     position: np.ndarray
 
 
+#: Events that move a vehicle to another lane: a manoeuvre's (`scenarios.cosim.
+#: manoeuvres`) and SUMO's own lane changes of mixed traffic (`scenarios.cosim.traffic.
+#: lane_records`).
+LANE_CHANGE_EVENTS = ("manoeuvre_lane_changed", "lane_changed")
+
+
 def lane_offsets_m(vehicles: Sequence[str], time_s: np.ndarray,
-                   events: Sequence[Mapping[str, Any]],
-                   layout: RoadLayout) -> np.ndarray | None:
+                   events: Sequence[Mapping[str, Any]], layout: RoadLayout,
+                   start_lanes: Mapping[str, int] | None = None) -> np.ndarray | None:
     """Each vehicle's offset right of the centre line at each time ``(T, n)``, m, from
-    the manoeuvres' lane changes (``manoeuvre_lane_changed`` events: ``vehicle``,
-    ``time_s``, ``to_lane``; the lane before a vehicle's first change is the event's
-    ``from_lane`` where it has one, else the string's); None where none of
-    ``vehicles`` changed lane (every box in the string's lane)."""
+    its lane changes (`LANE_CHANGE_EVENTS`: ``vehicle``, ``time_s``, ``to_lane``).  The
+    lane a vehicle starts in is ``start_lanes``' where given (mixed traffic: where it
+    departed), else its first change's ``from_lane`` where that has one, else the
+    string's.  None where every one of ``vehicles`` stays in the string's lane."""
     index = {v: j for j, v in enumerate(vehicles)}
     changes = sorted((ev for ev in events
-                      if ev.get("event") == "manoeuvre_lane_changed"
+                      if ev.get("event") in LANE_CHANGE_EVENTS
                       and ev.get("vehicle") in index and ev.get("to_lane") is not None),
                      key=lambda ev: float(ev["time_s"]))
-    if not changes:
+    starts = {index[v]: int(x) for v, x in (start_lanes or {}).items() if v in index}
+    if not changes and all(x == layout.string_lane for x in starts.values()):
         return None
     t = np.asarray(time_s, dtype=float)
     lane = np.full((t.size, len(vehicles)), float(layout.string_lane))
-    seen: set[int] = set()
+    for j, x in starts.items():
+        lane[:, j] = float(x)
+    seen: set[int] = set(starts)
     for ev in changes:
         j = index[ev["vehicle"]]
         if j not in seen and ev.get("from_lane") is not None:
@@ -467,7 +478,8 @@ def lane_offsets_m(vehicles: Sequence[str], time_s: np.ndarray,
 
 def _send_string_scene(rec: rr.RecordingStream, blk: StringSignals, frame: _RoadFrame,
                        layout: RoadLayout, origin: np.ndarray, stride: int,
-                       events: Sequence[Mapping[str, Any]] = ()
+                       events: Sequence[Mapping[str, Any]] = (),
+                       start_lanes: Mapping[str, int] | None = None,
                        ) -> tuple[str | None, _Eye | None]:
     """The vehicles of a block as boxes in their lane (the lead: a transform and a box),
     in the scene's coordinates (less ``origin``, m), every ``stride``-th sample; a
@@ -487,7 +499,7 @@ def _send_string_scene(rec: rr.RecordingStream, blk: StringSignals, frame: _Road
     seg = _segment(frame, None if pos is None else np.asarray(pos, dtype=float)[rows], x.shape)
     n = len(blk.vehicles)
     half = _half_sizes(blk.lengths_m, n)
-    offsets = lane_offsets_m(blk.vehicles, t, events, layout)
+    offsets = lane_offsets_m(blk.vehicles, t, events, layout, start_lanes)
     centre, quat = _box_poses(frame, front, seg, 2 * half[:, 0], SUMO_CAR_SIZE_M[2],
                               layout.string_offset_m if offsets is None else offsets)
     color = _ROLE_COLORS[blk.role]
@@ -763,6 +775,8 @@ def write_recording(
     vehicle_lengths_m: Mapping[str, float] | None = None,
     string_stability: Mapping[str, Any] | None = None,
     events: Sequence[Mapping[str, Any]] = (),
+    lane_changes: Sequence[Mapping[str, Any]] = (),
+    start_lanes: Mapping[str, int] | None = None,
 ) -> Path:
     """Write a run to a ``.rrd`` file, atomically (the layout of the module docstring).
 
@@ -792,6 +806,8 @@ def write_recording(
         A string-stability result (see `string_gains`): the string-gain bar charts.
     events : sequence of dict, optional
         The run's events (``metrics.json``'s ``events``): the manoeuvres' log.
+    lane_changes, start_lanes : optional
+        As in `write_recording_arrays` (mixed traffic).
 
     Returns
     -------
@@ -801,7 +817,8 @@ def write_recording(
     _check_tidy(tidy)
     bg = tidy[tidy["role"] == "background"]
     return _write(path, _string_blocks_from_tidy(tidy, vehicle_lengths_m), bg, road_xyz,
-                  application_id, recording_name, layout, string_stability, events)
+                  application_id, recording_name, layout, string_stability, events,
+                  lane_changes, start_lanes)
 
 
 def write_recording_arrays(
@@ -815,6 +832,8 @@ def write_recording_arrays(
     layout: RoadLayout | None = None,
     string_stability: Mapping[str, Any] | None = None,
     events: Sequence[Mapping[str, Any]] = (),
+    lane_changes: Sequence[Mapping[str, Any]] = (),
+    start_lanes: Mapping[str, int] | None = None,
 ) -> Path:
     """`write_recording` from wide arrays (what the co-simulation holds): no table.
 
@@ -829,6 +848,10 @@ def write_recording_arrays(
         As in `write_recording`.
     events : sequence of dict, optional
         The run's manoeuvre events (``metrics.json``'s ``events``): ``events/manoeuvres``.
+    lane_changes, start_lanes : optional
+        Mixed traffic: SUMO's lane changes of the lead and the egos (``lane_changed``
+        records, `scenarios.cosim.traffic.lane_records`) and the lanes they departed
+        in: the 3-D scene draws each in its lane at each time (`lane_offsets_m`).
     """
     for blk in blocks:
         if blk.role not in ("lead", "ego"):
@@ -836,7 +859,7 @@ def write_recording_arrays(
     bg = background if background is not None else pd.DataFrame(
         {"time_s": [], "vehicle": [], "speed_mps": []})
     return _write(path, list(blocks), bg, road_xyz, application_id, recording_name, layout,
-                  string_stability, events)
+                  string_stability, events, lane_changes, start_lanes)
 
 
 def _scene_origin(road: np.ndarray | None, blocks: list[StringSignals]) -> np.ndarray:
@@ -864,6 +887,8 @@ def _write(
     layout: RoadLayout | None,
     string_stability: Mapping[str, Any] | None,
     events: Sequence[Mapping[str, Any]] = (),
+    lane_changes: Sequence[Mapping[str, Any]] = (),
+    start_lanes: Mapping[str, int] | None = None,
 ) -> Path:
     road = None
     if road_xyz is not None:
@@ -898,7 +923,7 @@ def _write(
         for blk in blocks:
             paths += _send_series(rec, blk)
             scene_path, blk_eye = _send_string_scene(rec, blk, frame, layout, origin, stride,
-                                                     events)
+                                                     [*events, *lane_changes], start_lanes)
             if len(blk.vehicles) * blk.time_s.size >= _FLUSH_VALUES:
                 rec.flush()
             if blk.role == "lead":

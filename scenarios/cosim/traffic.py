@@ -101,6 +101,34 @@ def lead_start_m(sc: Scenario) -> float:
     return lead_start_pos_m(sc)
 
 
+def population_lanes(sc: Scenario) -> np.ndarray:
+    """The departure lane of each car of the population, front car first."""
+    return (sc.lead.lane + np.arange(sc.traffic.vehicles) + 1) % sc.road.lanes
+
+
+def string_start_lanes(sc: Scenario) -> dict[str, int]:
+    """The departure lane of the lead and of each ego (``ego0`` the front one)."""
+    lanes = population_lanes(sc)[ego_slots(sc)]
+    return {"lead": int(sc.lead.lane), **{f"ego{j}": int(x) for j, x in enumerate(lanes)}}
+
+
+def lane_records(lane_changes: list[dict[str, Any]], vehicles: set[str]) -> list[dict[str, Any]]:
+    """SUMO's lane changes (`read_lane_changes`) of ``vehicles`` as ``lane_changed``
+    records (``vehicle``, ``time_s``, ``from_lane``, ``to_lane``: lane indices, 0 the
+    rightmost, on every edge of the road), in time order."""
+    def index(lane_id: str) -> int | None:
+        tail = lane_id.rsplit("_", 1)[-1]
+        return int(tail) if tail.isdigit() else None
+
+    out = []
+    for c in lane_changes:
+        if c.get("vehicle") in vehicles and index(str(c.get("to", ""))) is not None:
+            out.append({"event": "lane_changed", "vehicle": c["vehicle"],
+                        "time_s": float(c["time_s"]), "from_lane": index(str(c.get("from", ""))),
+                        "to_lane": index(str(c["to"]))})
+    return sorted(out, key=lambda r: r["time_s"])
+
+
 def population(sc: Scenario, speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
     """Lane positions (m, front bumpers) and lanes of the population, front car first.
 
@@ -117,7 +145,7 @@ def population(sc: Scenario, speed_mps: float) -> tuple[np.ndarray, np.ndarray]:
                           f"(at most {q_max:.0f} vehicles/h)")
     i = np.arange(sc.traffic.vehicles)
     pos = lead_start_m(sc) - (i + 1) * s / lanes
-    lane = (sc.lead.lane + i + 1) % lanes
+    lane = population_lanes(sc)
     if pos[-1] < HUMAN_LENGTH_M + 1.0:
         raise ConfigError("traffic.vehicles", sc.traffic.vehicles,
                           f"the population needs {lead_start_m(sc) - pos[-1] + 6:.0f} m "

@@ -39,8 +39,8 @@ from analysis.signals import (
     signal_names,
 )
 
-__all__ = ["RECORDED_COLUMNS", "outputs_job", "string_verdict", "timeseries_table",
-           "verdict_job", "write_string_figure", "write_timeseries_table",
+__all__ = ["RECORDED_COLUMNS", "mixed_traffic_lanes", "outputs_job", "string_verdict",
+           "timeseries_table", "verdict_job", "write_string_figure", "write_timeseries_table",
            "write_worker_outputs"]
 
 #: Simulated times are written rounded to this many decimals (as `writer.TIME_DECIMALS`).
@@ -244,7 +244,20 @@ def outputs_job(run: Any, out_dir: Path, string_stability: dict[str, Any] | None
         "plots": plots,
         "parquet": parquet,
         "events": manoeuvre_events_of(run.events),
+        **mixed_traffic_lanes(run),
     }
+
+
+def mixed_traffic_lanes(run: Any) -> dict[str, Any]:
+    """Mixed traffic: the lanes the lead and the egos departed in and SUMO's lane
+    changes of them, for the recording's 3-D scene (nothing otherwise)."""
+    if not run.traffic:
+        return {}
+    from scenarios.cosim.traffic import lane_records, string_start_lanes
+
+    starts = string_start_lanes(run.scenario)
+    return {"lane_changes": lane_records(run.traffic.get("lane_changes", []), set(starts)),
+            "start_lanes": starts}
 
 
 def manoeuvre_events_of(events: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -260,7 +273,9 @@ def write_worker_outputs(*, out_dir: str, time_s: np.ndarray, steps: np.ndarray,
                          layout: tuple[int, float, int],
                          string_stability: dict[str, Any] | None, recording: bool,
                          plots: bool, parquet: bool,
-                         events: list[dict[str, Any]] | None = None) -> dict[str, float]:
+                         events: list[dict[str, Any]] | None = None,
+                         lane_changes: list[dict[str, Any]] | None = None,
+                         start_lanes: dict[str, int] | None = None) -> dict[str, float]:
     """``timeseries.parquet`` (``parquet``), ``recording.rrd`` (``recording``) and the
     figures (``plots``) of a run into ``out_dir``; returns the wall time (s) of each:
     ``parquet_s`` (the table included), ``recording_s``, ``figures_s`` (each with its
@@ -276,7 +291,7 @@ def write_worker_outputs(*, out_dir: str, time_s: np.ndarray, steps: np.ndarray,
         t0 = time.perf_counter()
         _write_recording(d / "recording.rrd", time_s, vehicle_ids, signals, lengths_m,
                          road_xyz, background, recording_name, layout, string_stability,
-                         events or [])
+                         events or [], lane_changes or [], start_lanes)
         timings["recording_s"] = time.perf_counter() - t0
     if plots:
         t0 = time.perf_counter()
@@ -298,7 +313,9 @@ def _write_recording(path: Path, time_s: np.ndarray, ids: list[str],
                      road_xyz: np.ndarray | None, background: dict[str, np.ndarray] | None,
                      name: str, layout: tuple[int, float, int],
                      string_stability: dict[str, Any] | None,
-                     events: list[dict[str, Any]] | None = None) -> None:
+                     events: list[dict[str, Any]] | None = None,
+                     lane_changes: list[dict[str, Any]] | None = None,
+                     start_lanes: dict[str, int] | None = None) -> None:
     import pandas as pd
 
     from analysis.recording import RoadLayout, StringSignals, write_recording_arrays
@@ -314,4 +331,5 @@ def _write_recording(path: Path, time_s: np.ndarray, ids: list[str],
         {k: background[k] for k in _BACKGROUND_RECORDED})
     write_recording_arrays(path, blocks, bg, road_xyz, recording_name=name,
                            layout=RoadLayout(*layout), string_stability=string_stability,
-                           events=events or ())
+                           events=events or (), lane_changes=lane_changes or (),
+                           start_lanes=start_lanes)

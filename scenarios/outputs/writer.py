@@ -60,6 +60,7 @@ from scenarios.cosim.clock import StageClock
 from scenarios.cosim.loop import RunData, run_cosim
 from scenarios.cosim.sumo_io import CONFIG_FILE, NETWORK_FILE, ROUTE_FILE
 from scenarios.outputs.array_outputs import (
+    mixed_traffic_lanes,
     outputs_job,
     string_verdict,
     timeseries_table,
@@ -348,9 +349,12 @@ class Result:
     def __init__(self, scenario: Scenario, timeseries: Any, metrics: dict[str, Any],
                  routes_xml: str, road_xyz: np.ndarray | None = None,
                  lengths_m: dict[str, float] | None = None, saved_to: Path | None = None,
-                 sumocfg_xml: str = "", network_xml: str = "") -> None:
+                 sumocfg_xml: str = "", network_xml: str = "",
+                 lanes: dict[str, Any] | None = None) -> None:
         # ``timeseries``: a DataFrame, or a function that makes it (called once, when
-        # the attribute is first read: a command-line run never makes it)
+        # the attribute is first read: a command-line run never makes it); ``lanes``:
+        # mixed traffic's departure lanes and lane changes of the lead and the egos,
+        # for the recording's 3-D scene
         self.scenario = scenario
         self._timeseries = timeseries
         self.metrics = metrics
@@ -360,6 +364,7 @@ class Result:
         self.saved_to = saved_to
         self.sumocfg_xml = sumocfg_xml
         self.network_xml = network_xml
+        self.lanes = lanes or {}
 
     @property
     def timeseries(self) -> pd.DataFrame:
@@ -401,7 +406,7 @@ class Result:
                                 recording_name=sc.name, layout=_road_layout(sc),
                                 vehicle_lengths_m=self.lengths_m,
                                 string_stability=self.metrics.get("string_stability"),
-                                events=self.metrics.get("events") or ())
+                                events=self.metrics.get("events") or (), **self.lanes)
             _write_files(d, sc, self.timeseries, self.metrics,
                          plots=sc.output.plots if plots is None else plots)
             self.saved_to = stage.commit()
@@ -611,7 +616,7 @@ def _result(sc: Scenario, df: Any, metrics: dict[str, Any], run: RunData, d: Pat
     routes, config, network = ((d / name).read_text(encoding="utf-8")
                                for name in (ROUTE_FILE, CONFIG_FILE, NETWORK_FILE))
     return Result(sc, df, metrics, routes, run.road_xyz, _lengths_by_id(run), saved_to=saved_to,
-                  sumocfg_xml=config, network_xml=network)
+                  sumocfg_xml=config, network_xml=network, lanes=mixed_traffic_lanes(run))
 
 
 def run_to_dir(

@@ -224,3 +224,47 @@ def test_traci_gives_the_same_mixed_run(tmp_path: Path,
     assert m2["complete"], m2["error"]
     pd.testing.assert_frame_equal(df, pd.read_parquet(tmp_path / "traci" / "timeseries.parquet"))
     assert m2["traffic"] == m["traffic"]
+
+
+@pytest.mark.sumo
+def test_the_recording_draws_each_ego_in_the_lane_sumo_has_it_in(tmp_path: Path) -> None:
+    # The 3-D scene's lanes come from where the egos departed and SUMO's lane-change
+    # output; SUMO's own lane index of every ego after every step is the check.  The
+    # road runs straight along +x: lane i's centre is at y = (i - (lanes - 1) / 2) w.
+    import sys
+
+    from scenarios.cosim.loop import run_cosim
+    from scenarios.outputs.array_outputs import outputs_job, write_worker_outputs
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "analysis"))
+    from test_recording import _entity, _origin
+
+    sc = mixed(**{**SMALL, "simulation.duration_s": 40.0})
+    egos = [f"ego{j}" for j in range(30)]
+    seen: list[list[int]] = []
+
+    def hook(k: int, conn: object) -> None:  # after SUMO's step k -> k + 1
+        present = set(conn.vehicle.getIDList())  # type: ignore[attr-defined]
+        seen.append([conn.vehicle.getLaneIndex(v) if v in present else -1  # type: ignore[attr-defined]
+                     for v in egos])
+
+    (tmp_path / "run").mkdir()
+    run = run_cosim(sc, tmp_path / "run", progress=False, step_hook=hook)
+    assert run.complete and run.collisions == []
+    write_worker_outputs(**outputs_job(run, tmp_path / "run", None, recording=True))
+    path = tmp_path / "run" / "recording.rrd"
+    boxes = _entity(path, "world/vehicles/ego")
+    assert boxes["static"]["Boxes3D:labels"] == egos  # every ego throughout
+    y = np.array([r["Boxes3D:centers"] for r in boxes["rows"]])[..., 1] + _origin(path)[1]
+    t_rec = np.round(np.asarray(boxes["time_s"]), 6)
+    lanes = np.array(seen)  # row k: at time (k + 1) dt
+    t_hook = np.round((np.arange(len(seen)) + 1) * sc.simulation.step_length_s, 6)
+    rows = np.searchsorted(t_hook, t_rec)
+    ok = (rows < len(t_hook)) & (t_hook[np.minimum(rows, len(t_hook) - 1)] == t_rec)
+    lane = lanes[rows[ok]]
+    assert (lane >= 0).all()
+    w, n_lanes = sc.road.lane_width_m, sc.road.lanes
+    np.testing.assert_allclose(y[ok], (lane - (n_lanes - 1) / 2) * w, atol=1e-3)
+    assert len(set(lane.ravel().tolist())) >= 2  # the egos are in more than one lane
+    changed = (np.diff(lanes, axis=0) != 0) & (lanes[1:] >= 0) & (lanes[:-1] >= 0)
+    assert changed.any()  # and some change lane during the run
