@@ -43,6 +43,29 @@ and ``manoeuvre_string_reformed``), measured the same way over every ego:
                         the first sample from the re-forming that starts such a stretch.
 ``max_gap_error_m``, ``min_gap_m``, ``min_time_gap_s``, ``iso15622_compliant``
                         as for a leave, over every ego in that window.
+
+A ``join`` is one event, from its run events (``manoeuvre_commanded``,
+``manoeuvre_gap_opened``, ``manoeuvre_lane_changed``, ``manoeuvre_string_reformed``),
+measured on the joiner and the follower (the ego behind its place):
+
+``time_s``              when the follower started opening the gap, s.
+``vehicles``            ``[joiner, follower]`` (no follower: the joiner joins at the
+                        back), with ``predecessor`` (the joiner's, in the string),
+                        ``from_lane`` and ``to_lane``.
+``gap_open_s``          from the command until both gaps were open (the request), s;
+``lane_change_s``       until SUMO's lane change; ``leader_change_s`` until the string
+                        was re-formed (None: never).
+``gap_opened_m``        how much the follower's gap to the vehicle ahead of it in its
+                        lane grew from the command to the last sample before the lane
+                        change, m (about the joiner's length plus its desired gap).
+``duration_s``          from the command until the joiner's and the follower's gap
+                        errors are both within the tolerance, held ``SETTLE_HOLD_S``:
+                        the first sample from the re-forming that starts such a stretch.
+``max_gap_error_m``     the larger gap error of the two from the re-forming to the end
+                        of ``duration_s``, m (the error the string settles).
+``min_gap_m``, ``min_time_gap_s``, ``iso15622_compliant``
+                        as for a leave, over the two from the command (the joiner's
+                        gap before the change: to whatever drives ahead in its lane).
 """
 
 from __future__ import annotations
@@ -116,6 +139,9 @@ def manoeuvre_events(time_s: np.ndarray, signals: Mapping[str, np.ndarray],
     lane_change_done = False
     for ev in events:
         if ev.get("event") != "manoeuvre_commanded":
+            continue
+        if ev.get("kind") == "join":
+            out.append(_join_event(t, signals, col, events, ev, hold, time_gap_setting_s))
             continue
         if ev.get("kind") == "lane_change":
             if not lane_change_done:
@@ -218,6 +244,61 @@ def _lane_change_event(t: np.ndarray, signals: Mapping[str, np.ndarray],
         "settle_hold_s": SETTLE_HOLD_S,
         "max_gap_error_m": float(np.max(np.abs(seg))) if seg.size else None,
         **window,
+    }
+
+
+def _join_event(t: np.ndarray, signals: Mapping[str, np.ndarray], col: Mapping[str, int],
+                events: Sequence[Mapping[str, Any]], ev: Mapping[str, Any], hold: int,
+                time_gap_setting_s: float) -> dict[str, Any]:
+    """The one event of a join (see the module docstring)."""
+    joiner, follower = str(ev["vehicle"]), ev.get("follower")
+    t0 = float(ev["time_s"])
+    mine = [e for e in events if e.get("kind") == "join" and e.get("vehicle") == joiner]
+
+    def when(name: str) -> float | None:
+        return next((float(e["time_s"]) for e in mine if e.get("event") == name), None)
+
+    def since(x: float | None) -> float | None:
+        return None if x is None else round(x - t0, 6)
+
+    t_open, t_lc = when("manoeuvre_gap_opened"), when("manoeuvre_lane_changed")
+    t_ref = when("manoeuvre_string_reformed")
+    cols = [col[joiner]] + ([col[follower]] if follower is not None else [])
+    i0 = int(np.searchsorted(t, t0 - 1e-9))
+    err = signals["gap_m"][:, cols] - signals["desired_gap_m"][:, cols]
+    tol = GAP_TOLERANCE_FRAC * signals["desired_gap_m"][:, cols]
+    with np.errstate(invalid="ignore"):
+        within = np.all(np.abs(err) <= tol, axis=1)
+    i_end = i_ref = None
+    if t_ref is not None:
+        i_ref = int(np.searchsorted(t, t_ref - 1e-9))
+        i_end = settle_index(within, i_ref, hold)
+    last = t.size - 1 if i_end is None else i_end
+    seg = err[i_ref:last + 1] if i_ref is not None else err[:0]
+    seg = seg[np.isfinite(seg)]
+    opened = None
+    if follower is not None and t_lc is not None:
+        i_lc = int(np.searchsorted(t, t_lc - 1e-9))
+        g = signals["gap_m"][:, col[follower]]
+        if i_lc > i0 and np.isfinite(g[i_lc - 1]) and np.isfinite(g[i0]):
+            opened = float(g[i_lc - 1] - g[i0])
+    return {
+        "kind": "join",
+        "time_s": t0,
+        "vehicles": [joiner] + ([follower] if follower is not None else []),
+        "predecessor": ev.get("ahead"),
+        "from_lane": ev.get("from_lane"),
+        "to_lane": ev.get("to_lane"),
+        "gap_open_s": since(t_open),
+        "lane_change_s": since(t_lc),
+        "leader_change_s": since(t_ref),
+        "gap_opened_m": opened,
+        "duration_s": None if i_end is None else round(float(t[i_end]) - t0, 6),
+        "settled": i_end is not None,
+        "gap_tolerance_frac": GAP_TOLERANCE_FRAC,
+        "settle_hold_s": SETTLE_HOLD_S,
+        "max_gap_error_m": float(np.max(np.abs(seg))) if seg.size else None,
+        **_window(t, signals, slice(i0, last + 1), cols, time_gap_setting_s),
     }
 
 

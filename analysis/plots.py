@@ -492,8 +492,9 @@ def plot_time_space(data: pd.DataFrame | StringSeries,
     events : sequence of dict, optional
         The run's events (``metrics.json``'s ``events``): each manoeuvre
         (`scenarios.cosim.manoeuvres`) is marked where its vehicle was when it was
-        commanded (a circle, labelled) and when SUMO changed its lane (a triangle);
-        a string's lane change is labelled once, at its first request.
+        commanded (a circle, labelled), when a join's gap was open (a square) and
+        when SUMO changed its lane (a triangle); a string's lane change is labelled
+        once, at its first request.
     """
     s = _as_series(data)
     if s.pos_m is None:
@@ -544,7 +545,8 @@ def plot_time_space(data: pd.DataFrame | StringSeries,
 
 
 #: Markers of a manoeuvre's events in the time-space diagram.
-_MANOEUVRE_MARKS = {"manoeuvre_commanded": "o", "manoeuvre_lane_changed": "v"}
+_MANOEUVRE_MARKS = {"manoeuvre_commanded": "o", "manoeuvre_gap_opened": "s",
+                    "manoeuvre_lane_changed": "v"}
 
 
 def _mark_manoeuvres(ax: Any, s: StringSeries, events: Sequence[Mapping[str, Any]]) -> None:
@@ -567,6 +569,8 @@ def _mark_manoeuvres(ax: Any, s: StringSeries, events: Sequence[Mapping[str, Any
                 if ev.get("order", 0) != 0:
                     continue
                 text = f"string to lane {to}, back to front (from {vid})"
+            elif kind == "join":
+                text = f"{vid} joins from lane {ev.get('from_lane')}"
             else:
                 text = f"{vid} {kind}s" + ("" if to is None else f" to lane {to}")
             ax.axvline(t_ev, color="black", linewidth=0.6, linestyle=":", zorder=4)

@@ -27,7 +27,7 @@ egos; see `analysis.string_stability`):
 Manoeuvres (``[[manoeuvre]]``; `scenarios.cosim.manoeuvres`), when the run had any:
 
 - ``events/manoeuvres``: `rerun.TextLog`, one line per event at its time (commanded,
-  lane changed, the follower's new leader, a lane change's re-formed string), shown
+  a join's gap open, lane changed, the follower's new leader, a re-formed string), shown
   in a text-log view beside the 3-D scene.  (The 3-D scene draws every string
   vehicle in the string's lane, a leaver or a string changing lane too: the lane
   changes are in this log and in ``time_space.png``.)
@@ -601,6 +601,12 @@ def manoeuvre_text(ev: Mapping[str, Any]) -> str | None:
     """One line of the recording's manoeuvre log for a run event (None: not one)."""
     kind, vid = ev.get("kind", "manoeuvre"), ev.get("vehicle")
     name = ev.get("event")
+    if kind == "join" and name == "manoeuvre_commanded":
+        behind = ev.get("follower")
+        return (f"{vid}: join commanded, from lane {ev.get('from_lane')} behind "
+                f"{ev.get('ahead')}" + (f" ({behind} opens the gap)" if behind else ""))
+    if name == "manoeuvre_gap_opened":
+        return f"{vid}: gap open, asked to change to lane {ev.get('to_lane')}"
     if name == "manoeuvre_commanded":
         behind = ev.get("follower")
         return (f"{vid}: {kind} commanded, to lane {ev.get('to_lane')}"

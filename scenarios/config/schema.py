@@ -928,7 +928,7 @@ class CutInConfig:
     duration_s: float = _within(3.0, 0.1, 10.0)
 
 
-ManoeuvreKind = Literal["leave", "lane_change"]
+ManoeuvreKind = Literal["leave", "lane_change", "join"]
 
 
 @dataclass(frozen=True)
@@ -950,24 +950,39 @@ class ManoeuvreConfig:
     lane-change model when the gaps there are safe.  The string re-forms in the new
     lane.  It is a scenario's only manoeuvre and takes no ``ego_index``.
 
+    ``join``: the ego ``ego_index`` is the joiner.  It departs in the adjacent lane
+    ``from_lane``, beside its place in the string (which departs closed up without
+    it), and keeps station on its string predecessor there; at ``time_s`` the ego
+    behind that place starts following the joiner as if it drove ahead, so its
+    spacing policy opens the gap through the ISO 15622 demand shaper; once both gaps
+    are at their desired values the joiner is asked to change to the lead's lane,
+    SUMO's lane-change model moves it while its HEV plant keeps driving it, and it
+    follows as a member of the string.  It is a scenario's only manoeuvre; the
+    egos keep their array order (``ego<ego_index>`` is the joiner).
+
     Attributes
     ----------
     kind : str
-        The manoeuvre: ``leave`` or ``lane_change``.
+        The manoeuvre: ``leave``, ``lane_change`` or ``join``.
     ego_index : int
-        ``leave``: the ego that leaves (0: the first behind the lead; 0 if left out).
+        ``leave``: the ego that leaves; ``join``: the ego that joins (0: the first
+        behind the lead; 0 if left out).
     time_s : float
         When the manoeuvre is commanded, s (within the run, after the warm-up).
     to_lane : int
-        The lane to change to, next to the lead's (left out: the lead's lane + 1, or
-        - 1 where that is the last lane).
+        ``leave``, ``lane_change``: the lane to change to, next to the lead's (left
+        out: the lead's lane + 1, or - 1 where that is the last lane).
+    from_lane : int
+        ``join``: the lane the joiner drives in before it joins, next to the lead's
+        (left out: as ``to_lane``'s default).
     """
 
     kind: ManoeuvreKind = "leave"
-    # None (left out of files): 0 for a leave; a lane change has none.
+    # None (left out of files): 0 for a leave or a join; a lane change has none.
     ego_index: int | None = _nonneg(None)
     time_s: float = _nonneg(60.0)
     to_lane: int | None = _nonneg(None)
+    from_lane: int | None = _nonneg(None)
 
 
 @dataclass(frozen=True)
@@ -1419,7 +1434,8 @@ def _check_traffic(sc: Scenario, col: Collector) -> None:
 def _check_manoeuvres(sc: Scenario, col: Collector) -> None:
     """``[[manoeuvre]]``: an ego that exists and drives the HEV plant, a second lane to
     change to (next to the lead's), a time within the run, at most one manoeuvre per
-    ego; a ``lane_change`` alone and without ``ego_index``."""
+    ego; a ``lane_change`` alone and without ``ego_index``; a ``join`` alone, with a
+    ``from_lane`` (no ``to_lane``) and no replayed departure of the egos."""
     if sc.traffic.enabled:
         col.add("manoeuvre", [m.kind for m in sc.manoeuvre],
                 "not with traffic.enabled (mixed traffic has no string)")
@@ -1432,13 +1448,20 @@ def _check_manoeuvres(sc: Scenario, col: Collector) -> None:
     sim = sc.simulation
     seen: dict[int, int] = {}
     kinds = [m.kind for m in sc.manoeuvre]
+    alone_told = False
     for i, m in enumerate(sc.manoeuvre):
         where = f"manoeuvre[{i}]"
         idx = f"{where}.ego_index"
+        if (m.kind in ("lane_change", "join") and len(kinds) > 1 and col.ok(f"{where}.kind")
+                and not alone_told):
+            col.add(f"{where}.kind", m.kind,
+                    f"a {m.kind} is a scenario's only manoeuvre (here: {kinds})")
+            alone_told = True  # once: the first such manoeuvre
+        if m.kind == "join":
+            _check_join(sc, m, where, col)
+        elif m.from_lane is not None and col.ok(f"{where}.from_lane"):
+            col.add(f"{where}.from_lane", m.from_lane, f"not for kind {m.kind} (only join)")
         if m.kind == "lane_change":
-            if len(kinds) > 1 and col.ok(f"{where}.kind"):
-                col.add(f"{where}.kind", m.kind,
-                        f"a lane_change is a scenario's only manoeuvre (here: {kinds})")
             if m.ego_index is not None and col.ok(idx):
                 col.add(idx, m.ego_index,
                         "not for kind lane_change (the whole string changes lane)")
@@ -1450,14 +1473,15 @@ def _check_manoeuvres(sc: Scenario, col: Collector) -> None:
                 col.add(idx, ego, f"ego {ego} already leaves in manoeuvre[{seen[ego]}]")
             else:
                 seen[ego] = i
-        lane = f"{where}.to_lane"
-        if (m.to_lane is not None and col.ok(lane, "road.lanes", "lead.lane")
-                and sc.road.lanes >= 2):  # one lane: reported above
-            if m.to_lane >= sc.road.lanes:
-                col.add(lane, m.to_lane, f"road has {sc.road.lanes} lanes")
-            elif abs(m.to_lane - sc.lead.lane) != 1:
-                col.add(lane, m.to_lane,
-                        f"must be next to the lead's lane (lead.lane = {sc.lead.lane})")
+        for name in ("to_lane", "from_lane"):
+            lane, value = f"{where}.{name}", getattr(m, name)
+            if (value is not None and col.ok(lane, "road.lanes", "lead.lane")
+                    and sc.road.lanes >= 2):  # one lane: reported above
+                if value >= sc.road.lanes:
+                    col.add(lane, value, f"road has {sc.road.lanes} lanes")
+                elif abs(value - sc.lead.lane) != 1:
+                    col.add(lane, value,
+                            f"must be next to the lead's lane (lead.lane = {sc.lead.lane})")
         t = f"{where}.time_s"
         if col.ok(t, "simulation.duration_s", "simulation.warmup_s"):
             if m.time_s >= sim.duration_s:
@@ -1466,6 +1490,18 @@ def _check_manoeuvres(sc: Scenario, col: Collector) -> None:
             elif m.time_s < sim.warmup_s:
                 col.add(t, m.time_s, f"must be after the warm-up "
                         f"(simulation.warmup_s = {sim.warmup_s:g} s)")
+
+
+def _check_join(sc: Scenario, m: ManoeuvreConfig, where: str, col: Collector) -> None:
+    """A join's own rules: its lane is ``from_lane`` (it changes to the lead's), and
+    the string departs at the computed gaps (the joiner's place is made there)."""
+    if m.to_lane is not None and col.ok(f"{where}.to_lane"):
+        col.add(f"{where}.to_lane", m.to_lane,
+                "not for kind join (the joiner changes to the lead's lane; its own "
+                "lane is from_lane)")
+    if sc.ego.initial_gaps_m and col.ok("ego.initial_gaps_m"):
+        col.add("ego.initial_gaps_m", list(sc.ego.initial_gaps_m),
+                "not with a join (the string departs closed up without the joiner)")
 
 
 def _check_sensor_steps(sc: Scenario, col: Collector) -> None:

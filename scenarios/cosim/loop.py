@@ -27,7 +27,8 @@ A step reads like its diagram, and values flow one way through it::
 * `Manoeuvres` (``[[manoeuvre]]``, `scenarios.cosim.manoeuvres`): a leaver, or the
   whole string back to front, is asked to change lane under SUMO's lane-change model;
   during a string's lane change the front-most ego across reads its predecessor in
-  the old lane (`Manoeuvres.sense`); the events go into the run's list.
+  the old lane, during a join the joiner and the ego behind its place read each other
+  across the lanes (`Manoeuvres.sense`); the events go into the run's list.
 * Egos under ``sumo-acc``, ``sumo-cacc``, ``idm`` or ``krauss`` are driven by SUMO's own
   models and only read.  Collisions come from ``simulation.getCollisions()`` and are
   counted (`CollisionLog`), never teleported away.
@@ -58,7 +59,7 @@ from scenarios.cosim.actuator import SumoActuator
 from scenarios.cosim.clock import StageClock
 from scenarios.cosim.control import ControlFault, StringControl
 from scenarios.cosim.events import CollisionLog, CutIn
-from scenarios.cosim.manoeuvres import Manoeuvres
+from scenarios.cosim.manoeuvres import GUIDED_KINDS, Manoeuvres
 from scenarios.cosim.radar import RadarStage
 from scenarios.cosim.recorder import Recorder, RunData
 from scenarios.cosim.roads import RoadSensor
@@ -187,7 +188,7 @@ def _loop(p: _Pipeline, held: list[int], hook: Any, bar: Any) -> None:
             p.radar.sense(state, k)
         if p.lane_ends:  # mixed traffic: the ends of the dropped lanes, from the map
             _lane_ends(p, state)
-        if p.manoeuvres.senses:  # a string's lane change: an ego across keeps its place
+        if p.manoeuvres.senses:  # a lane change or a join: egos follow across lanes
             p.manoeuvres.sense(state, copy_truth=p.radar is None)
         control.references(state, k)
         if control.plant_driven and k > 0 and recorder.wants_check(k):
@@ -283,8 +284,8 @@ def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: 
     state = StringState(len(run.ids))
     radar = _radar(run, state)
     lane_ends = sc.traffic.enabled and control.plant_driven
-    lane_change = any(m.kind == "lane_change" for m in sc.manoeuvre)
-    if (lane_ends or lane_change) and radar is None:  # the sensed leader apart from the true one
+    guided = any(m.kind in GUIDED_KINDS for m in sc.manoeuvre)  # `Manoeuvres.sense`
+    if (lane_ends or guided) and radar is None:  # the sensed leader apart from the true one
         state.sensed_gap_m = np.full(state.n, np.inf)
         state.sensed_leader = np.zeros(state.n, dtype=bool)
     return _Pipeline(

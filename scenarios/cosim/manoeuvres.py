@@ -1,5 +1,5 @@
 """Scripted platoon manoeuvres (``[[manoeuvre]]``): the ``leave`` of an ego, the
-``lane_change`` of the whole string.
+``lane_change`` of the whole string, the ``join`` of an ego from the adjacent lane.
 
 A leave runs through three phases, each ended by what SUMO reports, and appends an
 event (``time_s``, ``event``, the vehicles) to the run's event list at each change:
@@ -47,6 +47,30 @@ next one waits for its gap.  The record keeps the true gap (to the vehicle ahead
 its lane); ``leader_speed_mps`` and ``leader_accel_mps2`` hold what the law read.
 The vehicles still in the old lane keep following their predecessors there.
 
+A ``join`` brings the joiner (the ego ``ego_index``, an ego of the run from the
+start: its rows, its metrics, its place in the arrays) into the string from the
+adjacent lane, where it departs beside its place (`routes.departure_positions_m`):
+
+(before ``time_s``)       the joiner keeps station on its string predecessor in the
+                          other lane (`Manoeuvres.sense`, as for a lane change's ego
+                          across), unless SUMO reports a nearer car ahead of it there.
+``manoeuvre_commanded``   at ``time_s`` the follower (the ego behind the joiner's
+                          place) starts reading the joiner as if it drove ahead (the
+                          same rule): its spacing policy sees a gap far too short and
+                          opens it through the ISO 15622 demand shaper.
+``manoeuvre_gap_opened``  the follower's gap to the joiner and the joiner's to its
+                          predecessor (both across the lanes) are within
+                          `JOIN_GAP_TOLERANCE_FRAC` of their desired gaps: the
+                          joiner, its predecessor and the follower show SUMO their
+                          ACC's time gap and deceleration (`set_gap_judgement`), and
+                          the joiner is asked to change to the lead's lane under
+                          `LANE_CHANGE_MODE_SAFE_REQUEST`.
+``manoeuvre_lane_changed`` SUMO has moved it (its lane index is the lead's); the three
+                          get their vTypes' values back.
+``manoeuvre_string_reformed`` the follower's leader by SUMO's ``getLeader`` is the
+                          joiner and the joiner's its predecessor: the sensor reads
+                          the string's lane as always.
+
 What the manoeuvre did is measured from the time series afterwards
 (`analysis.manoeuvres`, ``metrics.json``'s ``manoeuvres``).  SUMO is reached only
 through the sensor and the actuator, as by the cut-in.
@@ -62,13 +86,41 @@ import numpy as np
 
 from scenarios.config.schema import ManoeuvreConfig, Scenario
 from scenarios.cosim.actuator import SumoActuator
-from scenarios.cosim.routes import PLANT_EGO_ACCEL_LIMIT_MPS2
+from scenarios.cosim.routes import PLANT_EGO_ACCEL_LIMIT_MPS2, adjacent_lane, joiner
 from scenarios.cosim.sensor import SumoSensor
 from scenarios.cosim.state import StringState
 
 #: SUMO's lane-change mode for a leaver: bits 8-9 = 2 ("respect the speed and brake gaps
 #: of others when changing lanes" for a TraCI request), every change of its own off.
 LANE_CHANGE_MODE_SAFE_REQUEST = 0b10_0000_0000
+#: The manoeuvres in which an ego's ACC law reads a vehicle in another lane
+#: (`Manoeuvres.sense`): its sensed leader is then kept apart from the record's truth.
+GUIDED_KINDS = ("lane_change", "join")
+#: A join's gap is open when the follower's gap to the joiner and the joiner's to its
+#: predecessor are each within this fraction of their desired gaps.
+JOIN_GAP_TOLERANCE_FRAC = 0.05
+
+
+class JoinPhase(enum.Enum):
+    """Where a join is."""
+
+    PENDING = "pending"       # before its time: the joiner keeps station beside the string
+    OPENING = "opening"       # the follower opens the gap
+    CHANGING = "changing"     # the joiner asked; SUMO has not moved it yet
+    REFORMING = "reforming"   # in the lane; the follower's leader not yet the joiner
+    DONE = "done"             # a member of the string
+
+
+@dataclass
+class _Join:
+    cfg: ManoeuvreConfig
+    joiner: str
+    follower: str | None  # the ego behind the joiner's place, None for the last ego
+    ahead: str            # the joiner's string predecessor (an ego or the lead)
+    j: int                # the joiner's string index (the lead 0)
+    lane: int             # the string's lane (the lead's), where it changes to
+    from_lane: int        # the joiner's own lane before
+    phase: JoinPhase = JoinPhase.PENDING
 
 
 class LaneChangePhase(enum.Enum):
@@ -111,12 +163,13 @@ class _Leave:
 
 
 def target_lane(sc: Scenario, m: ManoeuvreConfig | None = None) -> int:
-    """The lane a manoeuvre changes to: its ``to_lane`` where given, else the lead's
-    lane + 1, or - 1 from the last lane."""
+    """The lane a manoeuvre changes to: a join's the lead's; else its ``to_lane`` where
+    given, else the lead's lane + 1, or - 1 from the last lane."""
+    if m is not None and m.kind == "join":  # the joiner goes to the string's lane
+        return sc.lead.lane
     if m is not None and m.to_lane is not None:
         return m.to_lane
-    lane = sc.lead.lane
-    return lane + 1 if lane + 1 < sc.road.lanes else lane - 1
+    return adjacent_lane(sc)
 
 
 class Manoeuvres:
@@ -132,7 +185,19 @@ class Manoeuvres:
         self._duration_s = duration_s
         self._leaves = []
         self._lane_change: _LaneChange | None = None
+        self._join: _Join | None = None
+        self._state: StringState | None = None  # the string's state, kept by `sense`
+        #: A join's gaps across the lanes at the last `sense`: the joiner's to its
+        #: predecessor and the follower's to the joiner (nan: none), m.
+        self.join_gaps_m = (np.nan, np.nan)
         for m in sc.manoeuvre:
+            if m.kind == "join":
+                place = joiner(sc)
+                assert place is not None
+                j = place[0] + 1
+                self._join = _Join(m, ids[j], ids[j + 1] if j + 1 < len(ids) else None,
+                                   ids[j - 1], j, sc.lead.lane, place[1])
+                continue
             if m.kind == "lane_change":
                 self._lane_change = _LaneChange(m, list(reversed(ids)),
                                                 list(zip(ids[1:], ids[:-1], strict=True)),
@@ -142,7 +207,8 @@ class Manoeuvres:
             j = (m.ego_index or 0) + 1  # string index (0: the lead)
             self._leaves.append(_Leave(m, ids[j], ids[j + 1] if j + 1 < len(ids) else None,
                                        ids[j - 1], target_lane(sc, m)))
-        self.active = bool(self._leaves) or self._lane_change is not None
+        self.active = (bool(self._leaves) or self._lane_change is not None
+                       or self._join is not None)
 
     @property
     def guiding(self) -> bool:
@@ -152,9 +218,9 @@ class Manoeuvres:
 
     @property
     def senses(self) -> bool:
-        """Whether `sense` runs every step (a string's lane change: ``state.sensed_*``
-        are then arrays of their own, apart from the record's truth)."""
-        return self._lane_change is not None
+        """Whether `sense` runs every step (a string's lane change or a join:
+        ``state.sensed_*`` are then arrays of their own, apart from the record's truth)."""
+        return self._lane_change is not None or self._join is not None
 
     def sense(self, state: StringState, copy_truth: bool) -> None:
         """Every step of a run with a string's lane change, after the sensor (and the
@@ -162,24 +228,50 @@ class Manoeuvres:
         is first set to the truth; then, while `guiding`, the front-most ego across
         follows its predecessor still in the old lane, as if that drove ahead in the
         new lane, unless its own leader there is nearer (the module docstring)."""
-        lc = self._lane_change
-        assert lc is not None
         if copy_truth:
             state.sensed_gap_m[:] = state.gap_m
             state.sensed_leader[:] = state.has_leader
+        self._state = state
+        jn = self._join
+        if jn is not None:
+            self._sense_join(jn, state)
+            return
         if not self.guiding:
             return
+        lc = self._lane_change
+        assert lc is not None
         j = lc.index[lc.order[lc.asked - 1]]  # the ego across
         p = lc.index[lc.order[lc.asked]]      # its predecessor, in the old lane
-        gap_m = state.pos_m[p] - self._lengths_m[p] - state.pos_m[j]
+        self._follow_across(state, j, p)
+
+    def _follow_across(self, state: StringState, j: int, p: int) -> float:
+        """String vehicle ``j``'s ACC law reads ``p`` (in another lane) as if it drove
+        ahead in its own, unless its sensed leader is nearer; returns that gap, m."""
+        gap_m = float(state.pos_m[p] - self._lengths_m[p] - state.pos_m[j])
         if not state.sensed_leader[j] or gap_m < state.sensed_gap_m[j]:
             state.sensed_gap_m[j] = gap_m
             state.sensed_leader[j] = True
             state.leader_speed_mps[j] = state.speed_mps[p]
             state.leader_accel_mps2[j] = state.accel_mps2[p]
+        return gap_m
+
+    def _sense_join(self, jn: _Join, state: StringState) -> None:
+        """A join: until SUMO has moved it, the joiner keeps station on its predecessor;
+        from the command until then the follower follows the joiner."""
+        if jn.phase in (JoinPhase.REFORMING, JoinPhase.DONE):
+            self.join_gaps_m = (np.nan, np.nan)
+            return
+        gap_j = self._follow_across(state, jn.j, jn.j - 1)
+        gap_f = np.nan
+        if jn.follower is not None and jn.phase is not JoinPhase.PENDING:
+            gap_f = self._follow_across(state, jn.j + 1, jn.j)
+        self.join_gaps_m = (gap_j, gap_f)
 
     def on_step(self, t_s: float, sensor: SumoSensor, actuator: SumoActuator) -> None:
         """Advance the manoeuvres at SUMO time ``t_s`` (after the string's speeds are set)."""
+        if self._join is not None:
+            self.active = self._step_join(self._join, t_s, sensor, actuator)
+            return
         if self._lane_change is not None:
             self.active = self._step_lane_change(self._lane_change, t_s, sensor, actuator)
             return
@@ -229,6 +321,64 @@ class Manoeuvres:
                 sensor.set_string_lane(lc.order[0])
                 lc.phase = LaneChangePhase.DONE
         return lc.phase is not LaneChangePhase.DONE
+
+    def _join_gaps_open(self, jn: _Join) -> bool:
+        """Whether the two gaps of a join (`join_gaps_m`, at this step's `sense`) are
+        within `JOIN_GAP_TOLERANCE_FRAC` of the desired gaps of this step's record."""
+        state = self._state
+        if state is None:
+            return False
+        ok = True
+        for gap, k in zip(self.join_gaps_m, (jn.j, jn.j + 1), strict=True):
+            if k == jn.j + 1 and jn.follower is None:
+                continue
+            des = float(state.desired_gap_m[k])
+            ok &= bool(abs(gap - des) <= JOIN_GAP_TOLERANCE_FRAC * des)
+        return ok
+
+    def _join_judges(self, jn: _Join) -> list[str]:
+        """The egos whose gap judgement SUMO reads for the joiner's change: the joiner,
+        its predecessor (unless the lead, SUMO's own driver) and the follower."""
+        return [v for v in (jn.ahead, jn.joiner, jn.follower) if v is not None and v != "lead"]
+
+    def _step_join(self, jn: _Join, t_s: float, sensor: SumoSensor,
+                   actuator: SumoActuator) -> bool:
+        """One step of a join; whether it is still going on."""
+        if jn.phase is JoinPhase.PENDING:
+            if t_s >= jn.cfg.time_s - 1e-9:
+                self._join_event(t_s, "manoeuvre_commanded", jn)
+                jn.phase = JoinPhase.OPENING
+        elif jn.phase is JoinPhase.OPENING:
+            if self._join_gaps_open(jn):
+                gap_j, gap_f = self.join_gaps_m
+                self._join_event(t_s, "manoeuvre_gap_opened", jn, gap_m=round(gap_j, 6),
+                                 follower_gap_m=None if jn.follower is None
+                                 else round(gap_f, 6))
+                for vid in self._join_judges(jn):
+                    actuator.set_gap_judgement(vid, *self._judge)
+                actuator.request_lane(jn.joiner, jn.lane, LANE_CHANGE_MODE_SAFE_REQUEST,
+                                      max(self._duration_s - t_s, 1.0))
+                jn.phase = JoinPhase.CHANGING
+        elif jn.phase is JoinPhase.CHANGING:
+            if sensor.lane_index(jn.joiner) == jn.lane:
+                self._join_event(t_s, "manoeuvre_lane_changed", jn)
+                for vid in self._join_judges(jn):
+                    actuator.set_gap_judgement(vid, *self._own)
+                jn.phase = JoinPhase.REFORMING
+        if jn.phase is JoinPhase.REFORMING:
+            leaders = {jn.joiner: jn.ahead}
+            if jn.follower is not None:
+                leaders[jn.follower] = jn.joiner
+            if all(sensor.leader_of(v) == ahead for v, ahead in leaders.items()):
+                self._join_event(t_s, "manoeuvre_string_reformed", jn, leaders=leaders)
+                jn.phase = JoinPhase.DONE
+        return jn.phase is not JoinPhase.DONE
+
+    def _join_event(self, t_s: float, event: str, jn: _Join, **extra: Any) -> None:
+        self._events.append({"time_s": round(t_s, 6), "event": event, "kind": "join",
+                             "vehicle": jn.joiner, "follower": jn.follower,
+                             "ahead": jn.ahead, "to_lane": jn.lane,
+                             "from_lane": jn.from_lane, **extra})
 
     def _ask(self, lc: _LaneChange, t_s: float, actuator: SumoActuator) -> None:
         vid = lc.order[lc.asked]

@@ -240,10 +240,14 @@ def write_routes(
     # Measured positions and speeds (a replayed platoon) are inserted as measured: SUMO's
     # own models would refuse a follower closer than their equilibrium at that speed.
     extra = {"insertionChecks": "none"} if sc.ego.initial_gaps_m else {}
-    for vid, p, vtype, v in zip(ids, pos, types, speeds, strict=True):
+    lanes = [lane_s] * len(ids)
+    join = joiner(sc)
+    if join is not None:  # the joiner departs beside the string
+        lanes[join[0] + 1] = str(join[1])
+    for vid, p, vtype, v, lane in zip(ids, pos, types, speeds, lanes, strict=True):
         ET.SubElement(
             root, "vehicle", id=vid, type=vtype, route=ROUTE_ID,
-            depart="0", departPos=f"{p:.3f}", departSpeed=f"{v:.4f}", departLane=lane_s,
+            depart="0", departPos=f"{p:.3f}", departSpeed=f"{v:.4f}", departLane=lane,
             attrib=extra if vid != "lead" else {},
         )
     _background(sc, root, rng, road_length_m, pos, v0)
@@ -252,10 +256,29 @@ def write_routes(
     return ids, np.asarray(pos)
 
 
+def adjacent_lane(sc: Scenario) -> int:
+    """The lane next to the lead's: its lane + 1, or - 1 from the last lane."""
+    lane = sc.lead.lane
+    return lane + 1 if lane + 1 < sc.road.lanes else lane - 1
+
+
+def joiner(sc: Scenario) -> tuple[int, int] | None:
+    """A ``join``'s joiner: its ego index and the lane it departs in (``from_lane``, else
+    `adjacent_lane`); None without a join."""
+    for m in sc.manoeuvre:
+        if m.kind == "join":
+            return (m.ego_index or 0,
+                    m.from_lane if m.from_lane is not None else adjacent_lane(sc))
+    return None
+
+
 def departure_positions_m(sc: Scenario, ego_params: VehicleParams,
                           lead_speed0_mps: float) -> tuple[list[str], list[float]]:
     """The string's ids and lane positions (m) at t = 0: each ego ``initial_gap_m`` behind
-    the one ahead.  `ConfigError` if the last ego would start off the road."""
+    the one ahead.  A join's joiner (`joiner`) departs in its own lane at its gap behind
+    its string predecessor, beside the ego behind it, and the string closes up without
+    it (the ego behind starts at its gap behind that predecessor).  `ConfigError` if the
+    last ego would start off the road."""
     lead, ego = sc.lead, sc.ego
     v0 = lead_speed0_mps
     ids = ["lead"]
@@ -264,16 +287,24 @@ def departure_positions_m(sc: Scenario, ego_params: VehicleParams,
     pos = [start]
     front = start
     prev_len = lead.length_m
+    join = joiner(sc)
+    rear = np.inf  # the back of the rearmost ego
     for i in range(ego.count):
-        front = front - prev_len - float(gaps[i])
         ids.append(f"ego{i}")
+        length = float(np.asarray(ego_params.length_m).reshape(-1)[i % max(ego.count, 1)])
+        if join is not None and i == join[0]:  # beside the string: nobody behind it
+            pos.append(front - prev_len - float(gaps[i]))
+            rear = min(rear, pos[-1] - length)
+            continue
+        front = front - prev_len - float(gaps[i])
         pos.append(front)
-        prev_len = float(np.asarray(ego_params.length_m).reshape(-1)[i % max(ego.count, 1)])
-    if ego.count and pos[-1] - prev_len < ROAD_START_CLEARANCE_M:
+        prev_len = length
+        rear = min(rear, front - prev_len)
+    if ego.count and rear < ROAD_START_CLEARANCE_M:
         raise ConfigError(
             "lead.start_pos_m", start,
             f"too close to the road start for {ego.count} egos "
-            f"(needs >= {start - pos[-1] + prev_len + ROAD_START_CLEARANCE_M:.0f} m)",
+            f"(needs >= {start - rear + ROAD_START_CLEARANCE_M:.0f} m)",
         )
     return ids, pos
 

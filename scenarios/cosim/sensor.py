@@ -249,8 +249,9 @@ class SumoSensor:
             state.gap_m[0] = np.inf
 
     def _start(self) -> None:
-        """At the first read: the egos' lane, SUMO's lengths and minGaps of the string."""
-        self._lane_id = self._get_lane_id(self.ego_ids[0])
+        """At the first read: the string's lane (the lead's: a joiner may depart beside
+        it), SUMO's lengths and minGaps of the string."""
+        self._lane_id = self._get_lane_id("lead")
         self._length_m[:] = [self._get_length(v) for v in self.ids]
         self._min_gap_m[:] = [self._get_min_gap(v) for v in self.ids]
 

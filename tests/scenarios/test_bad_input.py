@@ -800,8 +800,10 @@ def test_platoon_leave_base_is_valid() -> None:
 
 
 @pytest.mark.parametrize(("change", "field", "value", "reason"), [
-    ({"manoeuvre": [{"kind": "join"}]}, "manoeuvre[0].kind", "'join'",
-     "must be one of leave, lane_change"),
+    ({"manoeuvre": [{"kind": "overtake"}]}, "manoeuvre[0].kind", "'overtake'",
+     "must be one of leave, lane_change, join"),
+    ({"manoeuvre": [{"from_lane": 1}]}, "manoeuvre[0].from_lane", "1",
+     "not for kind leave (only join)"),
     ({"manoeuvre": [{"to_lane": 2}]}, "manoeuvre[0].to_lane", "2", "road has 2 lanes"),
     ({"manoeuvre": [{"to_lane": 0}]}, "manoeuvre[0].to_lane", "0",
      "must be next to the lead's lane (lead.lane = 0)"),
@@ -874,3 +876,43 @@ def test_no_manoeuvres_in_mixed_traffic(tmp_path: Path) -> None:
     d["manoeuvre"] = [{"kind": "leave", "ego_index": 0, "time_s": 10.0}]
     res = run_cli(tmp_path, str(write_scenario(d, tmp_path)))
     assert_rejected(res, "manoeuvre", "['leave']", "not with traffic.enabled")
+
+
+def _platoon_join() -> dict[str, Any]:
+    return _bundled("platoon_join")
+
+
+def test_platoon_join_base_is_valid() -> None:
+    sc = scenario_from_dict(_platoon_join())
+    assert [(m.kind, m.ego_index, m.from_lane) for m in sc.manoeuvre] == [("join", 2, None)]
+
+
+@pytest.mark.parametrize(("change", "field", "value", "reason"), [
+    ({"manoeuvre": [{"ego_index": 4}]}, "manoeuvre[0].ego_index", "4", "only 4 egos"),
+    ({"road": {"lanes": 1}}, "manoeuvre[0].kind", "'join'", "needs road.lanes >= 2"),
+    ({"manoeuvre": [{}, {"kind": "lane_change", "time_s": 40.0}]}, "manoeuvre[0].kind",
+     "'join'", "a join is a scenario's only manoeuvre (here: ['join', 'lane_change'])"),
+    ({"manoeuvre": [{}, {"kind": "leave", "ego_index": 0, "time_s": 40.0}]},
+     "manoeuvre[0].kind", "'join'", "a join is a scenario's only manoeuvre"),
+    ({"manoeuvre": [{"to_lane": 1}]}, "manoeuvre[0].to_lane", "1",
+     "not for kind join (the joiner changes to the lead's lane; its own lane is from_lane)"),
+    ({"manoeuvre": [{"from_lane": 2}]}, "manoeuvre[0].from_lane", "2", "road has 2 lanes"),
+    ({"manoeuvre": [{"from_lane": 0}]}, "manoeuvre[0].from_lane", "0",
+     "must be next to the lead's lane (lead.lane = 0)"),
+    ({"manoeuvre": [{"from_lane": "left"}]}, "manoeuvre[0].from_lane", "'left'", "integer"),
+    ({"manoeuvre": [{"time_s": 70.0}]}, "manoeuvre[0].time_s", "70.0", "run's end"),
+    ({"ego": {"initial_gaps_m": [40.0, 40.0, 40.0, 40.0]}}, "ego.initial_gaps_m",
+     "[40.0, 40.0, 40.0, 40.0]", "not with a join"),
+    ({"ego": {"count": 4, "controller": "krauss"}}, "ego.controller", "'krauss'",
+     "needs the HEV plant"),
+])
+def test_bad_joins_give_one_line(tmp_path: Path, change: dict[str, Any], field: str,
+                                 value: str, reason: str) -> None:
+    d = _platoon_join()
+    for section, v in change.items():
+        if section == "manoeuvre":  # the first table changes the bundled one
+            d[section] = [{**d["manoeuvre"][0], **v[0]}, *v[1:]]
+        else:
+            d[section] = {**d.get(section, {}), **v}
+    res = run_cli(tmp_path, str(write_scenario(d, tmp_path)))
+    assert_rejected(res, field, value, reason)

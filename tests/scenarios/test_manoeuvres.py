@@ -606,3 +606,230 @@ def test_a_lane_change_run_writes_its_event_figure_and_recording(tmp_path: Path)
         "rows"] == 11
     assert manoeuvre_text(m["events"][-1]) == (
         "string re-formed in lane 1 (every ego behind its predecessor)")
+
+
+# ------------------------------------------------------------------------ the join
+def join_scenario(**overrides: object):
+    return apply_overrides(load_scenario(bundled_scenario_path("platoon_join")), overrides)
+
+
+def test_a_join_round_trips_and_departs_beside_its_place() -> None:
+    from scenarios.cosim.routes import departure_positions_m, ego_vehicle_params, joiner
+
+    sc = join_scenario()
+    (m,) = sc.manoeuvre
+    assert (m.kind, m.ego_index, m.time_s, m.from_lane, m.to_lane) == ("join", 2, 15.0,
+                                                                        None, None)
+    d = sc.to_dict()
+    assert d["manoeuvre"] == [{"kind": "join", "ego_index": 2, "time_s": 15.0}]
+    assert scenario_from_dict(d, base_dir=sc.base_dir) == sc
+    assert joiner(sc) == (2, 1) and target_lane(sc, m) == 0
+    three = join_scenario(**{"road.lanes": 3, "lead.lane": 1})
+    assert joiner(three) == (2, 2)
+    assert joiner(dataclasses.replace(three, manoeuvre=(dataclasses.replace(
+        m, from_lane=0),))) == (2, 0)
+    assert joiner(leave_scenario()) is None
+    # the string closes up without the joiner; the joiner departs at its own gap behind
+    # ego1, beside ego3 (the same gaps and lengths: level with it)
+    params = ego_vehicle_params(sc, np.random.default_rng(0))
+    ids, pos = departure_positions_m(sc, params, 25.0)
+    gap = 2.0 + 1.5 * 25.0 + 3.0  # standstill + time gap x speed + the departure slack
+    length = float(np.asarray(params.length_m).reshape(-1)[0])
+    assert ids == ["lead", "ego0", "ego1", "ego2", "ego3"]
+    back = np.array(pos) - np.array([sc.lead.length_m, length, length, length, length])
+    string = [0, 1, 2, 4]  # lead, ego0, ego1, ego3 in lane 0
+    np.testing.assert_allclose(back[string[:-1]] - np.array(pos)[string[1:]], gap)
+    assert pos[3] == pytest.approx(pos[4]) and pos[3] == pytest.approx(back[2] - gap)
+
+
+def test_the_joiner_and_the_follower_read_each_other_across_the_lanes() -> None:
+    """`Manoeuvres.sense` for a join: before the command the joiner (ego1 here) follows
+    its predecessor ego0 from the other lane; from the command the follower ego2 follows
+    the joiner; once it is in the lane nobody is guided."""
+    from scenarios.cosim.manoeuvres import JoinPhase, Manoeuvres
+    from scenarios.cosim.state import StringState
+
+    sc = join_scenario(**{"ego.count": 3, "manoeuvre": [{"kind": "join", "ego_index": 1,
+                                                         "time_s": 15.0}]})
+    ids = ["lead", "ego0", "ego1", "ego2"]
+    lengths = np.array([4.5, 4.0, 4.2, 4.4])
+    man = Manoeuvres(sc, ids, [], 60.0, lengths)
+    jn = man._join
+    assert man.senses and jn is not None and jn.phase is JoinPhase.PENDING
+    assert (jn.joiner, jn.follower, jn.ahead, jn.lane, jn.from_lane) == (
+        "ego1", "ego2", "ego0", 0, 1)
+    state = StringState(4)
+    state.sensed_gap_m = np.full(4, np.inf)
+    state.sensed_leader = np.zeros(4, dtype=bool)
+    state.pos_m[:] = [300.0, 260.0, 220.0, 221.0]  # ego1 in lane 1 beside ego2
+    state.speed_mps[:] = [25.0, 24.0, 23.0, 22.0]
+    state.accel_mps2[:] = [0.0, 0.1, -0.3, 0.2]
+    state.gap_m[:] = [np.inf, 35.5, np.inf, 34.5]  # ego2's true leader: ego0
+    state.has_leader[:] = [False, True, False, True]
+    man.sense(state, copy_truth=True)
+    assert state.sensed_gap_m[2] == pytest.approx(260.0 - 4.0 - 220.0) and state.sensed_leader[2]
+    assert (state.leader_speed_mps[2], state.leader_accel_mps2[2]) == (24.0, 0.1)
+    assert state.sensed_gap_m[3] == 34.5  # not yet: ego2 follows ego0
+    assert state.gap_m[2] == np.inf  # the record keeps the truth
+    jn.phase = JoinPhase.OPENING
+    man.sense(state, copy_truth=True)
+    assert state.sensed_gap_m[3] == pytest.approx(220.0 - 4.2 - 221.0)  # behind: < 0
+    assert (state.leader_speed_mps[3], state.leader_accel_mps2[3]) == (23.0, -0.3)
+    assert man.join_gaps_m == pytest.approx((36.0, -5.2))
+    assert state.gap_m[3] == 34.5
+    # a car nearer ahead of the joiner in its own lane stays its leader
+    state.gap_m[2], state.has_leader[2], state.leader_speed_mps[2] = 20.0, True, 30.0
+    man.sense(state, copy_truth=True)
+    assert (state.sensed_gap_m[2], state.leader_speed_mps[2]) == (20.0, 30.0)
+    jn.phase = JoinPhase.REFORMING
+    state.gap_m[:] = [np.inf, 30.0, 31.0, 32.0]
+    man.sense(state, copy_truth=True)
+    np.testing.assert_array_equal(state.sensed_gap_m, state.gap_m)
+
+
+def _join_synthetic() -> tuple[np.ndarray, dict[str, np.ndarray], list[dict[str, Any]]]:
+    """A lead and three egos at 20 m/s; ego1 joins between ego0 and ego2, commanded at
+    10 s: ego2's gap to ego0 grows by 39.5 m (4.5 m + 35 m) until the gap is open at
+    20 s, SUMO moves ego1 at 20.1 s, the string re-forms at 20.1 s; from there ego1's
+    gap error decays as 6 exp(-s / 2) m and ego2's as -4 exp(-s / 3) m (s from 20.1 s)."""
+    t, v, des, gap = _steady_string()
+    ramp = np.clip((t - 10.0) / 10.0, 0.0, 1.0)
+    before = t < 20.1
+    gap[:, 3] = np.where(before, 35.0 + 39.5 * ramp, gap[:, 3])
+    gap[before, 2] = np.inf  # the joiner: nobody ahead in lane 1
+    s = np.clip(t - 20.1, 0.0, None)
+    gap[~before, 2] += 6.0 * np.exp(-s[~before] / 2.0)
+    gap[~before, 3] -= 4.0 * np.exp(-s[~before] / 3.0)
+    sig = _signals(v, des, gap)
+    base = {"kind": "join", "vehicle": "ego1", "follower": "ego2", "ahead": "ego0",
+            "to_lane": 0, "from_lane": 1}
+    events = [{**base, "time_s": 10.0, "event": "manoeuvre_commanded"},
+              {**base, "time_s": 20.0, "event": "manoeuvre_gap_opened"},
+              {**base, "time_s": 20.1, "event": "manoeuvre_lane_changed"},
+              {**base, "time_s": 20.1, "event": "manoeuvre_string_reformed"}]
+    return t, sig, events
+
+
+def test_the_join_event_against_the_analytic_decays() -> None:
+    t, sig, events = _join_synthetic()
+    (ev,) = manoeuvre_events(t, sig, ["lead", "ego0", "ego1", "ego2"], events, 1.5)
+    assert ev["kind"] == "join" and ev["time_s"] == 10.0
+    assert ev["vehicles"] == ["ego1", "ego2"] and ev["predecessor"] == "ego0"
+    assert (ev["from_lane"], ev["to_lane"]) == (1, 0)
+    assert (ev["gap_open_s"], ev["lane_change_s"], ev["leader_change_s"]) == (
+        pytest.approx(10.0), pytest.approx(10.1), pytest.approx(10.1))
+    assert ev["gap_opened_m"] == pytest.approx(39.5)
+    tol = GAP_TOLERANCE_FRAC * 35.0
+    s_settle = max(2.0 * np.log(6.0 / tol), 3.0 * np.log(4.0 / tol))
+    expect = np.ceil(round((20.1 + s_settle) / 0.1, 6)) * 0.1 - 10.0
+    assert ev["duration_s"] == pytest.approx(expect, abs=1e-6) and ev["settled"]
+    assert ev["max_gap_error_m"] == pytest.approx(6.0)
+    assert ev["min_gap_m"] == pytest.approx(31.0, abs=1e-9)  # ego2's at the re-forming
+    assert ev["min_time_gap_s"] == pytest.approx(31.0 / 20.0)
+    assert ev["iso15622_compliant"] is True
+    # a hard brake of the follower while it opens the gap is in the window
+    sig["accel_mps2"][(t > 12.0) & (t < 13.0), 3] = -6.0
+    (ev,) = manoeuvre_events(t, sig, ["lead", "ego0", "ego1", "ego2"], events, 1.5)
+    assert ev["iso15622_compliant"] is False
+    # never in the lane: no lane change, no re-forming, no duration
+    (ev,) = manoeuvre_events(t, sig, ["lead", "ego0", "ego1", "ego2"], events[:2], 1.5)
+    assert ev["lane_change_s"] is None and ev["leader_change_s"] is None
+    assert ev["gap_opened_m"] is None and ev["duration_s"] is None and not ev["settled"]
+
+
+@pytest.mark.sumo
+def test_a_join_in_sumo(tmp_path: Path) -> None:
+    from acc_ctrl.spacing import JERK_WINDOW_S, IsoEnvelope
+    from scenarios.cosim.routes import EGO_MIN_GAP_M
+    from scenarios.outputs.writer import run_metrics_of
+
+    lanes: list[int] = []
+    leaders: list[tuple[str, str]] = []
+    dist3: list[float] = []  # SUMO's getLeader distance of ego3, m
+
+    def hook(k: int, conn: Any) -> None:  # after SUMO's step k -> k + 1
+        v = conn.vehicle
+        lanes.append(v.getLaneIndex("ego2"))
+        l2 = v.getLeader("ego2", 300.0) or ("", -1.0)
+        l3 = v.getLeader("ego3", 300.0) or ("", -1.0)
+        leaders.append((l2[0], l3[0]))
+        dist3.append(l3[1])
+
+    sc = join_scenario(**{"output.plots": False, "output.recording": False})
+    (tmp_path / "a").mkdir()
+    run = run_cosim_(sc, tmp_path / "a", hook)
+    assert run.complete and run.collisions == []
+    assert run.position_mismatch_m == 0.0
+    m = run_metrics_of(run, None, string_stability=None)
+    assert m["overall"]["collisions"] == 0
+    (ev,) = m["manoeuvres"]
+    assert ev["vehicles"] == ["ego2", "ego3"] and ev["predecessor"] == "ego1"
+    assert [e["event"] for e in run.events] == [
+        "manoeuvre_commanded", "manoeuvre_gap_opened", "manoeuvre_lane_changed",
+        "manoeuvre_string_reformed"]
+    t = np.round(run.time_s, 9)
+    t_after = t[1:]  # the hook's samples
+    lane = np.array(lanes)
+    # SUMO's lane index: lane 1 until the change the event says, lane 0 from then on
+    i_in = int(np.argmax(lane == 0))
+    assert np.all(lane[:i_in] == 1) and np.all(lane[i_in:] == 0)
+    assert t_after[i_in] - ev["time_s"] == pytest.approx(ev["lane_change_s"], abs=1e-6)
+    # SUMO moved it in the step after the request: the gap was open by SUMO's model too
+    assert ev["lane_change_s"] - ev["gap_open_s"] == pytest.approx(0.1, abs=1e-6)
+    assert 5.0 < ev["gap_open_s"] < 35.0
+    # SUMO's leaders: ego3 behind ego1 until the change, behind ego2 from then on, ego2
+    # behind ego1 in lane 0 (nobody ahead of it in lane 1 before)
+    assert {ld[1] for ld in leaders[:i_in]} == {"ego1"}
+    assert {ld for ld in leaders[i_in:]} == {("ego1", "ego2")}
+    assert {ld[0] for ld in leaders[:i_in]} == {""}
+    assert t_after[i_in] - ev["time_s"] == pytest.approx(ev["leader_change_s"], abs=1e-6)
+    # before the command nothing opens: ego3 keeps its gap to ego1, ego2 its station
+    gap, des = run.signals["gap_m"], run.signals["desired_gap_m"]
+    i0 = int(np.searchsorted(t, ev["time_s"]))
+    assert np.all(np.abs(gap[:i0, 4] - des[:i0, 4]) < 1.5)
+    # the gap opened: ego3's gap to ego1 grew by about ego2's length and its desired gap
+    length2 = run.lengths_m[3]
+    i_lc = int(np.searchsorted(t, ev["time_s"] + ev["lane_change_s"] - 1e-9))
+    expected = length2 + des[i_lc - 1, 3]
+    assert ev["gap_opened_m"] == pytest.approx(gap[i_lc - 1, 4] - gap[i0, 4])
+    assert ev["gap_opened_m"] == pytest.approx(expected, abs=2 * GAP_TOLERANCE_FRAC
+                                               * des[i_lc - 1, 4])
+    # ... and SUMO agrees: ego3's getLeader distance (to ego1) before the change, moved
+    # on by one step of the two cars' speeds, is the one to ego2 after it plus ego2's
+    # length and ego2's gap to ego1
+    d_before = dist3[i_in - 1] + EGO_MIN_GAP_M
+    assert d_before == pytest.approx(gap[i_lc - 1, 4], abs=1e-6)
+    assert dist3[i_in] + EGO_MIN_GAP_M == pytest.approx(gap[i_lc, 4], abs=1e-6)
+    v = run.signals["speed_mps"]
+    assert gap[i_lc, 4] + length2 + gap[i_lc, 3] == pytest.approx(
+        d_before + 0.1 * (v[i_lc, 2] - v[i_lc, 4]), abs=1e-6)
+    # the follower opened it within the ISO 15622 envelope: its acceleration, its
+    # deceleration at its speed and its jerk averaged over 1 s within the limits
+    env = IsoEnvelope()
+    a3, v3 = run.signals["accel_mps2"][:, 4], run.signals["speed_mps"][:, 4]
+    assert np.min(a3[i0:i_lc]) < -1.0  # it did brake to open the gap
+    assert np.all(-a3 <= env.decel_limit_mps2(v3) + 1e-9)
+    assert np.max(a3) <= env.accel_max_mps2
+    n = int(round(JERK_WINDOW_S / 0.1))
+    jerk = (a3[n:] - a3[:-n]) / JERK_WINDOW_S
+    assert np.all(np.abs(jerk) <= env.jerk_limit_mps3(v3[n:]) + 1e-9)
+    # settled: both gaps inside the band from there for the hold, not just before
+    err = gap[:, 3:5] - des[:, 3:5]
+    band = GAP_TOLERANCE_FRAC * des[:, 3:5]
+    i_s = int(np.searchsorted(t, ev["time_s"] + ev["duration_s"] - 1e-9))
+    hold = int(round(SETTLE_HOLD_S / 0.1))
+    assert ev["settled"] and np.all(np.abs(err[i_s:i_s + hold + 1]) <= band[i_s:i_s + hold + 1])
+    assert np.all(np.abs(err[-1]) <= band[-1])
+    # the minima over the two in the window, never below ISO 15622's shortest time gap
+    w = slice(i0, i_s + 1)
+    g, v = gap[w, 3:5], run.signals["speed_mps"][w, 3:5]
+    assert ev["min_gap_m"] == pytest.approx(np.min(g[np.isfinite(g)]), rel=1e-12)
+    tg = g / v
+    assert ev["min_time_gap_s"] == pytest.approx(np.min(tg[np.isfinite(tg)]), rel=1e-12)
+    assert ev["min_time_gap_s"] >= 0.8 and ev["iso15622_compliant"] is True
+    # determinism: the same scenario and seed, the same numbers
+    (tmp_path / "b").mkdir()
+    again = run_cosim_(sc, tmp_path / "b")
+    for name, arr in run.signals.items():
+        np.testing.assert_array_equal(arr, again.signals[name], err_msg=name)
+    assert again.events == run.events
