@@ -559,8 +559,9 @@ def _mark_manoeuvres(ax: Any, s: StringSeries, events: Sequence[Mapping[str, Any
         j = s.vehicles.index(vid)
         t_ev = float(ev["time_s"])
         pos = float(np.interp(t_ev, s.time_s, s.pos_m[:, j]))
-        ax.plot([t_ev], [pos], marker=marker, markersize=7, color="black",
-                markerfacecolor="none" if marker == "o" else "black", linestyle="none",
+        ax.plot([t_ev], [pos], marker=marker, markersize=11 if marker == "s" else 7,
+                color="black",
+                markerfacecolor="none" if marker in ("o", "s") else "black", linestyle="none",
                 zorder=5)
         if ev.get("event") == "manoeuvre_commanded":
             to = ev.get("to_lane")

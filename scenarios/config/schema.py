@@ -17,7 +17,7 @@ kind are all reported at once, as `scenarios.config.errors.ConfigErrors` (a
 ``[v2v]``         the simulated V2V link for the cooperative mode.
 ``[background]``  SUMO background traffic.
 ``[cut_in]``      an optional cut-in by a background vehicle.
-``[[manoeuvre]]`` scripted platoon manoeuvres (``kind = "leave"`` or ``"lane_change"``),
+``[[manoeuvre]]`` scripted platoon manoeuvres (``kind = "leave"``, ``"lane_change"`` or ``"join"``),
                   one table each.
 ``[output]``      recording, plots, sampling and SUMO's own output files.
 ``[energy]``      which model gives the egos' energy figures (ours or FASTSim's).

@@ -62,7 +62,8 @@ adjacent lane, where it departs beside its place (`routes.departure_positions_m`
                           predecessor (both across the lanes) are within
                           `JOIN_GAP_TOLERANCE_FRAC` of their desired gaps: the
                           joiner, its predecessor and the follower show SUMO their
-                          ACC's time gap and deceleration (`set_gap_judgement`), and
+                          ACC's time gap and deceleration (`set_gap_judgement`;
+                          behind the lead at least the lead's), and
                           the joiner is asked to change to the lead's lane under
                           `LANE_CHANGE_MODE_SAFE_REQUEST`.
 ``manoeuvre_lane_changed`` SUMO has moved it (its lane index is the lead's); the three
@@ -182,6 +183,12 @@ class Manoeuvres:
         #: (tau_s, decel_mps2) an asked ego shows SUMO, and its vType's own afterwards.
         self._judge = (sc.ego.time_gap_s, sc.ego.iso15622.decel_high_speed_mps2)
         self._own = (sc.simulation.step_length_s, PLANT_EGO_ACCEL_LIMIT_MPS2)
+        #: A join right behind the lead: the joiner and the follower show SUMO at
+        #: least the lead's deceleration, so that SUMO's secure gaps rest on the time
+        #: gap alone, as behind an ego (all three at the ISO limit), not on the lead
+        #: braking harder than the ACC may (SUMO's model would then ask ~57 m at
+        #: 25 m/s of a string that keeps 42.5 m).
+        self._lead_decel_mps2 = sc.lead.decel_mps2
         self._duration_s = duration_s
         self._leaves = []
         self._lane_change: _LaneChange | None = None
@@ -348,14 +355,17 @@ class Manoeuvres:
             if t_s >= jn.cfg.time_s - 1e-9:
                 self._join_event(t_s, "manoeuvre_commanded", jn)
                 jn.phase = JoinPhase.OPENING
-        elif jn.phase is JoinPhase.OPENING:
+        if jn.phase is JoinPhase.OPENING:  # at the command: open only without a follower
             if self._join_gaps_open(jn):
                 gap_j, gap_f = self.join_gaps_m
                 self._join_event(t_s, "manoeuvre_gap_opened", jn, gap_m=round(gap_j, 6),
                                  follower_gap_m=None if jn.follower is None
                                  else round(gap_f, 6))
+                tau_s, decel = self._judge
+                if jn.ahead == "lead":
+                    decel = max(decel, self._lead_decel_mps2)
                 for vid in self._join_judges(jn):
-                    actuator.set_gap_judgement(vid, *self._judge)
+                    actuator.set_gap_judgement(vid, tau_s, decel)
                 actuator.request_lane(jn.joiner, jn.lane, LANE_CHANGE_MODE_SAFE_REQUEST,
                                       max(self._duration_s - t_s, 1.0))
                 jn.phase = JoinPhase.CHANGING

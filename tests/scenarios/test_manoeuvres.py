@@ -746,6 +746,7 @@ def test_a_join_in_sumo(tmp_path: Path) -> None:
     lanes: list[int] = []
     leaders: list[tuple[str, str]] = []
     dist3: list[float] = []  # SUMO's getLeader distance of ego3, m
+    taus: list[list[float]] = []  # the headway SUMO's models read for ego1..ego3, s
 
     def hook(k: int, conn: Any) -> None:  # after SUMO's step k -> k + 1
         v = conn.vehicle
@@ -754,6 +755,7 @@ def test_a_join_in_sumo(tmp_path: Path) -> None:
         l3 = v.getLeader("ego3", 300.0) or ("", -1.0)
         leaders.append((l2[0], l3[0]))
         dist3.append(l3[1])
+        taus.append([v.getTau(x) for x in ("ego1", "ego2", "ego3")])
 
     sc = join_scenario(**{"output.plots": False, "output.recording": False})
     (tmp_path / "a").mkdir()
@@ -777,6 +779,11 @@ def test_a_join_in_sumo(tmp_path: Path) -> None:
     # SUMO moved it in the step after the request: the gap was open by SUMO's model too
     assert ev["lane_change_s"] - ev["gap_open_s"] == pytest.approx(0.1, abs=1e-6)
     assert 5.0 < ev["gap_open_s"] < 35.0
+    # while it was asked (SUMO's step i_in), the joiner, its predecessor and the
+    # follower showed SUMO the ACC's time gap; their vType's step before and after
+    tau = np.array(taus)
+    assert np.all(tau[i_in] == 1.5)
+    assert np.all(tau[:i_in] == 0.1) and np.all(tau[i_in + 1:] == 0.1)
     # SUMO's leaders: ego3 behind ego1 until the change, behind ego2 from then on, ego2
     # behind ego1 in lane 0 (nobody ahead of it in lane 1 before)
     assert {ld[1] for ld in leaders[:i_in]} == {"ego1"}
@@ -833,3 +840,83 @@ def test_a_join_in_sumo(tmp_path: Path) -> None:
     for name, arr in run.signals.items():
         np.testing.assert_array_equal(arr, again.signals[name], err_msg=name)
     assert again.events == run.events
+
+
+def test_the_time_space_diagram_and_the_recording_note_a_join(tmp_path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    from analysis.plots import plot_time_space
+    from analysis.recording import manoeuvre_text
+
+    series, _ = _series_and_events()
+    base = {"kind": "join", "vehicle": "ego0", "follower": "ego1", "ahead": "lead",
+            "to_lane": 0, "from_lane": 1}
+    events = [{**base, "time_s": 10.0, "event": "manoeuvre_commanded"},
+              {**base, "time_s": 20.0, "event": "manoeuvre_gap_opened"},
+              {**base, "time_s": 20.1, "event": "manoeuvre_lane_changed"},
+              {**base, "time_s": 20.1, "event": "manoeuvre_string_reformed",
+               "leaders": {"ego0": "lead", "ego1": "ego0"}}]
+    ax = plot_time_space(series, tmp_path / "ts.png", events).axes[0]
+    assert [t.get_text() for t in ax.texts] == ["ego0 joins from lane 1"]
+    marks = {ln.get_marker(): (ln.get_xdata()[0], ln.get_ydata()[0]) for ln in ax.lines
+             if ln.get_marker() in ("o", "s", "v")}
+    assert marks["o"] == pytest.approx((10.0, 250.0 + 25.0 * 10.0))   # where ego0 was
+    assert marks["s"] == pytest.approx((20.0, 250.0 + 25.0 * 20.0))
+    assert marks["v"] == pytest.approx((20.1, 250.0 + 25.0 * 20.1))
+    plt.close("all")
+    assert [manoeuvre_text(e) for e in events] == [
+        "ego0: join commanded, from lane 1 behind lead (ego1 opens the gap)",
+        "ego0: gap open, asked to change to lane 0",
+        "ego0: in lane 0 (SUMO's lane change)",
+        "string re-formed in lane 0 (every ego behind its predecessor)"]
+
+
+@pytest.mark.sumo
+def test_a_join_run_writes_its_event_figure_and_recording(tmp_path: Path) -> None:
+    import json
+
+    from analysis.recording import MANOEUVRE_ENTITY, read_recording_summary
+    from scenarios.outputs.writer import run_scenario
+
+    sc = join_scenario(**{"simulation.duration_s": 25.0})  # the gap not open yet
+    run_scenario(sc, tmp_path / "run", progress=False, recording=True)
+    d = tmp_path / "run"
+    m = json.loads((d / "metrics.json").read_text())
+    (ev,) = m["manoeuvres"]
+    assert ev["kind"] == "join" and ev["vehicles"] == ["ego2", "ego3"]
+    assert ev["gap_open_s"] is None and ev["settled"] is False and ev["min_gap_m"] > 0.0
+    assert m["overall"]["collisions"] == 0 and "string_stability" not in m
+    assert [e["event"] for e in m["events"]] == ["manoeuvre_commanded"]
+    assert load_scenario(d / "scenario.toml").manoeuvre == sc.manoeuvre
+    assert (d / "time_space.png").is_file()
+    assert read_recording_summary(d / "recording.rrd")["entities"][MANOEUVRE_ENTITY][
+        "rows"] == 1
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("overrides", [
+    {"manoeuvre": [{"kind": "join", "ego_index": 0, "time_s": 10.0}], "ego.count": 2},
+    {"manoeuvre": [{"kind": "join", "ego_index": 2, "time_s": 10.0}], "ego.count": 3,
+     "ego.controller": "pid", "ego.sensor.kind": "ideal"},
+], ids=["behind-the-lead", "at-the-back-pid-ideal"])
+def test_a_join_behind_the_lead_and_at_the_back(tmp_path: Path,
+                                                overrides: dict[str, Any]) -> None:
+    """The joiner right behind the lead (its predecessor SUMO's driver), and one that
+    joins at the back (no follower to open a gap) under the PID behind the ideal sensor."""
+    from scenarios.outputs.writer import run_metrics_of
+
+    sc = join_scenario(**{"simulation.duration_s": 45.0, "output.plots": False,
+                          "output.recording": False, **overrides})
+    (tmp_path / "a").mkdir()
+    run = run_cosim_(sc, tmp_path / "a")
+    assert run.complete and run.collisions == []
+    (ev,) = run_metrics_of(run, None, string_stability=None)["manoeuvres"]
+    assert ev["settled"] and ev["iso15622_compliant"] is True
+    assert ev["lane_change_s"] == pytest.approx(ev["gap_open_s"] + 0.1)
+    assert ev["min_time_gap_s"] >= 0.8
+    if sc.manoeuvre[0].ego_index == sc.ego.count - 1:  # at the back: nothing to open
+        assert ev["vehicles"] == ["ego2"] and ev["gap_opened_m"] is None
+        assert ev["gap_open_s"] == pytest.approx(0.0)
+    else:
+        assert ev["vehicles"] == ["ego0", "ego1"] and ev["predecessor"] == "lead"
+        assert ev["gap_opened_m"] > 40.0
