@@ -109,10 +109,12 @@ def test_reserved_lane_egos_cost_one_sumo_call_per_step(
         per_ego = {name: n for (name, v), n in calls.items() if v == vid}
         # setSpeed every step but the last, a position read at the insertion, the first
         # step and every check, a speed read at every check; SUMO's length and minGap
-        # once (and the lane, of ego0); nothing else
-        once = {"getLength": 1, "getMinGap": 1, **({"getLaneID": 1} if vid == "ego0" else {})}
+        # once; nothing else
+        once = {"getLength": 1, "getMinGap": 1}
         assert per_ego == {"setSpeed": n_steps, "getLanePosition": 2 + checks,
                            "getSpeed": checks, **once}, per_ego
+    # the string's lane: the lead's, read once (a joiner may depart beside the string)
+    assert calls[("getLaneID", "lead")] == 1
     assert run.position_mismatch_m == 0.0
     assert run.speed_mismatch_mps == 0.0
 
