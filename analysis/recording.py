@@ -27,12 +27,12 @@ egos; see `analysis.string_stability`):
 Manoeuvres (``[[manoeuvre]]``; `scenarios.cosim.manoeuvres`), when the run had any:
 
 - ``events/manoeuvres``: `rerun.TextLog`, one line per event at its time (commanded,
-  lane changed, the follower's new leader, a lane change's re-formed string), shown
+  a join's gap open, lane changed, the follower's new leader, a re-formed string), shown
   in a text-log view beside the 3-D scene.  The 3-D scene draws a vehicle that
-  changed lane in a manoeuvre (a leaver, a string changing lane) in the lane it was
-  in at each time, from these events (`lane_offsets_m`): the box moves across at the
-  step SUMO moved it (SUMO's lane change is instantaneous, as its vehicles are).  In
-  mixed traffic the lead and the egos are drawn the same way from the lanes they
+  changed lane in a manoeuvre (a leaver, a joiner, a string changing lane) in the lane
+  it was in at each time, from these events (`lane_offsets_m`): the box moves across at
+  the step SUMO moved it (SUMO's lane change is instantaneous, as its vehicles are).
+  In mixed traffic the lead and the egos are drawn the same way from the lanes they
   departed in and SUMO's lane-change output.
 
 3-D scene under ``world`` (Z up, m), at most `SCENE_RATE_HZ` samples per second and
@@ -655,6 +655,12 @@ def manoeuvre_text(ev: Mapping[str, Any]) -> str | None:
     """One line of the recording's manoeuvre log for a run event (None: not one)."""
     kind, vid = ev.get("kind", "manoeuvre"), ev.get("vehicle")
     name = ev.get("event")
+    if kind == "join" and name == "manoeuvre_commanded":
+        behind = ev.get("follower")
+        return (f"{vid}: join commanded, from lane {ev.get('from_lane')} behind "
+                f"{ev.get('ahead')}" + (f" ({behind} opens the gap)" if behind else ""))
+    if name == "manoeuvre_gap_opened":
+        return f"{vid}: gap open, asked to change to lane {ev.get('to_lane')}"
     if name == "manoeuvre_commanded":
         behind = ev.get("follower")
         return (f"{vid}: {kind} commanded, to lane {ev.get('to_lane')}"
