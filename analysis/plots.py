@@ -544,7 +544,8 @@ def plot_time_space(data: pd.DataFrame | StringSeries,
 
 
 #: Markers of a manoeuvre's events in the time-space diagram.
-_MANOEUVRE_MARKS = {"manoeuvre_commanded": "o", "manoeuvre_lane_changed": "v"}
+_MANOEUVRE_MARKS = {"manoeuvre_commanded": "o", "manoeuvre_lane_changed": "v",
+                    "manoeuvre_ramp_merge": "^"}
 
 
 def _mark_manoeuvres(ax: Any, s: StringSeries, events: Sequence[Mapping[str, Any]]) -> None:
@@ -560,6 +561,10 @@ def _mark_manoeuvres(ax: Any, s: StringSeries, events: Sequence[Mapping[str, Any
         ax.plot([t_ev], [pos], marker=marker, markersize=7, color="black",
                 markerfacecolor="none" if marker == "o" else "black", linestyle="none",
                 zorder=5)
+        if ev.get("event") == "manoeuvre_ramp_merge":  # a ramp car ahead of the ego
+            ax.annotate(f"{ev.get('merging')} merges ahead of {vid}", (t_ev, pos),
+                        xytext=(6, -12), textcoords="offset points", fontsize="x-small",
+                        zorder=6)
         if ev.get("event") == "manoeuvre_commanded":
             to = ev.get("to_lane")
             kind = ev.get("kind", "")

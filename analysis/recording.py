@@ -609,6 +609,9 @@ def manoeuvre_text(ev: Mapping[str, Any]) -> str | None:
         return f"{vid}: in lane {ev.get('to_lane')} (SUMO's lane change)"
     if name == "manoeuvre_leader_changed":
         return f"{ev.get('follower')}: follows {ev.get('leader')} ({vid} has left)"
+    if name == "manoeuvre_ramp_merge":
+        return (f"{ev.get('merging')}: merged from the on-ramp ahead of {vid} "
+                f"(gap {float(ev.get('gap_m', float('nan'))):.1f} m)")
     if name == "manoeuvre_string_reformed":
         return (f"string re-formed in lane {ev.get('to_lane')} "
                 "(every ego behind its predecessor)")

@@ -59,6 +59,22 @@ DROP_NODE_ID = "drop"
 DROP_EDGE_PREFIX = "road."
 #: The split must leave this much road on either side of it, m.
 DROP_MARGIN_M = 50.0
+#: An on-ramp (``on_ramp``): the edges of the road's three sections (before the
+#: acceleration lane, beside it, after it), the ramp's edge, the nodes where the ramp
+#: joins and where the acceleration lane ends, the ramp's start node.
+ACCEL_EDGE_ID = "road.accel"
+AFTER_EDGE_ID = "road.after"
+RAMP_EDGE_ID = "ramp"
+MERGE_NODE_ID = "merge"
+ACCEL_END_NODE_ID = "accel_end"
+RAMP_START_NODE_ID = "ramp_start"
+#: The ramp starts this far to the right of the road's centre line, m.
+RAMP_LATERAL_OFFSET_M = 40.0
+#: The shortest acceleration lane accepted, m.
+RAMP_MIN_ACCEL_LANE_M = 50.0
+#: netconvert cuts each edge back at a junction by up to this much, m (the built
+#: acceleration lane may be that much shorter than asked for, at each end).
+RAMP_JUNCTION_CUT_M = 5.0
 _FORMAT_VERSION = 1  # bump when the XML written or the options change
 _PRECISION = 4
 _CACHE_ENV = "HEV_ACC_CACHE"
@@ -235,6 +251,7 @@ def network_key(
     lane_width_m: float = 3.5,
     reserved_lanes: Mapping[int, Sequence[str]] | None = None,
     lane_drop: tuple[float, int] | None = None,
+    on_ramp: tuple[float, float, float, float] | None = None,
 ) -> str:
     """SHA-256 (hex) of everything the network depends on.
 
@@ -252,6 +269,11 @@ def network_key(
             "netconvert": netconvert_version(), "format": _FORMAT_VERSION}
     if drop is not None:  # only then: the networks without a drop keep their keys
         opts["lane_drop"] = [drop[0], drop[1]]
+    ramp = _check_on_ramp(on_ramp, road)
+    if ramp is not None:  # only then: the networks without a ramp keep their keys
+        if drop is not None:
+            raise ConfigError("on_ramp", list(ramp), "not with a lane drop")
+        opts["on_ramp"] = list(ramp)
     h.update(json.dumps(opts, sort_keys=True).encode())
     return h.hexdigest()
 
@@ -277,6 +299,7 @@ def build_network(
     cache_dir: str | Path | None = None,
     name: str | None = None,
     lane_drop: tuple[float, int] | None = None,
+    on_ramp: tuple[float, float, float, float] | None = None,
 ) -> Path:
     """Build (or reuse from the cache) the SUMO network of ``road``.
 
@@ -302,6 +325,13 @@ def build_network(
         road's 3-D length) into ``road`` with ``lanes`` lanes and `DROP_EDGE_PREFIX`
         ``+ position`` with the ``lanes_after`` rightmost ones (the leftmost lanes end
         there; netconvert's ``<split>``).  The route is then both edges.
+    on_ramp : (float, float, float, float), optional
+        ``(at_m, accel_lane_m, ramp_length_m, ramp_speed_mps)``: the road is three
+        edges, `EDGE_ID` up to ``at_m``, `ACCEL_EDGE_ID` with one more lane (lane 0,
+        the acceleration lane, ``accel_lane_m`` long, to the right of the road's
+        lanes, which go on as lanes 1..), `AFTER_EDGE_ID` to the end; a one-lane edge
+        `RAMP_EDGE_ID` about ``ramp_length_m`` long joins the acceleration lane at
+        ``at_m`` (`write_on_ramp_inputs`).  The route is the three road edges.
 
     Returns
     -------
@@ -318,8 +348,10 @@ def build_network(
         When netconvert is missing or fails, or its output does not match the road.
     """
     reserved = _check_options(lanes, speed_limit_mps, lane_width_m, reserved_lanes)
-    key = network_key(road, lanes, speed_limit_mps, lane_width_m, reserved, lane_drop=lane_drop)
+    key = network_key(road, lanes, speed_limit_mps, lane_width_m, reserved, lane_drop=lane_drop,
+                      on_ramp=on_ramp)
     drop = _check_lane_drop(lane_drop, lanes, road)
+    ramp = _check_on_ramp(on_ramp, road)
     folder = Path(cache_dir).expanduser() if cache_dir is not None else cache_root()
     folder.mkdir(parents=True, exist_ok=True)
     target = folder / f"{_safe_name(name or road.name)}_{key[:16]}.net.xml"
@@ -327,18 +359,27 @@ def build_network(
         return target
     with tempfile.TemporaryDirectory(prefix=".build-", dir=folder) as tmp:
         work = Path(tmp)
-        nod, edg = _write_inputs(road, work, int(lanes), float(speed_limit_mps),
-                                 float(lane_width_m), reserved, drop)
+        extra: list[str] = []
+        if ramp is None:
+            nod, edg = _write_inputs(road, work, int(lanes), float(speed_limit_mps),
+                                     float(lane_width_m), reserved, drop)
+        else:
+            nod, edg, con = write_on_ramp_inputs(road, work, int(lanes), float(speed_limit_mps),
+                                                 float(lane_width_m), reserved, ramp)
+            extra = ["--connection-files", con.name]
         out = work / "out.net.xml"
         _run_netconvert([
-            "--node-files", nod.name, "--edge-files", edg.name, "--output-file", out.name,
+            "--node-files", nod.name, "--edge-files", edg.name, *extra,
+            "--output-file", out.name,
             "--offset.disable-normalization", "true",
             "--no-turnarounds", "true",
             "--geometry.max-grade.fix", "false",
             "--precision", str(_PRECISION),
         ], cwd=work)
         try:
-            if drop is None:
+            if ramp is not None:
+                verify_on_ramp(out, road, int(lanes), ramp)
+            elif drop is None:
                 verify_network(out, road, lanes=int(lanes),
                                speed_limit_mps=float(speed_limit_mps))
             else:
@@ -369,6 +410,8 @@ def _edges_in_order(net) -> list:  # noqa: ANN001 - sumolib objects are untyped
             if nxt.getID() in incoming:
                 incoming[nxt.getID()] += 1
     first = [e for e in edges if incoming[e.getID()] == 0] or edges[:1]
+    # an on-ramp's edge has no incoming edge either: the road's first edge starts the route
+    first.sort(key=lambda e: e.getID() != EDGE_ID)
     order, seen, cur = [], set(), first[0]
     while cur is not None and cur.getID() not in seen:
         order.append(cur)
@@ -532,6 +575,195 @@ def sumolib_route_length_m(net_path: str | Path) -> float:
         if via:
             total += net.getLane(via).getLength()
     return float(total)
+
+
+# --------------------------------------------------------------------------- on-ramp
+def _check_on_ramp(on_ramp: tuple[float, float, float, float] | None, road: RoadProfile
+                   ) -> tuple[float, float, float, float] | None:
+    """A valid ``(at_m, accel_lane_m, ramp_length_m, ramp_speed_mps)`` (rounded as
+    netconvert gets it), or None.  The fields are named as in ``[road.on_ramp]``."""
+    if on_ramp is None:
+        return None
+    at, accel, ramp_len, speed = (float(v) for v in on_ramp)
+    for name, v in (("road.on_ramp.at_m", at), ("road.on_ramp.accel_lane_m", accel),
+                    ("road.on_ramp.ramp_length_m", ramp_len),
+                    ("road.on_ramp.speed_limit_mps", speed)):
+        check_positive(name, v)
+    check_on_ramp_position(at, accel, ramp_len, float(road.length3d_m))
+    return float(_fmt(at)), float(_fmt(accel)), float(_fmt(ramp_len)), float(_fmt(speed))
+
+
+def check_on_ramp_position(at: float, accel: float, ramp_len: float, length: float) -> None:
+    """`ConfigError` unless the acceleration lane is at least `RAMP_MIN_ACCEL_LANE_M`
+    long and the ramp and the acceleration lane lie `DROP_MARGIN_M` inside a road of
+    ``length`` m."""
+    if accel < RAMP_MIN_ACCEL_LANE_M:
+        raise ConfigError("road.on_ramp.accel_lane_m", accel,
+                          f"too short: an acceleration lane needs >= {RAMP_MIN_ACCEL_LANE_M:g} m")
+    if at - ramp_len < DROP_MARGIN_M:
+        raise ConfigError("road.on_ramp.at_m", at,
+                          f"the {ramp_len:g} m ramp must start {DROP_MARGIN_M:g} m after the "
+                          "road's start")
+    if at + accel > length - DROP_MARGIN_M:
+        raise ConfigError("road.on_ramp.at_m", at,
+                          f"the ramp and its {accel:g} m acceleration lane must end "
+                          f"{DROP_MARGIN_M:g} m inside the {length:.0f} m road")
+
+
+def _cut_polyline(pts: np.ndarray, cum_m: np.ndarray, a_m: float, b_m: float) -> np.ndarray:
+    """The part of the polyline ``pts`` (3-D, ``cum_m`` its 3-D arc length at each
+    point) from ``a_m`` to ``b_m``: the interpolated end points and the points between."""
+    inner = pts[(cum_m > a_m) & (cum_m < b_m)]
+    ends = [np.array([np.interp(d, cum_m, pts[:, k]) for k in range(3)]) for d in (a_m, b_m)]
+    return np.vstack([ends[0], inner, ends[1]])
+
+
+def _right_normals(shape: np.ndarray) -> np.ndarray:
+    """Unit normals (x, y) pointing to the right of a polyline at each point (the mean
+    of the adjacent segments' normals)."""
+    d = np.diff(shape[:, :2], axis=0)
+    seg = np.stack([d[:, 1], -d[:, 0]], axis=1) / np.hypot(d[:, 0], d[:, 1])[:, None]
+    n = np.vstack([seg[:1], 0.5 * (seg[:-1] + seg[1:]), seg[-1:]])
+    return n / np.hypot(n[:, 0], n[:, 1])[:, None]
+
+
+def on_ramp_shapes(road: RoadProfile, lanes: int, lane_width_m: float,
+                   ramp: tuple[float, float, float, float]) -> dict[str, np.ndarray]:
+    """The 3-D shapes (edge centre lines) of an on-ramp network's edges.
+
+    The road's polyline is cut at ``at_m`` and ``at_m + accel_lane_m`` (3-D arc
+    length).  The section beside the acceleration lane has ``lanes + 1`` lanes spread
+    about its centre line, which is the road's moved half a lane to the right, so that
+    its lanes 1.. lie on the road's lanes 0.. .  The ramp runs straight from
+    `RAMP_LATERAL_OFFSET_M` right of the road at ``at_m - ramp_length_m`` to the
+    acceleration lane's centre at ``at_m``."""
+    at, accel, ramp_len, _ = ramp
+    pts = road.points_xyz_m()
+    seg = np.sqrt(np.sum(np.diff(pts, axis=0) ** 2, axis=1))
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    before = _cut_polyline(pts, cum, 0.0, at)
+    beside = _cut_polyline(pts, cum, at, at + accel)
+    after = _cut_polyline(pts, cum, at + accel, float(cum[-1]))
+    beside_c = beside.copy()
+    beside_c[:, :2] += 0.5 * lane_width_m * _right_normals(beside)
+    accel_lane = 0.5 * (lanes + 1) * lane_width_m  # the accel lane's centre, right of the road
+    start = _cut_polyline(pts, cum, at - ramp_len, at - ramp_len + 1.0)
+    join = beside[:1].copy()
+    join[:, :2] += accel_lane * _right_normals(beside)[:1]
+    ramp_start = start[:1].copy()
+    ramp_start[:, :2] += RAMP_LATERAL_OFFSET_M * _right_normals(start)[:1]
+    return {EDGE_ID: before, ACCEL_EDGE_ID: beside_c, AFTER_EDGE_ID: after,
+            RAMP_EDGE_ID: np.vstack([ramp_start, join])}
+
+
+def write_on_ramp_inputs(
+    road: RoadProfile,
+    folder: Path,
+    lanes: int,
+    speed_limit_mps: float,
+    lane_width_m: float,
+    reserved: Mapping[int, tuple[str, ...]],
+    ramp: tuple[float, float, float, float],
+) -> tuple[Path, Path, Path]:
+    """netconvert's node, edge and connection files of an on-ramp network (see
+    `build_network`).  The connections are explicit: the road's lane ``i`` goes on as
+    lane ``i + 1`` beside the acceleration lane and as lane ``i`` after it; the ramp's
+    lane enters the acceleration lane, which leads nowhere (its cars must change to
+    lane 1)."""
+    shapes = on_ramp_shapes(road, lanes, lane_width_m, ramp)
+    pts = road.points_xyz_m()
+    node_xyz = {START_NODE_ID: pts[0], MERGE_NODE_ID: shapes[EDGE_ID][-1],
+                ACCEL_END_NODE_ID: shapes[AFTER_EDGE_ID][0], END_NODE_ID: pts[-1],
+                RAMP_START_NODE_ID: shapes[RAMP_EDGE_ID][0]}
+    nodes = ET.Element("nodes")
+    for node_id, (x, y, z) in node_xyz.items():
+        kind = "dead_end" if node_id in (START_NODE_ID, END_NODE_ID, RAMP_START_NODE_ID) \
+            else "priority"
+        ET.SubElement(nodes, "node", id=node_id, x=_fmt(x), y=_fmt(y), z=_fmt(z), type=kind)
+    edges = ET.Element("edges")
+    spec = ((EDGE_ID, START_NODE_ID, MERGE_NODE_ID, lanes, speed_limit_mps, 0),
+            (ACCEL_EDGE_ID, MERGE_NODE_ID, ACCEL_END_NODE_ID, lanes + 1, speed_limit_mps, 1),
+            (AFTER_EDGE_ID, ACCEL_END_NODE_ID, END_NODE_ID, lanes, speed_limit_mps, 0),
+            (RAMP_EDGE_ID, RAMP_START_NODE_ID, MERGE_NODE_ID, 1, ramp[3], None))
+    for eid, a, b, n, speed, shift in spec:
+        edge = ET.SubElement(edges, "edge", {
+            "id": eid, "from": a, "to": b, "numLanes": str(n), "speed": _fmt(speed),
+            "width": _fmt(lane_width_m), "spreadType": "center",
+            "shape": " ".join(",".join(_fmt(c) for c in p) for p in shapes[eid]),
+        })
+        if shift is not None:
+            for idx, classes in reserved.items():
+                ET.SubElement(edge, "lane", index=str(idx + shift), allow=" ".join(classes))
+    cons = ET.Element("connections")
+    for i in range(lanes):
+        ET.SubElement(cons, "connection", {"from": EDGE_ID, "to": ACCEL_EDGE_ID,
+                                           "fromLane": str(i), "toLane": str(i + 1)})
+        ET.SubElement(cons, "connection", {"from": ACCEL_EDGE_ID, "to": AFTER_EDGE_ID,
+                                           "fromLane": str(i + 1), "toLane": str(i)})
+    ET.SubElement(cons, "connection", {"from": RAMP_EDGE_ID, "to": ACCEL_EDGE_ID,
+                                       "fromLane": "0", "toLane": "0"})
+    out = (folder / "road.nod.xml", folder / "road.edg.xml", folder / "road.con.xml")
+    for root, path in zip((nodes, edges, cons), out, strict=True):
+        ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
+    return out
+
+
+def verify_on_ramp(net_path: str | Path, road: RoadProfile, lanes: int,
+                   ramp: tuple[float, float, float, float], tol_m: float = 0.01
+                   ) -> NetworkInfo:
+    """Check an on-ramp network with sumolib: the route is the three road edges with
+    ``lanes``, ``lanes + 1`` and ``lanes`` lanes, as long as the road (junctions
+    included, to 1 m), its end nodes at the road's ends; the ramp's edge exists, has one
+    lane, is about ``ramp_length_m`` long and leads only into the acceleration lane
+    (lane 0 beside it), which is ``accel_lane_m`` long (less netconvert's cuts at the
+    junctions, `RAMP_JUNCTION_CUT_M` each) and leads nowhere; the road's lane ``i``
+    goes on as ``i + 1`` beside it and ``i`` after it."""
+    net = _read_net(net_path)
+    where = f"{net_path}"
+    info = network_info(net_path)
+    route = [EDGE_ID, ACCEL_EDGE_ID, AFTER_EDGE_ID]
+    if list(info.edge_ids) != route:
+        raise ConfigError(where, list(info.edge_ids), f"expected the route {route}")
+    counts = [net.getEdge(e).getLaneNumber() for e in route]
+    if counts != [lanes, lanes + 1, lanes]:
+        raise ConfigError(f"{where} lanes", counts, f"expected {[lanes, lanes + 1, lanes]}")
+    pts = road.points_xyz_m()
+    for node_id, expected in ((START_NODE_ID, pts[0]), (END_NODE_ID, pts[-1])):
+        got = np.asarray(net.getNode(node_id).getCoord3D(), dtype=float)
+        if float(np.max(np.abs(got - expected))) > tol_m:
+            raise ConfigError(f"{where} node {node_id}", tuple(got.round(4)),
+                              "differs from the road's end point")
+    if not net.hasEdge(RAMP_EDGE_ID) or net.getEdge(RAMP_EDGE_ID).getLaneNumber() != 1:
+        raise ConfigError(where, RAMP_EDGE_ID, "expected a one-lane ramp edge")
+    at, accel, ramp_len, _ = ramp
+    ramp_edge = net.getEdge(RAMP_EDGE_ID)
+    if abs(ramp_edge.getLength() - ramp_len) > 0.1 * ramp_len + 2 * RAMP_JUNCTION_CUT_M:
+        raise ConfigError(f"{where} ramp length", round(ramp_edge.getLength(), 3),
+                          f"expected about {ramp_len:g} m")
+    ramp_to = [(c.getFromLane().getIndex(), c.getTo().getID(), c.getToLane().getIndex())
+               for c in ramp_edge.getOutgoing().get(net.getEdge(ACCEL_EDGE_ID), [])]
+    if ramp_to != [(0, ACCEL_EDGE_ID, 0)] or len(ramp_edge.getOutgoing()) != 1:
+        raise ConfigError(f"{where} ramp connections", ramp_to,
+                          f"expected only [(0, {ACCEL_EDGE_ID!r}, 0)]")
+    accel_lane = net.getEdge(ACCEL_EDGE_ID).getLane(0)
+    if not accel - 2 * RAMP_JUNCTION_CUT_M <= accel_lane.getLength() <= accel + tol_m:
+        raise ConfigError(f"{where} acceleration lane length", round(accel_lane.getLength(), 3),
+                          f"expected {accel:g} m (less the junctions' cuts)")
+    if accel_lane.getOutgoing():
+        raise ConfigError(f"{where} acceleration lane", accel_lane.getID(),
+                          "must end (no connection onwards)")
+    for a, b, shift in ((EDGE_ID, ACCEL_EDGE_ID, 1), (ACCEL_EDGE_ID, AFTER_EDGE_ID, -1)):
+        got = sorted((c.getFromLane().getIndex(), c.getToLane().getIndex())
+                     for c in net.getEdge(a).getOutgoing().get(net.getEdge(b), []))
+        first = 0 if shift == 1 else 1
+        want = [(i, i + shift) for i in range(first, first + lanes)]
+        if got != want:
+            raise ConfigError(f"{where} connections {a} -> {b}", got, f"expected {want}")
+    full = sumolib_route_length_m(net_path)
+    if abs(full - road.length3d_m) > 1.0:
+        raise ConfigError(f"{where} route length", round(full, 3),
+                          f"expected the road's 3-D length {road.length3d_m:.3f} m")
+    return info
 
 
 # ------------------------------------------------------------------------------- CLI

@@ -200,6 +200,55 @@ class SimulationConfig:
 
 
 @dataclass(frozen=True)
+class OnRampConfig:
+    """An on-ramp ``[road.on_ramp]``: a one-lane ramp joins the road at ``at_m`` on an
+    acceleration lane to the right of lane 0 (`sumo_nets.netbuild`), and a flow of
+    SUMO's drivers (Krauss, ``background.sigma``, the background's speed factors)
+    enters from it and merges into lane 0, the string's lane, under SUMO's lane-change
+    model (`scenarios.cosim.ramp`).
+
+    Attributes
+    ----------
+    enabled : bool
+        Whether the road has the ramp (needs lead.lane 0, ego.controller pid or smc).
+    at_m : float
+        Where the ramp's lane joins the road (the acceleration lane's start): position
+        along the road, m (from its start).
+    accel_lane_m : float
+        Length of the acceleration lane beside lane 0, m (at least 50).
+    ramp_length_m : float
+        Length of the ramp before the acceleration lane, m.
+    speed_limit_mps : float
+        Speed limit on the ramp, m/s.
+    flow_vehicles_per_hour : float
+        Cars entering the ramp, vehicles/h (evenly spaced, SUMO's ``vehsPerHour``).
+    begin_s : float
+        When the first ramp car enters the ramp, s.
+    lc_assertive : float
+        The ramp drivers' assertiveness in SUMO's LC2013 model (``lcAssertive``; 1:
+        SUMO's default): the gaps they accept ahead and behind are their secure gaps
+        divided by it.
+    """
+
+    enabled: bool = False
+    at_m: float = _positive(2000.0)
+    accel_lane_m: float = _positive(250.0)
+    ramp_length_m: float = _positive(300.0)
+    speed_limit_mps: float = _within(25.0, 1.0, 70.0)
+    flow_vehicles_per_hour: float = _within(600.0, 0.0, 3600.0)
+    begin_s: float = _nonneg(0.0)
+    lc_assertive: float = _within(1.0, 0.1, 10.0)
+
+    def validate(self, p: str, col: Collector) -> None:
+        from sumo_nets.netbuild import RAMP_MIN_ACCEL_LANE_M
+
+        if self.enabled and col.ok(f"{p}.accel_lane_m") \
+                and self.accel_lane_m < RAMP_MIN_ACCEL_LANE_M:
+            col.add(f"{p}.accel_lane_m", self.accel_lane_m,
+                    f"too short: an acceleration lane needs >= {RAMP_MIN_ACCEL_LANE_M:g} m")
+
+
+@dataclass(frozen=True)
 class RoadConfig:
     """The road and the SUMO network built from it.
 
@@ -220,6 +269,9 @@ class RoadConfig:
     grade_smoothing_m : float
         Length over which the grade under a car is averaged, m (0: the grade at the
         car's middle).  Left out: each car's own length.
+    on_ramp : table
+        ``[road.on_ramp]``: an on-ramp merging into lane 0 (left out of files while
+        disabled).
     """
 
     csv: str = "bundled"
@@ -228,10 +280,16 @@ class RoadConfig:
     lane_width_m: float = _within(3.5, 2.0, 6.0)
     reserved_lane: bool = False
     grade_smoothing_m: float | None = _nonneg(None)
+    # Left out of files and hashes while it is the default (disabled): every scenario
+    # without a ramp keeps its hash.
+    on_ramp: OnRampConfig = field(default_factory=OnRampConfig,
+                                  metadata={"omit_default": True})
 
     def validate(self, p: str, col: Collector) -> None:
         if self.reserved_lane and col.ok(f"{p}.lanes") and self.lanes < 2:
             col.add(f"{p}.reserved_lane", True, "needs lanes >= 2")
+        if self.on_ramp.enabled and self.reserved_lane:
+            col.add(f"{p}.reserved_lane", True, "not with road.on_ramp (it merges into lane 0)")
 
 
 @dataclass(frozen=True)
@@ -1188,6 +1246,8 @@ class Scenario:
             _check_manoeuvres(self, col)
         if self.traffic.enabled:
             _check_traffic(self, col)
+        if self.road.on_ramp.enabled:
+            _check_on_ramp(self, col)
 
     # ------------------------------------------------------------------ helpers
     def replace(self, **changes: Any) -> Scenario:
@@ -1382,6 +1442,24 @@ def _check_per_ego_delays(sc: Scenario, col: Collector) -> None:
         if col.ok(where) and abs(ratio - round(ratio)) > 1e-6:
             col.add(where, d,
                     f"must be a whole multiple of simulation.plant_substep_s ({h:g} s)")
+
+
+def _check_on_ramp(sc: Scenario, col: Collector) -> None:
+    """An on-ramp (``road.on_ramp.enabled``): what it cannot be combined with (its
+    position on the road is checked with the road, `scenarios.cosim.roads`)."""
+    if col.ok("lead.lane") and sc.lead.lane != 0:
+        col.add("lead.lane", sc.lead.lane, "the on-ramp merges into lane 0: the string's lane")
+    if col.ok("ego.controller") and sc.ego.controller not in ("pid", "smc"):
+        col.add("ego.controller", sc.ego.controller, "the on-ramp runs the HEV plant: pid or smc")
+    for name, on in (("traffic.enabled", sc.traffic.enabled),
+                     ("cut_in.enabled", sc.cut_in.enabled)):
+        if on:
+            col.add(name, True, "not with road.on_ramp")
+    if sc.manoeuvre:
+        col.add("manoeuvre", [m.kind for m in sc.manoeuvre], "not with road.on_ramp")
+    if col.ok("background.count") and sc.background.count:
+        col.add("background.count", sc.background.count,
+                "not with road.on_ramp (its flow is the traffic; 0)")
 
 
 def _check_traffic(sc: Scenario, col: Collector) -> None:
@@ -1688,7 +1766,7 @@ def bundled_scenario_path(name: str) -> Path:
 __all__ = [
     "PROFILE_FIELDS", "BackgroundConfig", "ConfigError", "ConfigErrors", "Controller",
     "CutInConfig", "EgoConfig", "EnergyConfig", "HeterogeneityConfig", "LeadConfig",
-    "ManoeuvreConfig", "ManoeuvreKind",
+    "ManoeuvreConfig", "ManoeuvreKind", "OnRampConfig",
     "OutputConfig", "PerEgoConfig", "PidConfig", "ProfileConfig", "ProfileKind", "RoadConfig",
     "Scenario", "SensorConfig", "SensorKind", "SimulationConfig",
     "SmcConfig", "SumoOutput", "TrafficConfig", "V2VConfig", "VTypeAttributes",

@@ -105,6 +105,7 @@ class _Pipeline:
     collisions: CollisionLog
     manoeuvres: Manoeuvres
     lane_ends: bool = False  # mixed traffic: the ACC law sees the dropped lanes' ends
+    ramp: Any = None  # an on-ramp: its merges (`scenarios.cosim.ramp.RampMerges`)
 
 
 def run_cosim(
@@ -182,6 +183,8 @@ def _loop(p: _Pipeline, held: list[int], hook: Any, bar: Any) -> None:
     state, control, recorder = p.state, p.control, p.recorder
     for k in range(n_steps + 1):
         p.sensor.read(state, control.plant)
+        if p.ramp is not None:  # an on-ramp: a ramp car newly ahead of an ego
+            p.ramp.on_step(k * dt, state, p.sensor.leader_ids, p.sensor.lane_index)
         p.road.sense(state)
         if p.radar is not None:
             p.radar.sense(state, k)
@@ -253,16 +256,27 @@ def _ego_min_gap_m(run: RunSetup) -> float | np.ndarray:
         from scenarios.cosim.traffic import ego_sumo_min_gap_m
 
         return ego_sumo_min_gap_m(run.sc)
+    if run.sc.road.on_ramp.enabled and run.plant_driven:
+        from scenarios.cosim.ramp import ego_sumo_min_gap_m as ramp_min_gap_m
+
+        return ramp_min_gap_m(run.sc)
     return EGO_MIN_GAP_M if run.plant_driven else ego_min_gaps_m(run.sc)
 
 
 def _spread(run: RunSetup) -> Any:
-    """The sensor's `Spread` in mixed traffic, else None."""
-    if not run.sc.traffic.enabled:
-        return None
+    """The sensor's `Spread` in mixed traffic and with an on-ramp, else None."""
     from scenarios.cosim.sensor import Spread
 
     net = run.net
+    if run.sc.road.on_ramp.enabled:  # no lane of the route ends ahead of an ego
+        from sumo_nets.netbuild import RAMP_EDGE_ID
+
+        return Spread(tuple(net.edge_ids), net.edge_starts_m, net.edge_lengths_m,
+                      run.sc.road.lanes, ramp_edge_id=RAMP_EDGE_ID,
+                      ramp_start_m=float(net.ramp_start_m or 0.0),
+                      junction_starts_m=net.junction_starts_m)
+    if not run.sc.traffic.enabled:
+        return None
     return Spread(tuple(net.edge_ids), net.edge_starts_m, net.edge_lengths_m,
                   run.sc.traffic.lanes_after_drop)
 
@@ -305,8 +319,17 @@ def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: 
             powertrain=powertrain),
         cut_in=CutIn(sc, run.ids, events), collisions=CollisionLog(),
         manoeuvres=Manoeuvres(sc, run.ids, events, sc.simulation.duration_s, run.lengths_m),
-        lane_ends=lane_ends,
+        lane_ends=lane_ends, ramp=_ramp(run, events),
     )
+
+
+def _ramp(run: RunSetup, events: list[dict[str, Any]]) -> Any:
+    """An on-ramp run's merge finder (`scenarios.cosim.ramp.RampMerges`), else None."""
+    if not run.sc.road.on_ramp.enabled:
+        return None
+    from scenarios.cosim.ramp import RampMerges
+
+    return RampMerges(run.ids, events)
 
 
 def _radar(run: RunSetup, state: StringState) -> RadarStage | None:

@@ -38,6 +38,11 @@ class ScenarioNetwork:
     edge_starts_m: tuple[float, ...] = (0.0,)
     #: Length of each edge, m (the route's first edge: where the dropped lanes end).
     edge_lengths_m: tuple[float, ...] = ()
+    #: An on-ramp: the route position that the start of the ramp's lane maps to (its
+    #: cars' positions count on from there into the acceleration lane), m; None without.
+    ramp_start_m: float | None = None
+    #: An on-ramp: the route position where each junction's internal lanes start, m.
+    junction_starts_m: tuple[tuple[str, float], ...] = ()
 
     def dist_m(self, lane_pos_m: np.ndarray) -> np.ndarray:
         """Road chainage (m) of SUMO lane positions (m, 3-D arc length) on the route."""
@@ -59,6 +64,9 @@ def network_for(sc: Scenario, road: RoadProfile) -> ScenarioNetwork:
                               f"the drop and its detector ({t.detector_offset_m:g} m after it) "
                               f"must lie 50 m inside the {road.length3d_m:.0f} m road")
         drop = (t.drop_start_m, t.lanes_after_drop)
+    ramp = sc.road.on_ramp
+    if ramp.enabled:
+        return _on_ramp_network(sc, road, reserved)
     net_path = build_network(
         road,
         lanes=sc.road.lanes,
@@ -81,6 +89,41 @@ def network_for(sc: Scenario, road: RoadProfile) -> ScenarioNetwork:
         path=Path(info.path), edge_ids=list(info.edge_ids), length_m=float(road.length3d_m),
         road=road, edge_starts_m=starts, edge_lengths_m=lengths,
     )
+
+
+def _on_ramp_network(sc: Scenario, road: RoadProfile, reserved: dict | None
+                     ) -> ScenarioNetwork:
+    """The network of a road with an on-ramp (``road.on_ramp``): the route's three
+    edges, where each starts on the route (after the junctions' internal lanes, as SUMO
+    counts a car's odometer) and where the ramp's lane starts in those terms."""
+    import sumolib
+
+    from sumo_nets.netbuild import ACCEL_EDGE_ID, RAMP_EDGE_ID, build_network, network_info
+
+    r = sc.road.on_ramp
+    net_path = build_network(
+        road, lanes=sc.road.lanes, speed_limit_mps=sc.road.speed_limit_mps,
+        lane_width_m=sc.road.lane_width_m, reserved_lanes=reserved,
+        on_ramp=(r.at_m, r.accel_lane_m, r.ramp_length_m, r.speed_limit_mps))
+    info = network_info(net_path)
+    net = sumolib.net.readNet(str(net_path), withInternal=True)
+    edges = [net.getEdge(e) for e in info.edge_ids]
+    lengths = tuple(float(e.getLength()) for e in edges)
+    starts = [0.0]
+    junctions: list[tuple[str, float]] = []
+    for a, b in zip(edges, edges[1:], strict=False):
+        end = starts[-1] + float(a.getLength())
+        junctions.append((f":{a.getToNode().getID()}_", end))
+        via = a.getConnections(b)[0].getViaLaneID()
+        starts.append(end + (float(net.getLane(via).getLength()) if via else 0.0))
+    ramp_edge = net.getEdge(RAMP_EDGE_ID)
+    via = ramp_edge.getConnections(net.getEdge(ACCEL_EDGE_ID))[0].getViaLaneID()
+    ramp_start = starts[1] - float(ramp_edge.getLength()) \
+        - (float(net.getLane(via).getLength()) if via else 0.0)
+    return ScenarioNetwork(
+        path=Path(info.path), edge_ids=list(info.edge_ids), length_m=float(road.length3d_m),
+        road=road, edge_starts_m=tuple(starts), edge_lengths_m=lengths,
+        ramp_start_m=ramp_start, junction_starts_m=tuple(junctions))
 
 
 def grade_under_rad(

@@ -173,7 +173,14 @@ def _vtypes(sc: Scenario, root: ET.Element, ego_params: VehicleParams) -> None:
     ego_len = round(float(np.mean(ego_params.length_m)), 3)
     common: dict[str, str] = dict(vClass=vclass, length=f"{ego_len}", maxSpeed=max_speed,
                                   speedFactor="1")
-    if kind.plant_driven:
+    if kind.plant_driven and sc.road.on_ramp.enabled:
+        # An on-ramp: what SUMO's lane-change model judges a merge ahead of an ego by
+        # (`scenarios.cosim.ramp.ego_vtype_attributes`); speed mode 0 ignores it.
+        from scenarios.cosim.ramp import ego_vtype_attributes
+
+        ego_attrs = dict(id="ego", color=EGO_COLOURS[kind.name],
+                         **ego_vtype_attributes(sc), **common)
+    elif kind.plant_driven:
         # SUMO only moves these: the plant owns speed, SUMO's safety model is disabled;
         # tau = one step lets SUMO insert them at the small gaps of a tight string.
         limit = f"{PLANT_EGO_ACCEL_LIMIT_MPS2:g}"
@@ -239,7 +246,9 @@ def write_routes(
     speeds = [v0, *ego_speeds0_mps(sc)] if sc.ego.initial_speeds_mps else [v0] * len(ids)
     # Measured positions and speeds (a replayed platoon) are inserted as measured: SUMO's
     # own models would refuse a follower closer than their equilibrium at that speed.
-    extra = {"insertionChecks": "none"} if sc.ego.initial_gaps_m else {}
+    # So is a string that shows SUMO its ACC's time gap (an on-ramp).
+    extra = {"insertionChecks": "none"} \
+        if sc.ego.initial_gaps_m or sc.road.on_ramp.enabled else {}
     for vid, p, vtype, v in zip(ids, pos, types, speeds, strict=True):
         ET.SubElement(
             root, "vehicle", id=vid, type=vtype, route=ROUTE_ID,
@@ -247,6 +256,10 @@ def write_routes(
             attrib=extra if vid != "lead" else {},
         )
     _background(sc, root, rng, road_length_m, pos, v0)
+    if sc.road.on_ramp.enabled:  # the ramp's drivers and their route
+        from scenarios.cosim.ramp import write_ramp_flow
+
+        write_ramp_flow(sc, root, edges)
     ET.indent(root)
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)
     return ids, np.asarray(pos)

@@ -36,6 +36,15 @@ senses of its leader (`apply_lane_ends`; SUMO holds a car at a lane's end, and t
 plant in speed mode 0 would not stop by itself), until SUMO's lane-change model has
 moved it over.
 
+An on-ramp (``road.on_ramp``, `scenarios.cosim.ramp`) reads the string the same way:
+its lane is lane 0, then lane 1 beside the acceleration lane, then lane 0 again, on
+three edges, and cars from the ramp enter it anywhere along the acceleration lane, so
+neither one lane's list nor one lane position holds; every ego's route position
+(departure plus ``getDistance``) and ``getLeader`` are read every step (measured: a
+bundled on-ramp run's loop is still well under real time).  No lane ends ahead of an
+ego there (`Spread.lanes_after_drop` is the road's lane count).  Runs without a ramp
+keep the string's path above.
+
 Egos that SUMO drives are read as before (lane position, speed, acceleration; their
 leaders from the lane's list the same way).  With libsumo
 a getter costs about 1 us; over traci (a socket) every call is a round trip, and the
@@ -123,6 +132,12 @@ class Spread:
     edge_starts_m: tuple[float, ...]
     edge_lengths_m: tuple[float, ...]
     lanes_after_drop: int
+    #: An on-ramp (`scenarios.cosim.ramp`): the ramp's edge, the route position its
+    #: lane's start maps to, and where each junction's internal lanes (by id prefix)
+    #: start on the route, m.
+    ramp_edge_id: str | None = None
+    ramp_start_m: float = 0.0
+    junction_starts_m: tuple[tuple[str, float], ...] = ()
 
     def route_pos_m(self, road_id: str, lane_pos_m: float) -> float:
         """The route position of a lane position on ``road_id`` (an internal lane of the
@@ -130,6 +145,12 @@ class Spread:
         for eid, start in zip(self.edge_ids, self.edge_starts_m, strict=True):
             if road_id == eid:
                 return start + lane_pos_m
+        if self.ramp_edge_id is not None:
+            if road_id == self.ramp_edge_id:
+                return self.ramp_start_m + lane_pos_m
+            for prefix, start in self.junction_starts_m:
+                if road_id.startswith(prefix):
+                    return start + lane_pos_m
         return self.edge_lengths_m[0] + lane_pos_m
 
 
@@ -217,6 +238,9 @@ class SumoSensor:
         self.position_mismatch_m: float | None = None if spread is not None else 0.0
         #: getLeader calls made for egos (whose next vehicle on the lane was foreign).
         self.ego_leader_calls = 0
+        #: Mixed traffic and on-ramp runs: each ego's leader by SUMO's getLeader at the
+        #: last read (``""``: none within the radar range).
+        self.leader_ids: np.ndarray = np.full(n_egos, "", dtype=object)
 
     # ------------------------------------------------------------------ the string
     def read(self, state: StringState, plant: Any = None) -> None:
@@ -355,6 +379,7 @@ class SumoSensor:
         if self._normalise:
             answers = normalise(answers)
         leader_ids = np.array([a[0] for a in answers], dtype=object)
+        self.leader_ids = leader_ids
         gap = self._ego_gap
         seen = radar_gaps([a[1] for a in answers], leader_ids, self._ego_min_gap_m, radar, gap)
         self.ego_leader_calls += len(egos)

@@ -32,6 +32,7 @@ from scenarios.config.schema import Scenario
 from scenarios.cosim import sumo_io
 from scenarios.cosim.roads import ScenarioNetwork, load_road, network_for
 from scenarios.cosim.routes import (
+    ROAD_START_CLEARANCE_M,
     check_against_road,
     departure_positions_m,
     ego_lengths_m,
@@ -107,6 +108,15 @@ def _check_fits(sc: Scenario, road_length_m: float, ego_params: VehicleParams,
         check_egos_stay(sc, road_length_m, front, ROAD_END_MARGIN_M)
         return
     departure_positions_m(sc, ego_params, lead_speed0_mps)
+    ramp = sc.road.on_ramp
+    if ramp.enabled:  # the ramp on the road (`sumo_nets.netbuild` checks it again)
+        from scenarios.cosim.ramp import check_ramp_on_road
+
+        check_ramp_on_road(sc, road_length_m)
+    if ramp.enabled and lead_start > ramp.at_m - ROAD_START_CLEARANCE_M:
+        raise ConfigError("road.on_ramp.at_m", ramp.at_m,
+                          f"the string must start before the ramp (the lead at "
+                          f"{lead_start:.0f} m)")
 
 
 def prepare_run(sc: Scenario, work_dir: Path, *, gui: bool = False,

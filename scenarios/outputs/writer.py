@@ -245,6 +245,12 @@ def run_metrics_of(run: RunData, df: pd.DataFrame | None, *,
         metrics["manoeuvres"] = manoeuvre_events(
             np.round(run.time_s, TIME_DECIMALS), run.signals, run.vehicle_ids, run.events,
             h_set)
+    if sc.road.on_ramp.enabled and "gap_m" in run.signals:  # `analysis.ramp`: the merges
+        from analysis.ramp import merge_events
+
+        metrics["manoeuvres"] = metrics.get("manoeuvres", []) + merge_events(
+            np.round(run.time_s, TIME_DECIMALS), run.signals, run.vehicle_ids, run.events,
+            h_set)
     metrics["provenance"] = provenance(resolved(sc).to_dict(), sc.simulation.seed,
                                        command_line)
     return metrics

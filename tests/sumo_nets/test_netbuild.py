@@ -153,3 +153,77 @@ def test_bad_lane_drop_is_a_config_error(cache: Path, drop: tuple[float, int],
     with pytest.raises(ConfigError, match=match):
         build_network(RoadProfile.flat(2000.0), lanes=3, lane_drop=drop)
     assert not list(cache.glob("*.net.xml"))
+
+
+# -------------------------------------------------------------------------- on-ramp
+#: (at_m, accel_lane_m, ramp_length_m, ramp_speed_mps) of the tests' ramp.
+RAMP = (1000.0, 200.0, 250.0, 20.0)
+
+
+def test_on_ramp_joins_an_acceleration_lane_beside_lane_0(cache: Path) -> None:
+    import sumolib
+
+    road = RoadProfile.constant_grade(3000.0, 2.0, step_m=100.0)
+    path = build_network(road, lanes=2, on_ramp=RAMP)
+    assert route_edges(path) == ["road", "road.accel", "road.after"]
+    net = sumolib.net.readNet(str(path), withInternal=True)
+    road_e, accel, after = (net.getEdge(e) for e in ("road", "road.accel", "road.after"))
+    ramp = net.getEdge("ramp")
+    assert [e.getLaneNumber() for e in (road_e, accel, after, ramp)] == [2, 3, 2, 1]
+
+    def onwards(edge: object) -> dict[int, list[str]]:
+        return {ln.getIndex(): [c.getToLane().getID() for c in ln.getOutgoing()]
+                for ln in edge.getLanes()}  # type: ignore[attr-defined]
+
+    # the road's lanes carry on one index up beside the acceleration lane, and back
+    assert onwards(road_e) == {0: ["road.accel_1"], 1: ["road.accel_2"]}
+    assert onwards(accel) == {0: [], 1: ["road.after_0"], 2: ["road.after_1"]}
+    assert onwards(ramp) == {0: ["road.accel_0"]}
+    # the acceleration lane: as long as asked, less the junctions' cuts, at the place asked
+    lane0 = accel.getLane(0)
+    assert 200.0 - 2 * netbuild.RAMP_JUNCTION_CUT_M <= lane0.getLength() <= 200.0
+    grade = math.hypot(1.0, 0.02)
+    assert road_e.getLength() == pytest.approx(1000.0 * grade, abs=netbuild.RAMP_JUNCTION_CUT_M)
+    # beside it, lane 1 lies on the road's lane 0 (same lateral place), lane 0 one lane right
+    y_road0 = road_e.getLane(0).getShape()[-1][1]
+    assert accel.getLane(1).getShape()[0][1] == pytest.approx(y_road0, abs=1e-2)
+    assert accel.getLane(0).getShape()[0][1] == pytest.approx(y_road0 - 3.5, abs=1e-2)
+    assert ramp.getLength() == pytest.approx(250.0, rel=0.1)
+    # the three edges and their junctions: the road's 3-D length
+    assert netbuild.sumolib_route_length_m(path) == pytest.approx(road.length3d_m, abs=1.0)
+    np.testing.assert_allclose(net.getNode("end").getCoord3D(), road.points_xyz_m()[-1],
+                               atol=1e-2)
+
+
+def test_verify_on_ramp_rejects_another_ramp(cache: Path) -> None:
+    road = RoadProfile.flat(3000.0)
+    path = build_network(road, lanes=2, on_ramp=RAMP)
+    netbuild.verify_on_ramp(path, road, 2, RAMP)
+    with pytest.raises(ConfigError, match="acceleration lane length"):
+        netbuild.verify_on_ramp(path, road, 2, (1000.0, 400.0, 250.0, 20.0))
+    with pytest.raises(ConfigError, match="lanes"):
+        netbuild.verify_on_ramp(path, road, 3, RAMP)
+    with pytest.raises(ConfigError, match="expected the route"):
+        netbuild.verify_on_ramp(build_network(road, lanes=2), road, 2, RAMP)
+
+
+def test_on_ramp_is_part_of_the_key_only_when_given(cache: Path) -> None:
+    road = RoadProfile.flat(3000.0)
+    plain = netbuild.network_key(road, lanes=2)
+    assert netbuild.network_key(road, lanes=2, on_ramp=None) == plain
+    ramp = netbuild.network_key(road, lanes=2, on_ramp=RAMP)
+    assert ramp != plain
+    assert netbuild.network_key(road, lanes=2, on_ramp=(1000.0, 250.0, 250.0, 20.0)) != ramp
+
+
+@pytest.mark.parametrize(("ramp", "match"), [
+    ((2900.0, 200.0, 250.0, 20.0), "road.on_ramp.at_m: 2900.0: .*inside the 3000 m road"),
+    ((200.0, 200.0, 250.0, 20.0), "road.on_ramp.at_m: 200.0: .*after the road's start"),
+    ((1000.0, 20.0, 250.0, 20.0), "road.on_ramp.accel_lane_m: 20.0: too short"),
+    ((1000.0, 200.0, -5.0, 20.0), "road.on_ramp.ramp_length_m"),
+])
+def test_bad_on_ramp_is_a_config_error(cache: Path, ramp: tuple[float, ...], match: str) -> None:
+    with pytest.raises(ConfigError, match=match) as info:
+        build_network(RoadProfile.flat(3000.0), lanes=2, on_ramp=ramp)  # type: ignore[arg-type]
+    assert "\n" not in str(info.value)
+    assert not list(cache.glob("*.net.xml"))

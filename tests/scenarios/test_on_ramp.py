@@ -1,0 +1,161 @@
+"""On-ramp merges (``[road.on_ramp]``): the file, bad input, and a short real SUMO run
+checked against SUMO's own lane indices and coordinates."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from acc_ctrl.errors import ConfigError
+from analysis.manoeuvres import GAP_TOLERANCE_FRAC
+from analysis.ramp import merge_events
+from scenarios import cli
+from scenarios.config.schema import (
+    apply_overrides,
+    bundled_scenario_path,
+    load_scenario,
+    scenario_from_dict,
+)
+from scenarios.cosim.loop import run_cosim
+from scenarios.cosim.ramp import MERGE_EVENT, is_ramp_car
+from scenarios.outputs.writer import run_to_dir
+
+
+def ramp(**overrides: object):
+    return apply_overrides(load_scenario(bundled_scenario_path("on_ramp_merge")), overrides)
+
+
+#: The bundled run cut to 75 s (its merges happen from 52 s on), no figures.
+SHORT = {"simulation.duration_s": 75.0, "output.plots": False}
+
+
+# ------------------------------------------------------------------------ the file
+def test_other_scenarios_keep_their_files_and_the_ramp_round_trips() -> None:
+    highway = load_scenario(bundled_scenario_path("highway"))
+    assert "on_ramp" not in highway.to_dict()["road"]  # every other scenario keeps its hash
+    sc = ramp()
+    d = sc.to_dict()
+    assert d["road"]["on_ramp"]["enabled"] is True
+    assert scenario_from_dict(d, base_dir=sc.base_dir) == sc
+
+
+@pytest.mark.parametrize(("overrides", "match"), [
+    ({"road.on_ramp.flow_vehicles_per_hour": -5.0}, "road.on_ramp.flow_vehicles_per_hour: -5.0"),
+    ({"road.on_ramp.accel_lane_m": 20.0}, "road.on_ramp.accel_lane_m: 20.0: too short"),
+    ({"lead.lane": 1}, "lead.lane: 1: the on-ramp merges into lane 0"),
+    ({"background.count": 5}, "background.count: 5: not with road.on_ramp"),
+])
+def test_bad_ramp_is_a_one_line_config_error(overrides: dict[str, Any], match: str) -> None:
+    with pytest.raises(ConfigError, match=match) as info:
+        ramp(**overrides)
+    assert "\n" not in str(info.value)
+
+
+def test_ramp_beyond_the_road_exits_2_naming_the_field(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    sc = ramp(**{"road.on_ramp.at_m": 19900.0})
+    f = tmp_path / "far.toml"
+    import tomli_w
+
+    f.write_text(tomli_w.dumps(sc.to_dict()))
+    (tmp_path / "data").mkdir()
+    (tmp_path / "data" / "flat_20km.csv").write_text(
+        (bundled_scenario_path("on_ramp_merge").parent / "data" / "flat_20km.csv").read_text())
+    assert cli.main(["run", str(f), "--dry-run"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "road.on_ramp.at_m: 19900.0" in err[0] and "20000 m road" in err[0]
+
+
+# ------------------------------------------------------------------ a real SUMO run
+@pytest.fixture(scope="module")
+def short_run(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    """The short run with SUMO's own view recorded at every step: each ramp car's lane
+    and each car's x coordinate (the road runs along x from 0, straight and flat)."""
+    sc = ramp(**SHORT)
+    lanes: dict[str, list[tuple[float, str]]] = {}
+    xs: dict[str, dict[float, float]] = {}
+    dt = sc.simulation.step_length_s
+
+    def hook(k: int, conn: Any) -> None:
+        t = round((k + 1) * dt, 6)
+        for vid in conn.vehicle.getIDList():
+            if is_ramp_car(vid):
+                lanes.setdefault(vid, []).append((t, conn.vehicle.getLaneID(vid)))
+            xs.setdefault(vid, {})[t] = conn.vehicle.getPosition(vid)[0]
+
+    data = run_cosim(sc, tmp_path_factory.mktemp("ramp_cosim"), progress=False, step_hook=hook)
+    out = tmp_path_factory.mktemp("ramp_out")
+    metrics = run_to_dir(sc, out, progress=False, recording=False)
+    return {"sc": sc, "data": data, "lanes": lanes, "xs": xs, "metrics": metrics, "out": out}
+
+
+@pytest.mark.sumo
+def test_cars_merge_ahead_of_egos_without_collisions(short_run: dict[str, Any]) -> None:
+    data = short_run["data"]
+    assert data.complete and data.collisions == []
+    merges = [e for e in data.events if e["event"] == MERGE_EVENT]
+    assert len(merges) >= 3
+    assert len({e["merging"] for e in merges}) == len(merges)  # one event per ramp car
+    m = short_run["metrics"]
+    assert m["overall"]["collisions"] == 0
+    recs = [r for r in m["manoeuvres"] if r["kind"] == "on_ramp_merge"]
+    assert [r["vehicles"] for r in recs] == [[e["merging"], e["vehicle"]] for e in merges]
+    for r in recs:
+        assert r["min_gap_m"] > 5.0 and r["min_time_gap_s"] > 0.5
+        assert r["min_gap_m"] <= r["gap_at_entry_m"] + 1e-9
+        assert r["iso15622_compliant"] is True
+    assert json.loads((short_run["out"] / "metrics.json").read_text())["manoeuvres"] == recs
+
+
+@pytest.mark.sumo
+def test_a_merge_is_sumos_lane_change_into_the_string_lane(short_run: dict[str, Any]) -> None:
+    """Each merge event's time is the step at which SUMO moved that ramp car from the
+    acceleration lane (lane 0 beside it) into lane 1, the string's lane."""
+    for e in (e for e in short_run["data"].events if e["event"] == MERGE_EVENT):
+        track = short_run["lanes"][e["merging"]]
+        changed = next(t for (t, lane), (_, before) in zip(track[1:], track, strict=False)
+                       if lane == "road.accel_1" and before == "road.accel_0")
+        assert e["time_s"] == pytest.approx(changed, abs=1e-6)
+        assert e["lane"] == 1
+
+
+@pytest.mark.sumo
+def test_gaps_and_positions_are_sumos_coordinates(short_run: dict[str, Any]) -> None:
+    """On the straight road along x, an ego's route position (over the three edges and
+    their junctions) is SUMO's x of its front bumper, and its gap at a merge is the
+    ramp car's rear x less the ego's front x."""
+    data, xs = short_run["data"], short_run["xs"]
+    pos = data.signals["pos_m"]
+    times = np.round(data.time_s, 6)
+    for j, vid in enumerate(data.vehicle_ids):
+        rows = [i for i, t in enumerate(times.tolist()) if t in xs[vid]]
+        assert len(rows) == times.size - 1  # every row after the first step
+        x = np.array([xs[vid][times[i]] for i in rows])
+        np.testing.assert_allclose(pos[rows, j], x, atol=0.05)
+    for e in (e for e in data.events if e["event"] == MERGE_EVENT):
+        t = round(e["time_s"], 6)
+        rear = xs[e["merging"]][t] - 5.0  # SUMO's passenger car
+        assert e["gap_m"] == pytest.approx(rear - xs[e["vehicle"]][t], abs=0.05)
+
+
+@pytest.mark.sumo
+def test_duration_is_when_the_gap_error_settles(short_run: dict[str, Any]) -> None:
+    data = short_run["data"]
+    recs = merge_events(data.time_s, data.signals, data.vehicle_ids, data.events,
+                        data.scenario.ego.time_gap_s)
+    settled = [r for r in recs if r["settled"]]
+    assert settled
+    for r in settled:
+        j = data.vehicle_ids.index(r["vehicles"][1])
+        i = int(np.searchsorted(data.time_s, r["time_s"] + r["duration_s"] - 1e-9))
+        err = data.signals["gap_m"][:, j] - data.signals["desired_gap_m"][:, j]
+        band = GAP_TOLERANCE_FRAC * data.signals["desired_gap_m"][:, j]
+        assert np.all(np.abs(err[i:i + 51]) <= band[i:i + 51])  # 5 s within 5 %
+        assert abs(err[i - 1]) > band[i - 1]  # and not the step before
+        # the merge closed the gap: the ego was too close when it came in
+        i0 = int(np.searchsorted(data.time_s, r["time_s"] - 1e-9))
+        assert err[i0] < -band[i0]
