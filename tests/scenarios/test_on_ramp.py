@@ -159,3 +159,20 @@ def test_duration_is_when_the_gap_error_settles(short_run: dict[str, Any]) -> No
         # the merge closed the gap: the ego was too close when it came in
         i0 = int(np.searchsorted(data.time_s, r["time_s"] - 1e-9))
         assert err[i0] < -band[i0]
+
+
+@pytest.mark.sumo
+def test_ramp_cars_route_positions_are_sumos_coordinates(short_run: dict[str, Any]) -> None:
+    """The ramp cars' recorded positions (the time-space figure's background): on the
+    road's edges and their junctions SUMO's x; on the ramp (straight from 40 m right of
+    the road) at most its slant's difference from x."""
+    bg = short_run["data"].background
+    vid, x, pos = (np.asarray(bg[k]) for k in ("vehicle", "x_m", "pos_m"))
+    ramp_cars = np.array([is_ramp_car(str(v)) for v in vid])
+    at = short_run["sc"].road.on_ramp.at_m
+    on_road = ramp_cars & (x > at + 1.0)
+    assert on_road.sum() > 100
+    np.testing.assert_allclose(pos[on_road], x[on_road], atol=0.05)
+    on_ramp = ramp_cars & (x < at - 1.0)
+    assert on_ramp.sum() > 100
+    assert np.max(np.abs(pos[on_ramp] - x[on_ramp])) < 5.0
