@@ -550,6 +550,8 @@ _MANOEUVRE_MARKS = {"manoeuvre_commanded": "o", "manoeuvre_lane_changed": "v",
 
 def _mark_manoeuvres(ax: Any, s: StringSeries, events: Sequence[Mapping[str, Any]]) -> None:
     """Each manoeuvre event at its vehicle's position then (`plot_time_space`)."""
+    merges = [ev for ev in events if ev.get("event") == "manoeuvre_ramp_merge"
+              and ev.get("vehicle") in s.vehicles]
     for ev in events:
         marker = _MANOEUVRE_MARKS.get(str(ev.get("event", "")))
         vid = ev.get("vehicle")
@@ -561,10 +563,12 @@ def _mark_manoeuvres(ax: Any, s: StringSeries, events: Sequence[Mapping[str, Any
         ax.plot([t_ev], [pos], marker=marker, markersize=7, color="black",
                 markerfacecolor="none" if marker == "o" else "black", linestyle="none",
                 zorder=5)
-        if ev.get("event") == "manoeuvre_ramp_merge":  # a ramp car ahead of the ego
-            ax.annotate(f"{ev.get('merging')} merges ahead of {vid}", (t_ev, pos),
-                        xytext=(6, -12), textcoords="offset points", fontsize="x-small",
-                        zorder=6)
+        if ev.get("event") == "manoeuvre_ramp_merge":  # one label for all the merges
+            if ev is merges[0]:
+                ax.annotate(f"on-ramp: {len(merges)} car{'s' if len(merges) > 1 else ''} "
+                            "merge ahead of egos (^)", (t_ev, pos), xytext=(-10, 14),
+                            textcoords="offset points", fontsize="small", zorder=6)
+            continue
         if ev.get("event") == "manoeuvre_commanded":
             to = ev.get("to_lane")
             kind = ev.get("kind", "")

@@ -71,6 +71,10 @@ class SumoActuator:
         self._vehicle.setTau(vid, tau_s)
         self._vehicle.setDecel(vid, decel_mps2)
 
+    def set_lane_change_mode(self, vid: str, mode: int) -> None:
+        """SUMO's lane-change mode of ``vid`` (an on-ramp's gate)."""
+        self._vehicle.setLaneChangeMode(vid, mode)
+
     def request_lane(self, vid: str, lane: int, mode: int, duration_s: float) -> None:
         """Ask SUMO to move ``vid`` to ``lane`` under lane-change mode ``mode`` (which
         says how the request treats the other cars' gaps), held for ``duration_s``."""

@@ -183,8 +183,8 @@ def _loop(p: _Pipeline, held: list[int], hook: Any, bar: Any) -> None:
     state, control, recorder = p.state, p.control, p.recorder
     for k in range(n_steps + 1):
         p.sensor.read(state, control.plant)
-        if p.ramp is not None:  # an on-ramp: a ramp car newly ahead of an ego
-            p.ramp.on_step(k * dt, state, p.sensor.leader_ids, p.sensor.lane_index)
+        if p.ramp is not None:  # an on-ramp: its merges, and its gate
+            p.ramp.on_step(k * dt, state, p.sensor, p.actuator)
         p.road.sense(state)
         if p.radar is not None:
             p.radar.sense(state, k)
@@ -329,7 +329,7 @@ def _ramp(run: RunSetup, events: list[dict[str, Any]]) -> Any:
         return None
     from scenarios.cosim.ramp import RampMerges
 
-    return RampMerges(run.ids, events)
+    return RampMerges(run.sc, run.ids, events, run.net.edge_starts_m[1])
 
 
 def _radar(run: RunSetup, state: StringState) -> RadarStage | None:

@@ -19,6 +19,21 @@ into a gap that leaves the ego about its time gap behind it; the plant in speed 
 bodies touching.  The sensor reads the egos as mixed traffic's (`sensor.Spread`):
 their route positions and ``getLeader`` every step.
 
+That alone lets no car into the string: a car fits into a gap only where it leaves
+the ego about its time gap behind it and itself its own headway ahead, about twice an
+ego's gap at equilibrium; with SUMO's default ``lcAssertive`` of 1 every ramp car
+waits at the end of the acceleration lane until the string has passed and joins
+behind it (measured, six seeds).  ``road.on_ramp.lc_assertive`` (SUMO's
+``lcAssertive``, the bundled scenario 3) divides the gaps a ramp driver accepts.
+LC2013 divides both terms of its safe gap by it, the time gap and the braking
+distances, so a car standing at the lane's end would then also merge in front of an
+ego closing in at 17 m/s 39 m behind it, more than the ISO 15622 deceleration can
+stop (measured: seed 1, three collisions).  The gate (`merge_allowed`) keeps that
+term whole: a car on the acceleration lane keeps lane-change mode 0 (no change) while
+the nearest ego behind it could not stop closing in on it, after the plant's reaction
+(actuator delay plus lag) at the ISO deceleration, should the car keep its speed;
+SUMO's default mode otherwise, and LC2013 picks the moment.
+
 A merge (`RampMerges`) is the step at which an ego's leader by ``getLeader`` is
 first a ramp car: that car has entered the string's lane ahead of that ego.  Its
 event, ``manoeuvre_ramp_merge`` (``vehicle`` the ego, ``merging`` the ramp car,
@@ -43,6 +58,9 @@ RAMP_TYPE_ID = "ramp_car"
 #: The run event of a merge, and the manoeuvre kind it is measured as.
 MERGE_EVENT = "manoeuvre_ramp_merge"
 MERGE_KIND = "on_ramp_merge"
+#: SUMO's default lane-change mode, and that of a ramp car the gate holds back (no change).
+LANE_CHANGE_MODE_DEFAULT = 0b0110_0101_0101
+LANE_CHANGE_MODE_HOLD = 0
 #: Colour of the ramp's cars in sumo-gui (yellow).
 RAMP_COLOUR = "1,0.85,0"
 #: What SUMO's models are told an ego accelerates with (ISO 15622's limit), m/s^2, and
@@ -103,22 +121,58 @@ def is_ramp_car(vid: str) -> bool:
     return vid.startswith(RAMP_FLOW_ID + ".")
 
 
+def merge_allowed(rear_m: np.ndarray, speed_mps: np.ndarray, ego_pos_m: np.ndarray,
+                  ego_speed_mps: np.ndarray, standstill_m: float, reaction_s: float,
+                  decel_mps2: float) -> np.ndarray:
+    """The merge gate: whether each car on the acceleration lane (rear bumper at route
+    position ``rear_m``, speed ``speed_mps``) may change into the string's lane.
+
+    The nearest ego behind it (front bumpers ``ego_pos_m``, speeds ``ego_speed_mps``)
+    must be able to stop closing in on it after its reaction time within ISO 15622's
+    deceleration should the car keep its speed: the gap ``rear - pos`` at least
+    ``s0 + dv t_r + dv^2 / (2 b)`` with ``dv`` the closing speed (0 if the car is the
+    faster).  With no ego behind it, it may."""
+    rear = np.asarray(rear_m, float)[:, None]
+    pos = np.asarray(ego_pos_m, float)[None, :]
+    behind = pos < rear
+    gap = np.where(behind, rear - pos, np.inf)
+    f = np.argmin(gap, axis=1)  # the nearest ego behind each car
+    g = gap[np.arange(rear.shape[0]), f]
+    dv = np.maximum(np.asarray(ego_speed_mps, float)[f] - np.asarray(speed_mps, float), 0.0)
+    need = standstill_m + dv * reaction_s + dv * dv / (2.0 * decel_mps2)
+    return ~np.isfinite(g) | (g >= need)
+
+
 class RampMerges:
     """Finds the merges of an on-ramp run, one event per ramp car: the first step at
-    which it is an ego's leader (`SumoSensor.leader_ids`)."""
+    which it is an ego's leader (`SumoSensor.leader_ids`); and holds a car on the
+    acceleration lane back while `merge_allowed` says no (its lane-change mode 0, SUMO's
+    default again once it may)."""
 
-    def __init__(self, ids: list[str], events: list[dict[str, Any]]) -> None:
+    def __init__(self, sc: Scenario, ids: list[str], events: list[dict[str, Any]],
+                 accel_start_m: float, car_length_m: float = 5.0) -> None:
+        from scenarios.config.schema import vehicle_params
+        from sumo_nets.netbuild import ACCEL_EDGE_ID
+
         self._ego_ids = ids[1:]
         self._events = events
         self._seen: set[str] = set()
-        #: Merges found so far.
+        self._held: set[str] = set()
+        self._lane_id = f"{ACCEL_EDGE_ID}_0"
+        self._accel_start_m = float(accel_start_m)
+        self._car_length_m = float(car_length_m)
+        base = vehicle_params(sc)
+        self._reaction_s = float(np.mean(base.actuator_delay_s) + np.mean(base.actuator_lag_s))
+        self._standstill_m = float(sc.ego.standstill_gap_m)
+        self._decel_mps2 = float(sc.ego.iso15622.decel_high_speed_mps2)
+        #: Merges found so far, and step-decisions that held a car back.
         self.count = 0
+        self.holds = 0
 
-    def on_step(self, t_s: float, state: StringState, leader_ids: np.ndarray,
-                lane_index: Any) -> None:
+    def on_step(self, t_s: float, state: StringState, sensor: Any, actuator: Any) -> None:
         """After the sensor's read at SUMO time ``t_s``: a new ramp car ahead of an ego
-        is a merge (``lane_index(vid)``: SUMO's lane index of a vehicle, for the event)."""
-        for j, leader in enumerate(leader_ids.tolist()):
+        is a merge; then the gate for the cars on the acceleration lane."""
+        for j, leader in enumerate(sensor.leader_ids.tolist()):
             if not leader or leader in self._seen or not is_ramp_car(leader):
                 continue
             self._seen.add(leader)
@@ -127,4 +181,20 @@ class RampMerges:
                 "time_s": round(t_s, 6), "event": MERGE_EVENT, "kind": MERGE_KIND,
                 "vehicle": self._ego_ids[j], "merging": leader,
                 "gap_m": round(float(state.gap_m[j + 1]), 4),
-                "lane": int(lane_index(leader))})
+                "lane": int(sensor.lane_index(leader))})
+        cars = sensor.lane_cars(self._lane_id)
+        if not cars:
+            return
+        vids = [c[0] for c in cars]
+        rear = np.array([c[1] for c in cars]) + self._accel_start_m - self._car_length_m
+        ok = merge_allowed(rear, np.array([c[2] for c in cars]), state.pos_m[1:],
+                           state.speed_mps[1:], self._standstill_m, self._reaction_s,
+                           self._decel_mps2)
+        for vid, allowed in zip(vids, ok.tolist(), strict=True):
+            if not allowed and vid not in self._held:
+                actuator.set_lane_change_mode(vid, LANE_CHANGE_MODE_HOLD)
+                self._held.add(vid)
+            elif allowed and vid in self._held:
+                actuator.set_lane_change_mode(vid, LANE_CHANGE_MODE_DEFAULT)
+                self._held.discard(vid)
+            self.holds += not allowed

@@ -432,6 +432,12 @@ class SumoSensor:
         room = np.array([lengths[v] + SUMO_DEFAULT_MIN_GAP_M for v in near], dtype=float)
         return {v: i for i, v in enumerate(near)}, np.array(at, dtype=float), room
 
+    def lane_cars(self, lane_id: str) -> list[tuple[str, float, float]]:
+        """``(id, lane position m, speed m/s)`` of every car on ``lane_id`` (the on-ramp's
+        acceleration lane)."""
+        return [(v, self._get_lane_position(v), self._get_speed(v))
+                for v in self._get_lane_vehicles(lane_id)]
+
     def lane_positions_m(self) -> list[float]:
         """Lane positions of the string (m), lead first."""
         return [self._get_lane_position(v) for v in self.ids]

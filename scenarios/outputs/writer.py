@@ -293,9 +293,11 @@ def traffic_block(run: RunData, metrics: dict[str, Any]) -> dict[str, Any]:
 
 def has_string(sc: Scenario) -> bool:
     """Whether a run has a string whose stability is judged: two or more egos, no
-    mixed traffic (the egos there are spread among other cars) and no manoeuvre (the
-    string changes during the run: a leave's gap closing is no response to the lead)."""
-    return sc.ego.count >= 2 and not sc.traffic.enabled and not sc.manoeuvre
+    mixed traffic (the egos there are spread among other cars), no manoeuvre and no
+    on-ramp (the string changes during the run: a leave's gap closing, or an ego's
+    behind a merging car, is no response to the lead)."""
+    return (sc.ego.count >= 2 and not sc.traffic.enabled and not sc.manoeuvre
+            and not sc.road.on_ramp.enabled)
 
 
 def _string_stability(run: RunData) -> dict[str, Any] | None:

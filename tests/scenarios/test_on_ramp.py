@@ -21,7 +21,7 @@ from scenarios.config.schema import (
     scenario_from_dict,
 )
 from scenarios.cosim.loop import run_cosim
-from scenarios.cosim.ramp import MERGE_EVENT, is_ramp_car
+from scenarios.cosim.ramp import MERGE_EVENT, is_ramp_car, merge_allowed
 from scenarios.outputs.writer import run_to_dir
 
 
@@ -176,3 +176,59 @@ def test_ramp_cars_route_positions_are_sumos_coordinates(short_run: dict[str, An
     on_ramp = ramp_cars & (x < at - 1.0)
     assert on_ramp.sum() > 100
     assert np.max(np.abs(pos[on_ramp] - x[on_ramp])) < 5.0
+
+
+# -------------------------------------------------------------------- the merge gate
+def test_merge_gate_is_the_closing_speed_stopping_distance() -> None:
+    s0, tr, b = 2.0, 1.2, 3.5
+    egos = np.array([900.0, 1000.0])  # front bumpers; the nearest behind a car counts
+    v = np.array([20.0, 22.0])
+    # equal speeds (ego 22 behind at 1000): any gap from s0 on
+    assert merge_allowed(np.array([1002.0]), np.array([22.0]), egos, v, s0, tr, b).tolist() \
+        == [True]
+    assert merge_allowed(np.array([1001.9]), np.array([22.0]), egos, v, s0, tr, b).tolist() \
+        == [False]
+    # closing at 12 m/s: s0 + 12 tr + 12^2 / (2 b) = 2 + 14.4 + 20.571...
+    need = 2.0 + 12.0 * 1.2 + 144.0 / 7.0
+    ok = merge_allowed(np.array([1000.0 + need + 1e-6, 1000.0 + need - 1e-3]),
+                       np.array([10.0, 10.0]), egos, v, s0, tr, b)
+    assert ok.tolist() == [True, False]
+    # faster than the ego: s0 is enough; no ego behind: always
+    assert merge_allowed(np.array([1002.5, 850.0]), np.array([30.0, 0.0]), egos, v, s0, tr,
+                         b).tolist() == [True, True]
+    # the ego at 900 is the one behind a car at 950 (not the one at 1000, ahead of it)
+    assert merge_allowed(np.array([950.0]), np.array([0.0]), egos, v, s0, tr, b).tolist() \
+        == [False]
+
+
+@pytest.mark.sumo
+def test_gate_holds_slow_cars_back_where_the_ego_could_not_stop(tmp_path: Path) -> None:
+    """Seed 1: cars queue at the end of the acceleration lane while the string passes.
+    Without the gate three of them merged in front of ego7 closing at up to 17 m/s and it
+    hit them (measured); with it none does, and every merge passed the gate by SUMO's
+    own speeds and coordinates at the step of the lane change."""
+    sc = ramp(**{**SHORT, "simulation.seed": 1, "simulation.duration_s": 80.0})
+    held: set[str] = set()
+    seen: dict[float, dict[str, tuple[float, float]]] = {}
+    dt = sc.simulation.step_length_s
+
+    def hook(k: int, conn: Any) -> None:
+        t = round((k + 1) * dt, 6)
+        for vid in conn.vehicle.getIDList():
+            if conn.vehicle.getLaneID(vid) == "road.accel_0" \
+                    and conn.vehicle.getLaneChangeMode(vid) == 0:
+                held.add(vid)
+            seen.setdefault(t, {})[vid] = (conn.vehicle.getPosition(vid)[0],
+                                           conn.vehicle.getSpeed(vid))
+
+    data = run_cosim(sc, tmp_path, progress=False, step_hook=hook)
+    assert data.complete and data.collisions == []
+    assert len(held) >= 3  # the queued cars were held
+    reaction = 1.2  # the plant's actuator delay 0.2 s + lag 1.0 s
+    for e in (e for e in data.events if e["event"] == MERGE_EVENT):
+        before = seen[round(e["time_s"] - dt, 6)]  # the step SUMO decided the change in
+        x_car, v_car = before[e["merging"]]
+        x_ego, v_ego = before[e["vehicle"]]
+        dv = max(v_ego - v_car, 0.0)
+        need = sc.ego.standstill_gap_m + dv * reaction + dv * dv / (2 * 3.5)
+        assert x_car - 5.0 - x_ego >= need - 0.5
