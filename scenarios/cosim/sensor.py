@@ -40,8 +40,9 @@ An on-ramp (``road.on_ramp``, `scenarios.cosim.ramp`) reads the string the same 
 its lane is lane 0, then lane 1 beside the acceleration lane, then lane 0 again, on
 three edges, and cars from the ramp enter it anywhere along the acceleration lane, so
 neither one lane's list nor one lane position holds; every ego's route position
-(departure plus ``getDistance``) and ``getLeader`` are read every step (measured: a
-bundled on-ramp run's loop is still well under real time).  No lane ends ahead of an
+(departure plus ``getDistance``) and ``getLeader`` are read every step (measured on
+the bundled ``on_ramp_merge``, 8 egos, 1500 steps, medians of 3 on a loaded machine:
+our part of the loop 1.24 s against 1.10 s with the ramp disabled, the string's path).  No lane ends ahead of an
 ego there (`Spread.lanes_after_drop` is the road's lane count).  Runs without a ramp
 keep the string's path above.
 
