@@ -42,9 +42,9 @@ three edges, and cars from the ramp enter it anywhere along the acceleration lan
 neither one lane's list nor one lane position holds; every ego's route position
 (departure plus ``getDistance``) and ``getLeader`` are read every step (measured on
 the bundled ``on_ramp_merge``, 8 egos, 1500 steps, medians of 3 on a loaded machine:
-our part of the loop 1.24 s against 1.10 s with the ramp disabled, the string's path).  No lane ends ahead of an
-ego there (`Spread.lanes_after_drop` is the road's lane count).  Runs without a ramp
-keep the string's path above.
+our part of the loop 1.24 s against 1.10 s with the ramp disabled, the string's
+path).  No lane ends ahead of an ego there (`Spread.lanes_after_drop` is the road's
+lane count).  Runs without a ramp keep the string's path above.
 
 Egos that SUMO drives are read as before (lane position, speed, acceleration; their
 leaders from the lane's list the same way).  With libsumo
