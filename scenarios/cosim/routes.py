@@ -176,10 +176,10 @@ def _vtypes(sc: Scenario, root: ET.Element, ego_params: VehicleParams) -> None:
     if kind.plant_driven and sc.road.on_ramp.enabled:
         # An on-ramp: what SUMO's lane-change model judges a merge ahead of an ego by
         # (`scenarios.cosim.ramp.ego_vtype_attributes`); speed mode 0 ignores it.
-        from scenarios.cosim.ramp import ego_vtype_attributes
+        from scenarios.cosim.ramp import ego_vtype_attributes as ramp_ego_vtype
 
-        ego_attrs = dict(id="ego", color=EGO_COLOURS[kind.name],
-                         **ego_vtype_attributes(sc), **common)
+        ego_attrs = dict(id="ego", color=EGO_COLOURS[kind.name], **ramp_ego_vtype(sc),
+                         **common)
     elif kind.plant_driven:
         # SUMO only moves these: the plant owns speed, SUMO's safety model is disabled;
         # tau = one step lets SUMO insert them at the small gaps of a tight string.
