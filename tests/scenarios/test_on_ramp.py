@@ -232,3 +232,14 @@ def test_gate_holds_slow_cars_back_where_the_ego_could_not_stop(tmp_path: Path) 
         dv = max(v_ego - v_car, 0.0)
         need = sc.ego.standstill_gap_m + dv * reaction + dv * dv / (2 * 3.5)
         assert x_car - 5.0 - x_ego >= need - 0.5
+
+
+@pytest.mark.sumo
+def test_merges_reach_the_figure_and_the_recording_log(short_run: dict[str, Any]) -> None:
+    from analysis.recording import manoeuvre_text
+    from scenarios.outputs.array_outputs import manoeuvre_events_of
+
+    merges = [e for e in short_run["data"].events if e["event"] == MERGE_EVENT]
+    assert manoeuvre_events_of(short_run["data"].events) == merges  # what the figure marks
+    text = manoeuvre_text(merges[0])
+    assert text is not None and merges[0]["merging"] in text and merges[0]["vehicle"] in text
