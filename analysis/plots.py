@@ -546,11 +546,13 @@ def plot_time_space(data: pd.DataFrame | StringSeries,
 
 #: Markers of a manoeuvre's events in the time-space diagram.
 _MANOEUVRE_MARKS = {"manoeuvre_commanded": "o", "manoeuvre_gap_opened": "s",
-                    "manoeuvre_lane_changed": "v"}
+                    "manoeuvre_lane_changed": "v", "manoeuvre_ramp_merge": "^"}
 
 
 def _mark_manoeuvres(ax: Any, s: StringSeries, events: Sequence[Mapping[str, Any]]) -> None:
     """Each manoeuvre event at its vehicle's position then (`plot_time_space`)."""
+    merges = [ev for ev in events if ev.get("event") == "manoeuvre_ramp_merge"
+              and ev.get("vehicle") in s.vehicles]
     for ev in events:
         marker = _MANOEUVRE_MARKS.get(str(ev.get("event", "")))
         vid = ev.get("vehicle")
@@ -563,6 +565,12 @@ def _mark_manoeuvres(ax: Any, s: StringSeries, events: Sequence[Mapping[str, Any
                 color="black",
                 markerfacecolor="none" if marker in ("o", "s") else "black", linestyle="none",
                 zorder=5)
+        if ev.get("event") == "manoeuvre_ramp_merge":  # one label for all the merges
+            if ev is merges[0]:
+                ax.annotate(f"on-ramp: {len(merges)} car{'s' if len(merges) > 1 else ''} "
+                            "merge ahead of egos (^)", (t_ev, pos), xytext=(-10, 14),
+                            textcoords="offset points", fontsize="small", zorder=6)
+            continue
         if ev.get("event") == "manoeuvre_commanded":
             to = ev.get("to_lane")
             kind = ev.get("kind", "")
