@@ -536,6 +536,21 @@ def _check_lane_drop(lane_drop: tuple[float, int] | None, lanes: int,
     return float(_fmt(float(pos))), int(after)
 
 
+def _check_lanes_and_ends(net, where: str, edges: list[str],  # noqa: ANN001 - sumolib's Net
+                          lanes: list[int], road: RoadProfile, tol_m: float) -> None:
+    """The route's edges have ``lanes`` lanes each, and its end nodes are at the road's
+    end points (within ``tol_m``); a one-line `ConfigError` naming ``where`` if not."""
+    counts = [net.getEdge(e).getLaneNumber() for e in edges]
+    if counts != lanes:
+        raise ConfigError(f"{where} lanes", counts, f"expected {lanes}")
+    pts = road.points_xyz_m()
+    for node_id, expected in ((START_NODE_ID, pts[0]), (END_NODE_ID, pts[-1])):
+        got = np.asarray(net.getNode(node_id).getCoord3D(), dtype=float)
+        if float(np.max(np.abs(got - expected))) > tol_m:
+            raise ConfigError(f"{where} node {node_id}", tuple(got.round(4)),
+                              "differs from the road's end point")
+
+
 def verify_lane_drop(net_path: str | Path, road: RoadProfile, lanes: int,
                      drop: tuple[float, int], tol_m: float = 0.01) -> NetworkInfo:
     """Check a lane-drop network: two edges in a row, ``lanes`` then ``drop[1]`` lanes,
@@ -546,15 +561,7 @@ def verify_lane_drop(net_path: str | Path, road: RoadProfile, lanes: int,
     info = network_info(net_path)
     if len(info.edge_ids) != 2:
         raise ConfigError(where, list(info.edge_ids), "expected two edges (a lane drop)")
-    counts = [net.getEdge(e).getLaneNumber() for e in info.edge_ids]
-    if counts != [lanes, drop[1]]:
-        raise ConfigError(f"{where} lanes", counts, f"expected {[lanes, drop[1]]}")
-    pts = road.points_xyz_m()
-    for node_id, expected in ((START_NODE_ID, pts[0]), (END_NODE_ID, pts[-1])):
-        got = np.asarray(net.getNode(node_id).getCoord3D(), dtype=float)
-        if float(np.max(np.abs(got - expected))) > tol_m:
-            raise ConfigError(f"{where} node {node_id}", tuple(got.round(4)),
-                              "differs from the road's end point")
+    _check_lanes_and_ends(net, where, list(info.edge_ids), [lanes, drop[1]], road, tol_m)
     full = sumolib_route_length_m(net_path)
     if abs(full - road.length3d_m) > 1.0:
         raise ConfigError(f"{where} route length", round(full, 3),
@@ -724,15 +731,7 @@ def verify_on_ramp(net_path: str | Path, road: RoadProfile, lanes: int,
     route = [EDGE_ID, ACCEL_EDGE_ID, AFTER_EDGE_ID]
     if list(info.edge_ids) != route:
         raise ConfigError(where, list(info.edge_ids), f"expected the route {route}")
-    counts = [net.getEdge(e).getLaneNumber() for e in route]
-    if counts != [lanes, lanes + 1, lanes]:
-        raise ConfigError(f"{where} lanes", counts, f"expected {[lanes, lanes + 1, lanes]}")
-    pts = road.points_xyz_m()
-    for node_id, expected in ((START_NODE_ID, pts[0]), (END_NODE_ID, pts[-1])):
-        got = np.asarray(net.getNode(node_id).getCoord3D(), dtype=float)
-        if float(np.max(np.abs(got - expected))) > tol_m:
-            raise ConfigError(f"{where} node {node_id}", tuple(got.round(4)),
-                              "differs from the road's end point")
+    _check_lanes_and_ends(net, where, route, [lanes, lanes + 1, lanes], road, tol_m)
     if not net.hasEdge(RAMP_EDGE_ID) or net.getEdge(RAMP_EDGE_ID).getLaneNumber() != 1:
         raise ConfigError(where, RAMP_EDGE_ID, "expected a one-lane ramp edge")
     at, accel, ramp_len, _ = ramp

@@ -541,14 +541,21 @@ def test_a_lane_change_in_sumo(tmp_path: Path) -> None:
     assert np.all(np.abs(err[i_s:i_s + hold + 1]) <= band[i_s:i_s + hold + 1])
     assert not np.all(np.abs(err[i_s - 1]) <= band[i_s - 1])
     assert np.all(np.abs(err[-1]) <= band[-1])
-    # the minima over every ego in the window
-    w = slice(i0, i_s + 1)
-    g, v = gap[w], run.signals["speed_mps"][w, 1:]
+    # the minima over every ego in the window, and determinism
+    _window_minima_and_rerun(ev, run, sc, tmp_path, slice(i0, i_s + 1), slice(1, None))
+
+
+def _window_minima_and_rerun(ev: dict[str, Any], run: Any, sc: Any, tmp_path: Path,
+                             window: slice, cols: slice) -> None:
+    """The event's smallest gap and time gap are those of the columns ``cols`` of the
+    record over ``window`` (never below ISO 15622's shortest time gap, compliant);
+    the same scenario and seed give the same numbers and events again."""
+    g = run.signals["gap_m"][window, cols]
+    v = run.signals["speed_mps"][window, cols]
     assert ev["min_gap_m"] == pytest.approx(np.min(g[np.isfinite(g)]), rel=1e-12)
     tg = g / v
     assert ev["min_time_gap_s"] == pytest.approx(np.min(tg[np.isfinite(tg)]), rel=1e-12)
     assert ev["min_time_gap_s"] >= 0.8 and ev["iso15622_compliant"] is True
-    # determinism: the same scenario and seed, the same numbers
     (tmp_path / "b").mkdir()
     again = run_cosim_(sc, tmp_path / "b")
     for name, arr in run.signals.items():
@@ -854,19 +861,8 @@ def test_a_join_in_sumo(tmp_path: Path) -> None:
     hold = int(round(SETTLE_HOLD_S / 0.1))
     assert ev["settled"] and np.all(np.abs(err[i_s:i_s + hold + 1]) <= band[i_s:i_s + hold + 1])
     assert np.all(np.abs(err[-1]) <= band[-1])
-    # the minima over the two in the window, never below ISO 15622's shortest time gap
-    w = slice(i0, i_s + 1)
-    g, v = gap[w, 3:5], run.signals["speed_mps"][w, 3:5]
-    assert ev["min_gap_m"] == pytest.approx(np.min(g[np.isfinite(g)]), rel=1e-12)
-    tg = g / v
-    assert ev["min_time_gap_s"] == pytest.approx(np.min(tg[np.isfinite(tg)]), rel=1e-12)
-    assert ev["min_time_gap_s"] >= 0.8 and ev["iso15622_compliant"] is True
-    # determinism: the same scenario and seed, the same numbers
-    (tmp_path / "b").mkdir()
-    again = run_cosim_(sc, tmp_path / "b")
-    for name, arr in run.signals.items():
-        np.testing.assert_array_equal(arr, again.signals[name], err_msg=name)
-    assert again.events == run.events
+    # the minima over the two in the window, and determinism
+    _window_minima_and_rerun(ev, run, sc, tmp_path, slice(i0, i_s + 1), slice(3, 5))
 
 
 def test_the_time_space_diagram_and_the_recording_note_a_join(tmp_path: Path) -> None:
