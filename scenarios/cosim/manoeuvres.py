@@ -254,13 +254,16 @@ class Manoeuvres:
 
     def _follow_across(self, state: StringState, j: int, p: int) -> float:
         """String vehicle ``j``'s ACC law reads ``p`` (in another lane) as if it drove
-        ahead in its own, unless its sensed leader is nearer; returns that gap, m."""
+        ahead in its own, unless its sensed leader is nearer; returns that gap, m.
+        ``p`` is then its leader for the V2V link too (cooperative mode: the messages
+        come from the vehicle it follows)."""
         gap_m = float(state.pos_m[p] - self._lengths_m[p] - state.pos_m[j])
         if not state.sensed_leader[j] or gap_m < state.sensed_gap_m[j]:
             state.sensed_gap_m[j] = gap_m
             state.sensed_leader[j] = True
             state.leader_speed_mps[j] = state.speed_mps[p]
             state.leader_accel_mps2[j] = state.accel_mps2[p]
+            state.leader_index[j] = p
         return gap_m
 
     def _sense_join(self, jn: _Join, state: StringState) -> None:

@@ -709,6 +709,8 @@ def test_the_joiner_and_the_follower_read_each_other_across_the_lanes() -> None:
     man.sense(state, copy_truth=True)
     assert state.sensed_gap_m[3] == pytest.approx(220.0 - 4.2 - 221.0)  # behind: < 0
     assert (state.leader_speed_mps[3], state.leader_accel_mps2[3]) == (23.0, -0.3)
+    # ... and for the V2V link the vehicle each follows is its leader
+    assert state.leader_index[2] == 1 and state.leader_index[3] == 2
     assert man.join_gaps_m == pytest.approx((36.0, -5.2))
     assert state.gap_m[3] == 34.5
     # a car nearer ahead of the joiner in its own lane stays its leader
@@ -943,3 +945,27 @@ def test_a_join_behind_the_lead_and_at_the_back(tmp_path: Path,
     else:
         assert ev["vehicles"] == ["ego0", "ego1"] and ev["predecessor"] == "lead"
         assert ev["gap_opened_m"] > 40.0
+
+
+@pytest.mark.sumo
+def test_a_cooperative_join_takes_v2v_from_the_vehicle_followed(tmp_path: Path) -> None:
+    # Cooperative string, ideal sensor, a lossless 0.1 s link: while the follower
+    # (ego3) opens the gap behind the joiner (ego2, still in the other lane), what its
+    # ACC law reads of its leader's acceleration is the joiner's, one step earlier
+    # (ego2's message), not that of ego1 ahead of it in its own lane.
+    from scenarios.cosim.loop import run_cosim
+
+    sc = join_scenario(**{"output.plots": False, "output.recording": False,
+                          "ego.cooperative": True, "ego.sensor.kind": "ideal",
+                          "v2v.packet_loss": 0.0, "v2v.period_s": 0.1, "v2v.latency_s": 0.1})
+    (tmp_path / "a").mkdir()
+    run = run_cosim(sc, tmp_path / "a", progress=False)
+    assert run.complete and run.collisions == []
+    ev = {e["event"]: e["time_s"] for e in run.events}
+    t = np.round(run.time_s, 9)
+    k0 = int(np.searchsorted(t, ev["manoeuvre_commanded"] - 1e-9)) + 2
+    k1 = int(np.searchsorted(t, ev["manoeuvre_gap_opened"] - 1e-9))
+    assert k1 - k0 > 50
+    la, acc = run.signals["leader_accel_mps2"], run.signals["accel_mps2"]
+    np.testing.assert_array_equal(la[k0:k1, 4], acc[k0 - 1:k1 - 1, 3])
+    assert np.abs(acc[k0:k1, 3] - acc[k0:k1, 2]).max() > 0.01  # ego1 and ego2 differ
