@@ -2,15 +2,14 @@
 
 A layer below the commands: `scenarios.experiments.tune` (in the process) and the output
 worker (`scenarios.outputs.worker`, its ``tune_figure`` job) both draw it from here, so
-that neither imports the other.  matplotlib is imported when the figure is drawn, not
-with this module: the command imports it only where the figure is made.
+that neither imports the other.  matplotlib (and numpy) are imported when the figure is drawn, not
+with this module: the command line reads `PRELOAD` and starts the worker that will
+draw it before it has imported numpy.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-
-import numpy as np
 
 __all__ = ["PRELOAD", "draw_convergence"]
 
@@ -36,6 +35,7 @@ def draw_convergence(*, path: str, history: Sequence[float], paper_gains_cost: f
     kp, ki, kd, cost : float
         The tuned gains and their J (in the title).
     """
+    import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 

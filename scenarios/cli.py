@@ -885,9 +885,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     SIGTERM, SIGHUP) ended it.  Every failure is one line on stderr (bad input: one
     line per error).
     """
-    from scenarios.allocator import keep_freed_memory
+    from scenarios.process_settings import apply as apply_process_settings
 
-    keep_freed_memory()
+    apply_process_settings()
     words = list(sys.argv[1:] if argv is None else argv)
     worker = _prestarted_worker(words)
     try:

@@ -88,6 +88,7 @@ from acc_ctrl.errors import ConfigError, one_line
 from scenarios.outputs.files import atomic_write, atomic_write_text, prepare_sweep_dir
 from scenarios.outputs.jsonable import from_json_number, jsonable
 from scenarios.outputs.provenance import canonical_hash, scenario_hash
+from scenarios.process_settings import BLAS_ENV_VAR
 
 #: Longest error text a sweep keeps per run (characters).
 ERROR_LIMIT = 500
@@ -419,6 +420,8 @@ def _run_in_child(
     # the child imports scenarios.experiments.sweep from the same tree as this worker
     tree = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = os.pathsep.join(p for p in (tree, env.get("PYTHONPATH")) if p)
+    # one OpenBLAS thread (`scenarios.process_settings`): the child imports numpy first
+    env.setdefault(BLAS_ENV_VAR, "1")
     try:
         proc = subprocess.run(
             [*command, str(outcome_file)],
@@ -555,10 +558,10 @@ def is_finished(record: dict[str, Any] | None) -> bool:
 
 def _child_main(outcome_file: str) -> int:
     """Entry of a run's child process: job JSON on stdin, outcome JSON to a file."""
-    from scenarios.allocator import keep_freed_memory
+    from scenarios.process_settings import apply as apply_process_settings
 
     _die_with_parent()
-    keep_freed_memory()
+    apply_process_settings()
     job = json.loads(sys.stdin.read())
     outcome = _run_here(job)
     atomic_write_text(Path(outcome_file), json.dumps(jsonable(outcome)))

@@ -399,11 +399,11 @@ def _serve(inp: BinaryIO, out: BinaryIO, ready: Callable[[], None] = lambda: Non
 def main(argv: Sequence[str]) -> int:
     """The child: ``PARENT_PID NICENESS [MODULE ...]`` (modules imported before any job,
     in a thread of that niceness)."""
-    from scenarios.allocator import keep_freed_memory
+    from scenarios.process_settings import apply as apply_process_settings
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent(int(argv[0]))
-    keep_freed_memory()
+    apply_process_settings()
     out = os.fdopen(os.dup(sys.stdout.fileno()), "wb")
     os.dup2(sys.stderr.fileno(), sys.stdout.fileno())  # a stray print goes to stderr
     # The first job is read while the imports run: the parent's send of a run's arrays

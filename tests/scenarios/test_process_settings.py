@@ -1,4 +1,5 @@
-"""The allocator's settings (`scenarios.allocator`): applied in hev-acc's processes,
+"""The process settings (`scenarios.process_settings`).  The allocator's, applied in
+hev-acc's processes,
 they keep freed blocks for reuse: arrays of a few megabytes made again after others were
 dropped fault no pages in, where glibc's defaults (the heap's top trimmed once more
 than twice the largest block is free) fault most of them in again."""
@@ -15,7 +16,7 @@ PROBE = """
 import resource, sys
 import numpy as np
 if sys.argv[1] == "1":
-    from scenarios.allocator import keep_freed_memory
+    from scenarios.process_settings import keep_freed_memory
     assert keep_freed_memory()
 def work():  # four signals of a 100-ego run at once (3.2 MB each), then dropped
     arrays = [np.ones((4000, 100)) for _ in range(4)]
@@ -44,7 +45,28 @@ def test_freed_blocks_are_reused_without_page_faults() -> None:
 
 
 def test_it_can_be_switched_off(monkeypatch: pytest.MonkeyPatch) -> None:
-    from scenarios.allocator import keep_freed_memory
+    from scenarios.process_settings import keep_freed_memory
 
     monkeypatch.setenv("HEV_ACC_KEEP_FREED_MEMORY", "0")
     assert keep_freed_memory() is False
+
+
+def test_the_command_line_runs_one_blas_thread_unless_told_otherwise() -> None:
+    # `hev-acc` sets OPENBLAS_NUM_THREADS=1 before numpy loads (where it is not set), so
+    # OpenBLAS starts no threads of its own; a user's own setting is kept.
+    probe = (
+        "import contextlib, io, os\n"
+        "from scenarios.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    main(['--version'])\n"
+        "import numpy as np\n"
+        "a = np.ones((400, 400)); a @ a\n"
+        "print(os.environ['OPENBLAS_NUM_THREADS'], len(os.listdir('/proc/self/task')))\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    out = subprocess.run([sys.executable, "-c", probe], env=env, check=True,
+                         capture_output=True, text=True).stdout.split()
+    assert out == ["1", "1"]  # one OS thread: no BLAS threads
+    env["OPENBLAS_NUM_THREADS"] = "2"
+    out = subprocess.run([sys.executable, "-c", probe], env=env, check=True,
+                         capture_output=True, text=True).stdout.split()
+    assert out[0] == "2" and int(out[1]) >= 2  # the user's setting, and its threads
