@@ -2,9 +2,9 @@
 
 A layer below the commands: `scenarios.experiments.tune` (in the process) and the output
 worker (`scenarios.outputs.worker`, its ``tune_figure`` job) both draw it from here, so
-that neither imports the other.  matplotlib (and numpy) are imported when the figure is drawn, not
-with this module: the command line reads `PRELOAD` and starts the worker that will
-draw it before it has imported numpy.
+that neither imports the other.  matplotlib (and numpy) are imported when the figure
+is drawn, not with this module: the command line reads `PRELOAD` and starts the worker
+that will draw it before it has imported numpy.
 """
 
 from __future__ import annotations

@@ -891,18 +891,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     words = list(sys.argv[1:] if argv is None else argv)
     worker = _prestarted_worker(words)
     try:
-        return _main(argv, words, worker)
+        return _main(words, worker)
     finally:
         if worker is not None:
             worker.close()
 
 
-def _main(argv: Sequence[str] | None, words: list[str], worker: Any) -> int:
+def _main(words: list[str], worker: Any) -> int:
     from scenarios.config import settings
     from scenarios.config.errors import error_list
 
     try:
-        args = parse_args(argv)
+        args = parse_args(words)
     except SystemExit as exc:  # --help, --version, or a bad flag (already printed)
         return exc.code if isinstance(exc.code, int) else EXIT_BAD_INPUT
     args.command_line = shlex.join([PROG, *words])

@@ -14,6 +14,7 @@ import numpy as np
 
 from scenarios.config.schema import Scenario
 from scenarios.cosim.actuator import SumoActuator
+from scenarios.cosim.routes import adjacent_lane
 from scenarios.cosim.sensor import SumoSensor
 from scenarios.cosim.state import StringState
 
@@ -38,8 +39,7 @@ class CutIn:
     def __init__(self, sc: Scenario, ids: list[str], events: list[dict[str, Any]]) -> None:
         self._cfg = sc.cut_in
         self._string_lane = sc.lead.lane
-        lanes = sc.road.lanes
-        self._lane = sc.lead.lane + 1 if sc.lead.lane + 1 < lanes else sc.lead.lane - 1
+        self._lane = adjacent_lane(sc)
         self._ids = ids
         self._events = events
         self.phase = CutInPhase.PENDING if self._cfg.enabled else CutInPhase.OFF

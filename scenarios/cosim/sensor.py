@@ -225,6 +225,7 @@ class SumoSensor:
         self._seen = np.zeros(n_egos, dtype=bool)
         self._unseen = np.zeros(n_egos, dtype=bool)
         self._rank = np.arange(1, len(ids))
+        self._predecessor_index = self._rank - 1  # each ego's string predecessor
         # SUMO's step as SUMO computes it (its time is in whole milliseconds).
         self._ts = float(round(step_s * 1000.0)) / 1000.0
         self._check_every = int(check_every)
@@ -329,10 +330,8 @@ class SumoSensor:
                 la = state.leader_accel_mps2[1:]
                 la[:] = state.accel_mps2[:-1]
                 la[unseen] = 0.0
-            state.predecessor_is_leader[1:] = seen
             li = state.leader_index[1:]
-            li[:] = self._rank
-            li -= 1
+            li[:] = self._predecessor_index
             li[unseen] = -1
             return
         leader_ids = self._predecessor_ids.copy()
@@ -364,7 +363,6 @@ class SumoSensor:
             state.leader_speed_mps[j + 1] = self._get_speed(leader_ids[j])
             if accel:
                 state.leader_accel_mps2[j + 1] = self._get_acceleration(leader_ids[j])
-        state.predecessor_is_leader[1:] = match.is_predecessor
         state.leader_index[1:] = match.index
 
     def _read_spread(self, state: StringState, plant: Any) -> None:

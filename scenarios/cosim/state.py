@@ -17,7 +17,6 @@ class StringState:
         ``pos_m`` (SUMO lane position, m), ``dist_m`` (road chainage, m), ``speed_mps``,
         ``accel_mps2``, ``gap_m`` (inf: no leader in radar range), ``has_leader``,
         ``leader_speed_mps``, ``leader_accel_mps2`` (0 without a leader),
-        ``predecessor_is_leader`` (the radar leader is the string predecessor),
         ``leader_index`` (the radar leader's string index, -1: none or not of the
         string),
         ``grade_rad`` (under the car),
@@ -44,7 +43,6 @@ class StringState:
         self.has_leader = np.zeros(n, dtype=bool)
         self.leader_speed_mps = np.zeros(n)
         self.leader_accel_mps2 = np.zeros(n)
-        self.predecessor_is_leader = np.zeros(n, dtype=bool)
         self.leader_index = np.full(n, -1)
         self.sensed_gap_m = self.gap_m  # the ideal sensor; the radar stage replaces them
         self.sensed_leader = self.has_leader

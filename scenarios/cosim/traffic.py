@@ -122,10 +122,11 @@ def lane_records(lane_changes: list[dict[str, Any]], vehicles: set[str]) -> list
 
     out = []
     for c in lane_changes:
-        if c.get("vehicle") in vehicles and index(str(c.get("to", ""))) is not None:
+        to = index(str(c.get("to", "")))
+        if c.get("vehicle") in vehicles and to is not None:
             out.append({"event": "lane_changed", "vehicle": c["vehicle"],
                         "time_s": float(c["time_s"]), "from_lane": index(str(c.get("from", ""))),
-                        "to_lane": index(str(c["to"]))})
+                        "to_lane": to})
     return sorted(out, key=lambda r: r["time_s"])
 
 

@@ -177,7 +177,6 @@ def run_bank(followers: list[tuple[Scenario, np.ndarray]]) -> BankRun:
         seen = gap <= range_m
         state.gap_m[1:] = np.where(seen, gap, np.inf)
         state.has_leader[1:] = seen
-        state.predecessor_is_leader[1:] = seen
         state.leader_index[1:] = np.where(seen, predecessor, -1)
         state.leader_speed_mps[1:] = np.where(seen, lead_v[k], 0.0)
         state.leader_accel_mps2[1:] = np.where(seen, lead_a[k], 0.0)

@@ -188,7 +188,6 @@ def _following(state: StringState, v_mps: float, gap_error_m: np.ndarray, sc) ->
     state.has_leader[1:] = True
     state.leader_speed_mps[1:] = v_mps
     state.leader_accel_mps2[1:] = 0.0
-    state.predecessor_is_leader[1:] = True
     state.leader_index[1:] = np.arange(state.n - 1)
     state.grade_rad[:] = 0.0
     state.grade_ahead_rad[:] = 0.0
@@ -268,8 +267,7 @@ def _cooperative_three(period_s: float) -> tuple[Any, StringState, np.ndarray, n
 
 def test_v2v_feeds_forward_only_where_the_predecessor_leads() -> None:
     ctl, state, radar_accel, own_accel = _cooperative_three(0.1)
-    state.predecessor_is_leader[:] = [False, True, False, True]  # ego1 follows a cut-in
-    state.leader_index[:] = [-1, 0, -1, 2]
+    state.leader_index[:] = [-1, 0, -1, 2]  # ego1 follows a cut-in
     for k in range(3):  # the first message needs the latency (one step) to arrive
         state.leader_accel_mps2[:] = radar_accel
         ctl.decide(state, k)
@@ -290,7 +288,6 @@ def test_v2v_follows_the_leader_of_the_string_after_a_leave() -> None:
     for k in range(6):
         if k == 2:  # the leave
             state.leader_index[3] = 1
-            state.predecessor_is_leader[3] = False
         state.leader_accel_mps2[:] = radar_accel
         ctl.decide(state, k)
         seen.append(state.leader_accel_mps2[1:].copy())
