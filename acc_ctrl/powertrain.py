@@ -68,6 +68,8 @@ from acc_ctrl.errors import ConfigError, NumericalError, check_positive
 from acc_ctrl.params import PowertrainParams
 
 _J_PER_KWH = 3.6e6
+#: `Powertrain.run_blocks` prepares about this many values per array at once.
+_PREPARE_ELEMENTS = 50_000
 
 
 class Mode(IntEnum):
@@ -248,15 +250,35 @@ class Powertrain:
         is `step`; for larger blocks the result is identical while the window does not
         bind, and the EV / regeneration limits engage up to one block early near its
         edges, and the charge-sustaining decision (SOC below ``soc_target``) is taken on
-        the SOC at the block's start.  The co-simulation calls this once per second of
-        buffered samples, so the powertrain costs a tenth of its per-step price.
+        the SOC at the block's start.
 
         Returns
         -------
         ndarray (B, n)
             SOC at the start of each row's step.
         """
-        pt = self.pt
+        return self.run_blocks(speed_mps, traction_force_n, dt_s, block_rows=None)
+
+    def run_blocks(
+        self, speed_mps: np.ndarray, traction_force_n: np.ndarray, dt_s: float,
+        block_rows: int | None,
+    ) -> np.ndarray:
+        """`step_block` on consecutive blocks of ``block_rows`` rows of ``(R, n)`` arrays
+        (the last block may be shorter; None: one block), to the last bit the same as
+        calling it block by block.
+
+        What does not depend on the charge (the coupling's torque, speed and power, the
+        engine's and motor's limits, the EV test without its budget, the regeneration
+        the motor could take) is computed for many blocks at once; only the rest runs
+        block by block from the SOC the previous block left.  The co-simulation
+        integrates a whole run this way after its loop (blocks of one second), so the
+        powertrain costs the loop nothing.
+
+        Returns
+        -------
+        ndarray (R, n)
+            SOC at the start of each row's step.
+        """
         dt = check_positive("dt_s", dt_s)
         v = np.asarray(speed_mps, dtype=float)
         f = np.asarray(traction_force_n, dtype=float)
@@ -269,40 +291,76 @@ class Powertrain:
                 bad = np.argwhere(~np.isfinite(arr))[0]
                 raise NumericalError(signal, int(bad[1]), float(arr[tuple(bad)]))
         rows = v.shape[0]
+        block = rows if block_rows is None else int(block_rows)
+        if block < 1:
+            raise ConfigError("block_rows", block_rows, "must be >= 1")
+        soc_start = np.empty_like(v)
+        # Blocks prepared together: about PREPARE_ELEMENTS values per array (bounded memory).
+        chunk = block * max(1, _PREPARE_ELEMENTS // max(block * self.n_vehicles, 1))
+        for c0 in range(0, rows, chunk):
+            c1 = min(c0 + chunk, rows)
+            pre = self._prepare(v[c0:c1], f[c0:c1])
+            for b0 in range(0, c1 - c0, block):
+                b1 = min(b0 + block, c1 - c0)
+                soc_start[c0 + b0:c0 + b1] = self._block(
+                    {name: arr[b0:b1] for name, arr in pre.items()}, dt)
+        return soc_start
+
+    def _internal_draw(self, p_mech: np.ndarray) -> np.ndarray:
+        """Internal battery power, W, of motoring at ``p_mech`` >= 0."""
+        return p_mech / (motor_efficiency(p_mech, self.pt) * self.pt.battery_efficiency)
+
+    def _internal_store(self, p_mech: np.ndarray) -> np.ndarray:
+        """Internal battery power, W, stored by generating at ``p_mech`` >= 0."""
+        return p_mech * motor_efficiency(p_mech, self.pt) * self.pt.battery_efficiency
+
+    def _prepare(self, v: np.ndarray, f: np.ndarray) -> dict[str, np.ndarray]:
+        """The charge-independent part of the split, for rows of ``(R, n)`` arrays."""
+        pt = self.pt
         v = np.maximum(v, 0.0)
         torque_nm, omega = coupling_torque_speed(f, v, pt)
         p_c = torque_nm * omega  # coupling power in W, < 0 when braking
+        motor_cap_w = np.minimum(pt.motor_max_power_w, pt.motor_max_torque_nm * omega)
+        engine_cap_w = np.minimum(pt.engine_max_power_w, pt.engine_max_torque_nm * omega)
+        aux_battery_w = float(pt.accessory_power_w) / pt.battery_efficiency
+        traction = p_c > 0.0
+        # EV but for the discharge budget (the map is monotone enough near the operating
+        # points: the draw at p_c, checked against the budget per block).
+        ev_but_budget = (
+            traction
+            & (p_c <= pt.ev_power_threshold_w)
+            & (v <= pt.ev_max_speed_mps)
+            & (p_c <= motor_cap_w)
+        )
+        braking = p_c < 0.0
+        regen_w = np.where(braking, np.minimum(-p_c, motor_cap_w), 0.0)
+        return {
+            "v": v, "p_c": p_c, "motor_cap_w": motor_cap_w, "engine_cap_w": engine_cap_w,
+            "traction": traction, "ev_but_budget": ev_but_budget, "braking": braking,
+            "ev_draw_w": self._internal_draw(np.maximum(p_c, 0.0)) + aux_battery_w,
+            "regen_w": regen_w, "regen_store_w": self._internal_store(regen_w),
+        }
 
+    def _block(self, pre: dict[str, np.ndarray], dt: float) -> np.ndarray:
+        """One block of prepared rows from the SOC now; returns the SOC at each row's start."""
+        pt = self.pt
+        v, p_c = pre["v"], pre["p_c"]
+        motor_cap_w, engine_cap_w = pre["motor_cap_w"], pre["engine_cap_w"]
+        traction, braking = pre["traction"], pre["braking"]
+        rows = v.shape[0]
         eta_b = pt.battery_efficiency
         capacity = pt.battery_capacity_j
         # Internal battery power each row may draw / store without leaving the window.
         span_s = rows * dt
         discharge_w = np.maximum(self.soc - pt.soc_min, 0.0) * capacity / span_s
         charge_w = np.maximum(pt.soc_max - self.soc, 0.0) * capacity / span_s
-        motor_cap_w = np.minimum(pt.motor_max_power_w, pt.motor_max_torque_nm * omega)
-        engine_cap_w = np.minimum(pt.engine_max_power_w, pt.engine_max_torque_nm * omega)
         aux_w = float(pt.accessory_power_w)
         aux_battery_w = aux_w / eta_b  # internal, with the engine off
         aux_mech_w = aux_w / float(motor_efficiency(aux_w, pt)) if aux_w > 0.0 else 0.0
+        internal_draw, internal_store = self._internal_draw, self._internal_store
 
-        def internal_draw(p_mech: np.ndarray) -> np.ndarray:  # motoring at p_mech >= 0
-            return p_mech / (motor_efficiency(p_mech, pt) * eta_b)
-
-        def internal_store(p_mech: np.ndarray) -> np.ndarray:  # generating at p_mech >= 0
-            return p_mech * motor_efficiency(p_mech, pt) * eta_b
-
-        # Largest motoring power the discharge budget allows (the map is monotone enough
-        # near the operating points: solved on the rated motor power, then checked).
-        traction = p_c > 0.0
-        ev = (
-            traction
-            & (p_c <= pt.ev_power_threshold_w)
-            & (v <= pt.ev_max_speed_mps)
-            & (p_c <= motor_cap_w)
-            & (internal_draw(np.maximum(p_c, 0.0)) + aux_battery_w <= discharge_w)
-        )
+        ev = pre["ev_but_budget"] & (pre["ev_draw_w"] <= discharge_w)
         hybrid = traction & ~ev
-        braking = p_c < 0.0
 
         demand_w = np.where(hybrid, p_c + aux_mech_w, 0.0)
         p_best = engine_best_power_w(pt)
@@ -328,16 +386,17 @@ class Powertrain:
             gen_w = np.where(too_much, charge_w / eff, gen_w)
         engine_w = engine_w + gen_w
         motor_drive_w = np.where(ev, p_c, assist_w)
-        regen_w = np.where(braking, np.minimum(-p_c, motor_cap_w), 0.0)
-        too_much = internal_store(regen_w) > charge_w
+        regen_w, regen_store_w = pre["regen_w"], pre["regen_store_w"]
+        too_much = regen_store_w > charge_w
         if np.any(too_much):
             eff = motor_efficiency(regen_w, pt) * eta_b
             regen_w = np.where(too_much & braking, charge_w / eff, regen_w)
+            regen_store_w = internal_store(regen_w)
         friction_w = np.where(braking, -p_c - regen_w, 0.0)
 
         engine_off = ~hybrid
         out_j = (internal_draw(motor_drive_w) + np.where(engine_off, aux_battery_w, 0.0)) * dt
-        in_j = (internal_store(regen_w) + internal_store(gen_w)) * dt
+        in_j = (regen_store_w + internal_store(gen_w)) * dt
         soc_path = self.soc + np.cumsum((in_j - out_j) / capacity, axis=0)
         soc_start = np.vstack([self.soc[None, :], soc_path[:-1]])
         self.soc = np.clip(soc_path[-1], 0.0, 1.0)

@@ -6,7 +6,8 @@ row ``k`` once the step ``k`` is read and decided.  The first ``simulation.warmu
 are simulated but not recorded (no rows, no background samples, no energy), so
 nothing of the warm-up reaches the metrics.  The powertrain (energy and state of
 charge of the egos; no feedback on the control) integrates the recorded rows in blocks
-of `PT_BLOCK_STEPS`.
+of `PT_BLOCK_STEPS` once the loop is over (`Recorder.finish`): nothing of it is on a
+step's path.
 """
 
 from __future__ import annotations
@@ -96,7 +97,6 @@ class Recorder:
         self.background: dict[str, list[Any]] = {k: [] for k in BACKGROUND_COLUMNS}
         self._background_every = background_every
         self._powertrain = powertrain
-        self._pt_done = 0  # rows already given to the powertrain
         self.rows_done = 0
         self.speed_mismatch_mps = 0.0  # max |SUMO's realised speed - the plant's|
         self._dt_s = float(time_s[1] - time_s[0]) if time_s.size > 1 else 0.0
@@ -121,8 +121,6 @@ class Recorder:
             for name in _DECIDED:
                 b[name][r, 1:] = getattr(state, name)[1:]
         self.rows_done = r + 1
-        if self._powertrain is not None and decided and (r + 1) % PT_BLOCK_STEPS == 0:
-            self._powertrain_block(r + 1)
 
     def check_realised(self, realised_mps: np.ndarray, plant_mps: np.ndarray) -> None:
         """Keep the largest difference between SUMO's realised and the plant's speeds."""
@@ -152,14 +150,14 @@ class Recorder:
             rows["lane"].append(lane)
             rows["pos_m"].append(pos)
 
-    def _powertrain_block(self, stop: int) -> None:
-        """Energy of the egos over rows ``[done, stop)``; writes their SOC."""
-        start = self._pt_done
-        if stop > start:
+    def _powertrain_rows(self, stop: int) -> None:
+        """Energy of the egos over rows ``[0, stop)``, in blocks of `PT_BLOCK_STEPS` (the
+        last may be shorter); writes their SOC."""
+        if stop > 0:
             b = self.buffers
-            b["soc"][start:stop, 1:] = self._powertrain.step_block(
-                b["speed_mps"][start:stop, 1:], b["traction_force_n"][start:stop, 1:], self._dt_s)
-        self._pt_done = stop
+            b["soc"][:stop, 1:] = self._powertrain.run_blocks(
+                b["speed_mps"][:stop, 1:], b["traction_force_n"][:stop, 1:], self._dt_s,
+                PT_BLOCK_STEPS)
 
     def finish(self, sc: Scenario, ids: list[str], net: Any, **status: Any) -> RunData:
         """The run's `RunData`: rows recorded so far, 3-D positions from the road geometry
@@ -168,8 +166,8 @@ class Recorder:
         rows = self.rows_done
         energy: dict[str, np.ndarray] = {}
         if self._powertrain is not None:
-            # The rows not yet integrated; the last row of a run has no control.
-            self._powertrain_block(min(rows, self.buffers["pos_m"].shape[0] - 1))
+            # Every row with a control: the last row of a run has none.
+            self._powertrain_rows(min(rows, self.buffers["pos_m"].shape[0] - 1))
             energy = {k: np.asarray(v) for k, v in self._powertrain.summary().items()}
         b = self.buffers
         # No leader in radar range (the gap is inf), and the lead (its leader is not

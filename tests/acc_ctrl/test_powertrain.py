@@ -286,3 +286,34 @@ def test_block_never_overruns_the_charge_window() -> None:
     assert soc.min() >= pt.soc_min - 1e-12
     assert blk.soc.min() >= pt.soc_min - 1e-12
     assert np.all(blk.fuel_kg > 0)  # the engine took over
+
+
+@pytest.mark.parametrize("prepare_elements", [50_000, 7])
+def test_run_blocks_is_step_block_block_by_block_to_the_last_bit(
+        monkeypatch: pytest.MonkeyPatch, prepare_elements: int) -> None:
+    """The run's integration after its loop (`run_blocks`) against `step_block` called on
+    each block in turn, over rows where the charge window binds both ways, the charge
+    sustaining switches and the last block is short; with the prepared part made for
+    all rows at once and for a few blocks at a time (a chunk boundary inside the run)."""
+    import acc_ctrl.powertrain as powertrain
+
+    monkeypatch.setattr(powertrain, "_PREPARE_ELEMENTS", prepare_elements)
+    rng = np.random.default_rng(11)
+    rows, n, block, dt = 437, 3, 10, 0.1
+    v = np.abs(rng.normal(12.0, 8.0, size=(rows, n)))
+    f = rng.normal(0.0, 2500.0, size=(rows, n))
+    f[:120, 0] = 900.0  # EV demand that drains the battery of vehicle 0 to its floor
+    f[200:320, 1] = -2500.0  # regeneration that fills vehicle 1 to its ceiling
+    pt = PRIUS_POWERTRAIN
+    start_soc = np.array([pt.soc_min + 2e-4, pt.soc_max - 2e-4, pt.soc_target - 1e-3])
+    one, run = Powertrain(pt, n), Powertrain(pt, n)
+    one.reset(soc=start_soc)
+    run.reset(soc=start_soc)
+    socs = [one.step_block(v[b:b + block], f[b:b + block], dt) for b in range(0, rows, block)]
+    got = run.run_blocks(v, f, dt, block)
+    assert np.array_equal(got, np.vstack(socs))
+    assert got.min() <= pt.soc_min + 1e-3 and got.max() >= pt.soc_max - 1e-3  # both bind
+    for key, val in one.summary().items():
+        assert np.array_equal(run.summary()[key], val, equal_nan=True), key
+    assert np.array_equal(run.mode, one.mode)
+    assert np.array_equal(run.motor_power_w, one.motor_power_w)
