@@ -36,6 +36,7 @@ import numpy as np
 
 from acc_ctrl.controller import Observation
 from acc_ctrl.errors import ConfigError
+from acc_ctrl.kernels import kernels_module
 from acc_ctrl.params import PAPER_VEHICLE, FloatOrArray
 
 __all__ = ["PAPER_PID", "PidController", "PidParams", "PidState"]
@@ -156,6 +157,12 @@ class PidState:
     saturated: np.ndarray
 
 
+def _contiguous(x: Any) -> np.ndarray:
+    """``x`` as a float array (0-d for a scalar), C-contiguous."""
+    a = np.asarray(x, float)
+    return a if a.flags.c_contiguous else a.copy()
+
+
 class PidController:
     """Vectorised discrete PID (see the module docstring for the law).
 
@@ -169,17 +176,24 @@ class PidController:
         self.params = params
         # The gains and limits as arrays (0-d for a scalar): numpy combines those with an
         # array faster than Python floats, with the same doubles and so the same results.
-        self._kp = np.asarray(params.kp, float)
-        self._ki = np.asarray(params.ki, float)
-        self._kd = np.asarray(params.kd, float)
-        self._tf = np.asarray(params.derivative_filter_s, float)
-        self._u_min = np.asarray(params.u_min, float)
-        self._u_max = np.asarray(params.u_max, float)
+        # Contiguous (a column of a gains table is not): the compiled sample reads them so.
+        self._kp = _contiguous(params.kp)
+        self._ki = _contiguous(params.ki)
+        self._kd = _contiguous(params.kd)
+        self._tf = _contiguous(params.derivative_filter_s)
+        self._u_min = _contiguous(params.u_min)
+        self._u_max = _contiguous(params.u_max)
+        self._param_sizes = {a.size for a in (self._kp, self._ki, self._kd, self._tf,
+                                              self._u_min, self._u_max)}
         self._zero = np.array(0.0)
         self._dt_s = float("nan")  # the sample period of the cached constants below
         self._c_dt = np.array(0.0)
         self._tf_dt = np.array(0.0)  # Tf + dt
         self._all_true: dict[tuple[int, ...], np.ndarray] = {}  # has_prev, every vehicle
+        # The compiled sample (`acc_ctrl._kernels.pid_step`: the same operations as
+        # `step` below) for clamping or no anti-windup; None: numpy.
+        kernels = kernels_module() if params.anti_windup != "back_calculation" else None
+        self._kernel = None if kernels is None else kernels.pid_step
 
     def reset(self, n_vehicles: int, obs: Observation | None = None) -> PidState:
         """Zero integral and derivative; with ``obs`` the first step has a previous sample."""
@@ -227,9 +241,14 @@ class PidController:
             self._c_dt = np.array(float(dt_s))
             self._tf_dt = self._tf + self._c_dt
         v = np.asarray(obs.speed_mps, float)
+        has_prev = state.has_prev
+        if self._kernel is not None:
+            out = self._compiled_step(v, np.asarray(obs.desired_speed_mps, float), state,
+                                      dt_s)
+            if out is not None:
+                return out
         e = np.asarray(obs.desired_speed_mps, float) - v
         x = -v if p.derivative_on == "measurement" else e
-        has_prev = state.has_prev
         if has_prev is self._all_true.get(has_prev.shape):  # every sample has a previous one
             dx = x - state.prev_input
         else:
@@ -271,3 +290,29 @@ class PidController:
             saturated=np.broadcast_to(sat, n).copy(),
         )
         return np.broadcast_to(u, n).astype(float), new
+
+    def _compiled_step(self, v: np.ndarray, v_des: np.ndarray, state: PidState,
+                       dt_s: float) -> tuple[np.ndarray, PidState] | None:
+        """`step` by the compiled kernel where it applies (a batch of ``(n,)`` vectors,
+        every sample with a previous one); None elsewhere (the numpy code then runs)."""
+        n = v.shape
+        if (v.ndim != 1 or v_des.shape != n or state.integral.shape != n
+                or state.derivative.shape != n or state.prev_input.shape != n
+                or not (v.flags.c_contiguous and v_des.flags.c_contiguous)
+                or not self._param_sizes <= {1, n[0]}):
+            return None
+        has_prev = state.has_prev
+        all_true = self._all_true.get(n)
+        if has_prev is not all_true and not has_prev.all():
+            return None
+        if all_true is None:
+            all_true = self._all_true[n] = np.ones(n, bool)
+            all_true.flags.writeable = False
+        u, integral, deriv, x = (np.empty(n) for _ in range(4))
+        sat = np.empty(n, bool)
+        self._kernel(u, integral, deriv, x, sat, v, v_des, state.integral, state.derivative,
+                     state.prev_input, self._kp, self._ki, self._kd, self._tf, self._tf_dt,
+                     self._u_min, self._u_max, float(self._c_dt),
+                     self.params.derivative_on == "measurement",
+                     self.params.anti_windup == "clamping")
+        return u, PidState(integral, deriv, x, all_true, sat)

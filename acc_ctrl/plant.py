@@ -54,6 +54,7 @@ if TYPE_CHECKING:
 from numpy.typing import ArrayLike
 
 from acc_ctrl.errors import ConfigError, NumericalError, check_positive
+from acc_ctrl.kernels import kernels_module
 from acc_ctrl.params import VehicleParams
 
 #: Speed floor in m/s under which the power limit P / v is not evaluated (avoids 1/0).
@@ -237,6 +238,32 @@ class DelayLine:
         return self._out
 
 
+def plant_kernel(plant: HevPlant) -> Any:
+    """The compiled sub-step bound to ``plant``'s arrays, or None (numpy sub-step)."""
+    kernels = kernels_module()
+    if kernels is None:
+        return None
+    n = plant.n_vehicles
+    p = plant.params
+
+    def const(x: ArrayLike) -> np.ndarray:  # a per-vehicle constant, contiguous
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), (n,)))
+
+    arrays = {
+        "speed_mps": plant.speed_mps, "position_m": plant.position_m,
+        "traction_force_n": plant.traction_force_n, "force_cmd_n": plant.force_cmd_n,
+        "saturated": plant.saturated, "static_n": plant._static_n,
+        "gain": const(plant._gain), "inv_meq": const(plant._inv_meq),
+        "drag_per_meq": const(plant._drag_per_meq), "headwind_mps": const(p.headwind_mps),
+        "lag_decay": const(plant._lag_decay), "lag_decay_half": const(plant._lag_decay_half),
+        "brake_u": const(plant._brake_u), "max_power_w": const(p.max_power_w),
+        "max_traction_force_n": const(p.max_traction_force_n),
+    }
+    h = plant.substep_s
+    return kernels.PlantKernel(arrays, n, plant._has_wind, float(plant._c_floor), h,
+                               float(plant._c_half_h), float(plant._c_sixth_h))
+
+
 class HevPlant:
     """Nonlinear longitudinal dynamics of ``n_vehicles`` HEVs, advanced together.
 
@@ -325,6 +352,7 @@ class HevPlant:
         self._v_start = np.empty(n)
         self._last_dt_s = float("nan")
         self._last_n_sub = 0
+        self._kernel = plant_kernel(self)
         self.reset(0.0)
 
     # -- helpers ----------------------------------------------------------------------
@@ -494,12 +522,16 @@ class HevPlant:
         drag = self._drag_into
         add, subtract, multiply = np.add, np.subtract, np.multiply
         self._v_start[:] = v
+        kernel = self._kernel
         for i in range(n_sub):
             if grade_fn is not None:
                 grade = np.asarray(grade_fn(x), dtype=float)
                 _check_finite_array("grade_rad", grade)
                 self._set_grade(grade)
             u_del = self._delay.push(u_arr)
+            if kernel is not None:  # the compiled sub-step: the operations below
+                kernel.substep(u_del, i == 0)
+                continue
             # Actuator limits, as bounds on u (so a huge finite u cannot overflow C1 u).
             np.maximum(v, self._c_floor, out=u_hi)
             np.divide(p.max_power_w, u_hi, u_hi)

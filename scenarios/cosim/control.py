@@ -15,6 +15,7 @@ import numpy as np
 
 from acc_ctrl.controller import Observation
 from acc_ctrl.errors import NumericalError
+from acc_ctrl.kernels import kernels_module
 from acc_ctrl.params import VehicleParams
 from acc_ctrl.pid import PidController
 from acc_ctrl.plant import HevPlant
@@ -144,6 +145,48 @@ def acc_law(
     return v_ref, a_ref, mode
 
 
+class AccLaw:
+    """`acc_law` for a string of ``n`` egos, by the compiled kernel where it is built
+    (`acc_ctrl.kernels`: the same operations, no temporaries), else by `acc_law`."""
+
+    def __init__(self, acc: tuple[SpacingPolicy, AccParams], n: int) -> None:
+        self.acc = acc
+        policy, params = acc
+        kernels = kernels_module()
+
+        def vec(x: Any) -> np.ndarray:  # one value per ego, or one for all
+            a = np.ascontiguousarray(np.asarray(x, float).reshape(-1))
+            return a if a.size in (1, n) else np.ascontiguousarray(np.broadcast_to(a, (n,)))
+
+        law_set = np.asarray(params.set_speed_mps, float)
+        self._kernel = None if kernels is None or law_set.ndim else kernels.acc_law
+        self._law_set_mps = float(law_set) if not law_set.ndim else 0.0
+        self._params = tuple(vec(x) for x in (
+            policy.standstill_gap_m, policy.time_gap_s, params.speed_gain,
+            params.gap_gain_per_s, params.v2v_accel_gain_s, params.radar_range_m,
+            params.accel_min_mps2, params.accel_max_mps2))
+
+    def __call__(self, gap_m: np.ndarray, leader_speed_mps: np.ndarray,
+                 leader_accel_mps2: np.ndarray, has_leader: np.ndarray,
+                 speed_mps: np.ndarray, accel_mps2: np.ndarray, set_speed_mps: float,
+                 set_accel_mps2: float, feedforward_on: np.ndarray | None = None,
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(v_ref, a_ref, gap_mode)`` as `acc_law` (fresh arrays)."""
+        if self._kernel is None:
+            return acc_law(self.acc, gap_m, leader_speed_mps, leader_accel_mps2, has_leader,
+                           speed_mps, accel_mps2, set_speed_mps, set_accel_mps2,
+                           feedforward_on=feedforward_on)
+        d0, th, kv, kg, ka, range_m, a_min, a_max = self._params
+        if feedforward_on is not None:
+            ka = np.where(feedforward_on, self.acc[1].v2v_accel_gain_s, 0.0)
+        n = speed_mps.shape[0]
+        v_ref, a_ref, mode = np.empty(n), np.empty(n), np.empty(n, bool)
+        self._kernel(v_ref, a_ref, mode, gap_m, leader_speed_mps, leader_accel_mps2,
+                     has_leader, speed_mps, accel_mps2, d0, th, kv, kg, ka, range_m,
+                     a_min, a_max, self._law_set_mps, set_speed_mps, set_accel_mps2)
+        return v_ref, a_ref, mode
+
+
 def make_shaper(sc: Scenario) -> DemandShaper | None:
     """The ISO 15622 envelope of the egos' demand (``[ego.iso15622]``); None if off."""
     c = sc.ego.iso15622
@@ -241,6 +284,7 @@ class StringControl:
         self._set_speed, self._set_accel, self._set_jerk = set_speed
         self.plant_driven = plant_driven and self.n_egos > 0
         self._acc = make_acc(sc)
+        self._acc_law = AccLaw(self._acc, self.n_egos)
         self._shaper = make_shaper(sc) if plant_driven else None
         self.policy = self._acc[0]
         self.plant: Any = None
@@ -296,8 +340,8 @@ class StringControl:
             ff_on = in_string[1:] & self._v2v.valid[1:]
             state.leader_accel_mps2[1:] = np.where(ff_on, received[1:],
                                                    state.leader_accel_mps2[1:])
-        ref_v, ref_a, mode = acc_law(
-            self._acc, state.sensed_gap_m[1:], state.leader_speed_mps[1:],
+        ref_v, ref_a, mode = self._acc_law(
+            state.sensed_gap_m[1:], state.leader_speed_mps[1:],
             state.leader_accel_mps2[1:], state.sensed_leader[1:], state.speed_mps[1:],
             state.accel_mps2[1:],
             float(self._set_speed[k]), float(self._set_accel[k]), feedforward_on=ff_on,

@@ -1,0 +1,474 @@
+/* Compiled steps of acc_ctrl: the same double operations, in the same order, as the
+ * numpy code they stand in for (acc_ctrl/plant.py HevPlant.step's sub-step), so that a
+ * run gives the same numbers to the last bit with or without them.
+ *
+ * Built as the optional extension acc_ctrl._kernels (pyproject.toml); where it is
+ * missing, or HEV_ACC_KERNELS=0, the numpy code runs.  Compiled with
+ * -ffp-contract=off: a fused multiply-add would round once where numpy rounds twice.
+ *
+ * A kernel object binds the plant's own arrays once (their buffers stay exported while
+ * it lives, so numpy cannot reallocate them); a call is then one pass over the
+ * vehicles with no temporaries.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+/* ---------------------------------------------------------------- the HEV plant */
+
+enum {
+    /* written */
+    P_V, P_X, P_F, P_FORCE_CMD, P_SATURATED,
+    /* read: the step's rolling + grade force, and per-vehicle constants */
+    P_STATIC, P_GAIN, P_INV_MEQ, P_DRAG_PER_MEQ, P_HEADWIND, P_DECAY, P_DECAY_HALF,
+    P_BRAKE_U, P_MAX_POWER, P_MAX_FORCE,
+    P_NBUF
+};
+
+static const char *plant_names[P_NBUF] = {
+    "speed_mps", "position_m", "traction_force_n", "force_cmd_n", "saturated",
+    "static_n", "gain", "inv_meq", "drag_per_meq", "headwind_mps", "lag_decay",
+    "lag_decay_half", "brake_u", "max_power_w", "max_traction_force_n",
+};
+
+typedef struct {
+    PyObject_HEAD
+    Py_ssize_t n;
+    int has_wind;
+    int nbound;
+    double floor_mps, h, half_h, sixth_h;
+    Py_buffer buf[P_NBUF];
+} PlantKernel;
+
+static void
+PlantKernel_dealloc(PlantKernel *self)
+{
+    for (int i = 0; i < self->nbound; i++) {
+        PyBuffer_Release(&self->buf[i]);
+    }
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+/* Bind one array: C-contiguous, n items of double (or of bool for `saturated`). */
+static int
+bind(Py_buffer *view, PyObject *obj, const char *name, Py_ssize_t n, int is_bool,
+     int writable)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    const char *what = is_bool ? "bools" : "doubles";
+    if (PyObject_GetBuffer(obj, view, flags) < 0) {
+        PyErr_Clear();
+        PyErr_Format(PyExc_ValueError, "%s: %zd contiguous%s %s expected", name, n,
+                     writable ? ", writable" : "", what);
+        return -1;
+    }
+    Py_ssize_t item = is_bool ? 1 : (Py_ssize_t)sizeof(double);
+    const char *fmt = view->format ? view->format : "B";
+    int ok_fmt = is_bool ? (strcmp(fmt, "?") == 0) : (strcmp(fmt, "d") == 0);
+    if (!ok_fmt || view->itemsize != item || view->len != n * item) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd contiguous %s expected", name, n, what);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+static int
+PlantKernel_init(PlantKernel *self, PyObject *args, PyObject *kwds)
+{
+    PyObject *arrays;
+    Py_ssize_t n;
+    int has_wind;
+    double floor_mps, h, sixth_h, half_h;
+    static char *kwlist[] = {"arrays", "n", "has_wind", "floor_mps", "h", "half_h",
+                             "sixth_h", NULL};
+    if (self->nbound) {
+        PyErr_SetString(PyExc_RuntimeError, "PlantKernel is bound once");
+        return -1;
+    }
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "O!npdddd", kwlist, &PyDict_Type, &arrays,
+                                     &n, &has_wind, &floor_mps, &h, &half_h, &sixth_h)) {
+        return -1;
+    }
+    for (int i = 0; i < P_NBUF; i++) {
+        PyObject *obj = PyDict_GetItemString(arrays, plant_names[i]);
+        if (obj == NULL) {
+            PyErr_Format(PyExc_KeyError, "%s", plant_names[i]);
+            return -1;
+        }
+        if (bind(&self->buf[i], obj, plant_names[i], n, i == P_SATURATED,
+                 i <= P_SATURATED) < 0) {
+            return -1;
+        }
+        self->nbound = i + 1;
+    }
+    self->n = n;
+    self->has_wind = has_wind;
+    self->floor_mps = floor_mps;
+    self->h = h;
+    self->half_h = half_h;
+    self->sixth_h = sixth_h;
+    return 0;
+}
+
+#define D(i) ((double *)self->buf[(i)].buf)
+
+/* The aerodynamic deceleration of `_drag_into`: (c_d / M_eq) * air * |air|. */
+static inline double
+drag(double c, double air)
+{
+    double d = c * air;
+    return d * fabs(air);
+}
+
+/* substep(u_delayed, first): one RK4 sub-step of HevPlant.step with the delayed control
+ * `u_delayed` (n doubles); `first` starts the step's saturation flags. */
+static PyObject *
+PlantKernel_substep(PlantKernel *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "substep(u_delayed, first)");
+        return NULL;
+    }
+    Py_buffer ub;
+    if (PyObject_GetBuffer(args[0], &ub, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        return NULL;
+    }
+    if (ub.len != self->n * (Py_ssize_t)sizeof(double) || ub.format == NULL
+        || strcmp(ub.format, "d") != 0) {
+        PyBuffer_Release(&ub);
+        PyErr_SetString(PyExc_ValueError, "u_delayed: n contiguous doubles expected");
+        return NULL;
+    }
+    int first = PyObject_IsTrue(args[1]);
+    if (first < 0) {
+        PyBuffer_Release(&ub);
+        return NULL;
+    }
+    const double *u_del = (const double *)ub.buf;
+    double *v = D(P_V), *x = D(P_X), *f = D(P_F), *f_cmd_out = D(P_FORCE_CMD);
+    unsigned char *sat = (unsigned char *)self->buf[P_SATURATED].buf;
+    const double *static_n = D(P_STATIC), *gain = D(P_GAIN), *inv_meq = D(P_INV_MEQ);
+    const double *cd = D(P_DRAG_PER_MEQ), *wind = D(P_HEADWIND);
+    const double *decay = D(P_DECAY), *decay_half = D(P_DECAY_HALF);
+    const double *brake_u = D(P_BRAKE_U), *max_power = D(P_MAX_POWER);
+    const double *max_force = D(P_MAX_FORCE);
+    const double floor_mps = self->floor_mps, h = self->h, half_h = self->half_h;
+    const double sixth_h = self->sixth_h;
+    const int has_wind = self->has_wind;
+    for (Py_ssize_t i = 0; i < self->n; i++) {
+        const double vi = v[i];
+        /* Actuator limits as bounds on u. */
+        double u_hi = vi > floor_mps ? vi : floor_mps; /* np.maximum(v, floor) */
+        u_hi = max_power[i] / u_hi;
+        u_hi = u_hi < max_force[i] ? u_hi : max_force[i];
+        u_hi = u_hi / gain[i];
+        double u_clip = u_del[i] < u_hi ? u_del[i] : u_hi;
+        u_clip = u_clip > brake_u[i] ? u_clip : brake_u[i];
+        unsigned char clipped = u_clip != u_del[i];
+        sat[i] = first ? clipped : (unsigned char)(sat[i] || clipped);
+        const double f_cmd = u_clip * gain[i];
+        f_cmd_out[i] = f_cmd;
+        const double a_cmd = (f_cmd - static_n[i]) * inv_meq[i];
+        const double a_gap = (f[i] - f_cmd) * inv_meq[i];
+        /* RK4 on (v, x), as HevPlant.step. */
+        const double w = has_wind ? wind[i] : 0.0;
+        const double a1 = (a_cmd + a_gap) - drag(cd[i], has_wind ? vi + w : vi);
+        const double v2 = a1 * half_h + vi;
+        const double a_half = a_gap * decay_half[i] + a_cmd;
+        const double a2 = a_half - drag(cd[i], has_wind ? v2 + w : v2);
+        const double v3 = a2 * half_h + vi;
+        const double a3 = a_half - drag(cd[i], has_wind ? v3 + w : v3);
+        const double v4 = a3 * h + vi;
+        const double a4 = (a_gap * decay[i] + a_cmd) - drag(cd[i], has_wind ? v4 + w : v4);
+        double dv = (((a2 * 2.0) + a1) + (a3 * 2.0)) + a4;
+        double dx = (((v2 * 2.0) + vi) + (v3 * 2.0)) + v4;
+        dv *= sixth_h;
+        dx *= sixth_h;
+        double v_new = dv + vi;
+        if (v_new < 0.0) { /* stopped inside the sub-step: no reverse motion */
+            const double t_stop = h * vi / (vi - v_new);
+            dx = 0.5 * vi * t_stop;
+            v_new = 0.0;
+        }
+        v[i] = v_new;
+        x[i] += dx;
+        double fi = f[i] - f_cmd;
+        fi *= decay[i];
+        f[i] = fi + f_cmd;
+    }
+    PyBuffer_Release(&ub);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef PlantKernel_methods[] = {
+    {"substep", (PyCFunction)(void (*)(void))PlantKernel_substep, METH_FASTCALL,
+     "substep(u_delayed, first): one RK4 sub-step of the bound plant, in place."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject PlantKernelType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "acc_ctrl._kernels.PlantKernel",
+    .tp_doc = "One RK4 sub-step of HevPlant over its own arrays (bound once).",
+    .tp_basicsize = sizeof(PlantKernel),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)PlantKernel_init,
+    .tp_dealloc = (destructor)PlantKernel_dealloc,
+    .tp_methods = PlantKernel_methods,
+};
+
+/* ------------------------------------------------------- buffers of one call */
+
+typedef struct {
+    Py_buffer view[24];
+    int count;
+} Views;
+
+static void
+views_release(Views *vs)
+{
+    for (int i = 0; i < vs->count; i++) {
+        PyBuffer_Release(&vs->view[i]);
+    }
+    vs->count = 0;
+}
+
+/* args[i] as n doubles (or n bools), C-contiguous; a 1-item buffer stands for all n
+ * (`*stride` 0): a scalar parameter. */
+static void *
+get_vec(Views *vs, PyObject *obj, const char *name, Py_ssize_t n, int is_bool,
+        int writable, Py_ssize_t *stride)
+{
+    Py_buffer *view = &vs->view[vs->count];
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0) {
+        PyErr_Clear();
+        PyErr_Format(PyExc_ValueError, "%s: contiguous%s %s expected", name,
+                     writable ? ", writable" : "", is_bool ? "bools" : "doubles");
+        return NULL;
+    }
+    vs->count++;
+    Py_ssize_t item = is_bool ? 1 : (Py_ssize_t)sizeof(double);
+    const char *fmt = view->format ? view->format : "B";
+    int ok_fmt = is_bool ? (strcmp(fmt, "?") == 0) : (strcmp(fmt, "d") == 0);
+    Py_ssize_t len = view->len / item;
+    if (!ok_fmt || view->itemsize != item || (len != n && !(stride && len == 1))) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd %s expected", name, n,
+                     is_bool ? "bools" : "doubles");
+        return NULL;
+    }
+    if (stride) {
+        *stride = len == 1 ? 0 : 1;
+    }
+    return view->buf;
+}
+
+/* numpy's maximum / minimum of two doubles (NaN propagates). */
+static inline double
+np_max(double a, double b)
+{
+    return (a >= b || isnan(a)) ? a : b;
+}
+
+static inline double
+np_min(double a, double b)
+{
+    return (a <= b || isnan(a)) ? a : b;
+}
+
+/* ---------------------------------------------------------------- the ACC law */
+
+/* acc_law(v_ref, a_ref, mode, gap, leader_speed, leader_accel, has_leader, speed, accel,
+ *         standstill_gap, time_gap, speed_gain, gap_gain, v2v_gain, radar_range,
+ *         accel_min, accel_max, law_set_speed, set_speed, set_accel)
+ *
+ * acc_ctrl.spacing.acc_reference with the law's own set speed ``law_set_speed``, then
+ * scenarios.cosim.control.acc_law's set speed of the step: the outputs (n doubles, n
+ * doubles, n bools) written in place.  Parameters: n values or one for all. */
+static PyObject *
+acc_law(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)module;
+    if (nargs != 20) {
+        PyErr_SetString(PyExc_TypeError, "acc_law takes 20 arguments");
+        return NULL;
+    }
+    Views vs = {.count = 0};
+    Py_buffer probe;
+    if (PyObject_GetBuffer(args[3], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+        return NULL;
+    }
+    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&probe);
+    Py_ssize_t s_d0, s_th, s_kv, s_kg, s_ka, s_rng, s_amin, s_amax;
+    double *v_ref = get_vec(&vs, args[0], "v_ref", n, 0, 1, NULL);
+    double *a_ref = v_ref ? get_vec(&vs, args[1], "a_ref", n, 0, 1, NULL) : NULL;
+    unsigned char *mode = a_ref ? get_vec(&vs, args[2], "mode", n, 1, 1, NULL) : NULL;
+    const double *gap = mode ? get_vec(&vs, args[3], "gap_m", n, 0, 0, NULL) : NULL;
+    const double *vl = gap ? get_vec(&vs, args[4], "leader_speed_mps", n, 0, 0, NULL) : NULL;
+    const double *al = vl ? get_vec(&vs, args[5], "leader_accel_mps2", n, 0, 0, NULL) : NULL;
+    const unsigned char *lead = al ? get_vec(&vs, args[6], "has_leader", n, 1, 0, NULL)
+                                   : NULL;
+    const double *v = lead ? get_vec(&vs, args[7], "speed_mps", n, 0, 0, NULL) : NULL;
+    const double *a = v ? get_vec(&vs, args[8], "accel_mps2", n, 0, 0, NULL) : NULL;
+    const double *d0 = a ? get_vec(&vs, args[9], "standstill_gap_m", n, 0, 0, &s_d0) : NULL;
+    const double *th = d0 ? get_vec(&vs, args[10], "time_gap_s", n, 0, 0, &s_th) : NULL;
+    const double *kv = th ? get_vec(&vs, args[11], "speed_gain", n, 0, 0, &s_kv) : NULL;
+    const double *kg = kv ? get_vec(&vs, args[12], "gap_gain_per_s", n, 0, 0, &s_kg) : NULL;
+    const double *ka = kg ? get_vec(&vs, args[13], "v2v_accel_gain_s", n, 0, 0, &s_ka)
+                          : NULL;
+    const double *rng = ka ? get_vec(&vs, args[14], "radar_range_m", n, 0, 0, &s_rng) : NULL;
+    const double *amin = rng ? get_vec(&vs, args[15], "accel_min_mps2", n, 0, 0, &s_amin)
+                             : NULL;
+    const double *amax = amin ? get_vec(&vs, args[16], "accel_max_mps2", n, 0, 0, &s_amax)
+                              : NULL;
+    if (amax == NULL) {
+        views_release(&vs);
+        return NULL;
+    }
+    const double law_set = PyFloat_AsDouble(args[17]);
+    const double set_speed = PyFloat_AsDouble(args[18]);
+    const double set_accel = PyFloat_AsDouble(args[19]);
+    if (PyErr_Occurred()) {
+        views_release(&vs);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double vi = v[i], ai = a[i], gi = gap[i], vli = vl[i], ali = al[i];
+        const double kvi = kv[i * s_kv], kgi = kg[i * s_kg], thi = th[i * s_th];
+        const double gap_err = gi - (d0[i * s_d0] + thi * np_max(vi, 0.0));
+        const double v_gap = ((vi + kvi * (vli - vi)) + kgi * gap_err) + ka[i * s_ka] * ali;
+        const double a_gap = (ai + kvi * (ali - ai)) + kgi * ((vli - vi) - thi * ai);
+        const int seen = lead[i] && isfinite(gi) && gi <= rng[i * s_rng];
+        const int gap_mode = seen && v_gap < law_set;
+        double vr = gap_mode ? np_max(v_gap, 0.0) : law_set;
+        double ar = (gap_mode && v_gap > 0.0) ? a_gap : 0.0;
+        ar = np_min(np_max(ar, amin[i * s_amin]), amax[i * s_amax]);
+        const int m = gap_mode && vr < set_speed;
+        v_ref[i] = m ? vr : set_speed;
+        a_ref[i] = m ? ar : set_accel;
+        mode[i] = (unsigned char)m;
+    }
+    views_release(&vs);
+    Py_RETURN_NONE;
+}
+
+/* ------------------------------------------------------------------- the PID */
+
+/* pid_step(u, integral_out, derivative_out, input_out, saturated_out,
+ *          speed, desired_speed, integral, derivative, prev_input,
+ *          kp, ki, kd, tf, tf_dt, u_min, u_max, dt, on_measurement, clamping)
+ *
+ * acc_ctrl.pid.PidController.step where every sample has a previous one, with
+ * clamping or no anti-windup: the control and the next state written in place. */
+static PyObject *
+pid_step(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)module;
+    if (nargs != 20) {
+        PyErr_SetString(PyExc_TypeError, "pid_step takes 20 arguments");
+        return NULL;
+    }
+    Views vs = {.count = 0};
+    Py_buffer probe;
+    if (PyObject_GetBuffer(args[5], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+        return NULL;
+    }
+    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&probe);
+    Py_ssize_t s_kp, s_ki, s_kd, s_tf, s_tfdt, s_lo, s_hi;
+    double *u = get_vec(&vs, args[0], "u", n, 0, 1, NULL);
+    double *integral_out = u ? get_vec(&vs, args[1], "integral", n, 0, 1, NULL) : NULL;
+    double *deriv_out = integral_out ? get_vec(&vs, args[2], "derivative", n, 0, 1, NULL)
+                                     : NULL;
+    double *input_out = deriv_out ? get_vec(&vs, args[3], "prev_input", n, 0, 1, NULL)
+                                  : NULL;
+    unsigned char *sat = input_out ? get_vec(&vs, args[4], "saturated", n, 1, 1, NULL) : NULL;
+    const double *v = sat ? get_vec(&vs, args[5], "speed_mps", n, 0, 0, NULL) : NULL;
+    const double *vd = v ? get_vec(&vs, args[6], "desired_speed_mps", n, 0, 0, NULL) : NULL;
+    const double *integral = vd ? get_vec(&vs, args[7], "state.integral", n, 0, 0, NULL)
+                                : NULL;
+    const double *deriv = integral ? get_vec(&vs, args[8], "state.derivative", n, 0, 0, NULL)
+                                   : NULL;
+    const double *prev = deriv ? get_vec(&vs, args[9], "state.prev_input", n, 0, 0, NULL)
+                               : NULL;
+    const double *kp = prev ? get_vec(&vs, args[10], "kp", n, 0, 0, &s_kp) : NULL;
+    const double *ki = kp ? get_vec(&vs, args[11], "ki", n, 0, 0, &s_ki) : NULL;
+    const double *kd = ki ? get_vec(&vs, args[12], "kd", n, 0, 0, &s_kd) : NULL;
+    const double *tf = kd ? get_vec(&vs, args[13], "derivative_filter_s", n, 0, 0, &s_tf)
+                          : NULL;
+    const double *tf_dt = tf ? get_vec(&vs, args[14], "tf_dt", n, 0, 0, &s_tfdt) : NULL;
+    const double *lo = tf_dt ? get_vec(&vs, args[15], "u_min", n, 0, 0, &s_lo) : NULL;
+    const double *hi = lo ? get_vec(&vs, args[16], "u_max", n, 0, 0, &s_hi) : NULL;
+    if (hi == NULL) {
+        views_release(&vs);
+        return NULL;
+    }
+    const double dt = PyFloat_AsDouble(args[17]);
+    const int on_measurement = PyObject_IsTrue(args[18]);
+    const int clamping = PyObject_IsTrue(args[19]);
+    if (PyErr_Occurred() || on_measurement < 0 || clamping < 0) {
+        views_release(&vs);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double vi = v[i];
+        const double e = vd[i] - vi;
+        const double x = on_measurement ? -vi : e;
+        const double dx = x - prev[i];
+        const double d = (tf[i * s_tf] * deriv[i] + kd[i * s_kd] * dx) / tf_dt[i * s_tfdt];
+        const double u_raw = (kp[i * s_kp] * e + integral[i]) + d;
+        const double ui = np_min(np_max(u_raw, lo[i * s_lo]), hi[i * s_hi]);
+        double inc = (ki[i * s_ki] * e) * dt;
+        if (clamping) {
+            const double r = u_raw - ui;
+            const int sr = (r > 0.0) - (r < 0.0), si = (inc > 0.0) - (inc < 0.0);
+            if (sr * si > 0) { /* clipped, and the increment pushes further out */
+                inc = 0.0;
+            }
+        }
+        u[i] = ui;
+        sat[i] = (unsigned char)(ui != u_raw);
+        integral_out[i] = integral[i] + inc;
+        deriv_out[i] = d;
+        input_out[i] = x;
+    }
+    views_release(&vs);
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef kernels_methods[] = {
+    {"acc_law", (PyCFunction)(void (*)(void))acc_law, METH_FASTCALL,
+     "The ACC law of a step for n vehicles, outputs in place (see the source)."},
+    {"pid_step", (PyCFunction)(void (*)(void))pid_step, METH_FASTCALL,
+     "One PID sample for n vehicles, outputs in place (see the source)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef kernels_module = {
+    PyModuleDef_HEAD_INIT, "_kernels",
+    "Compiled steps of acc_ctrl (the same operations as their numpy code).", -1,
+    kernels_methods,
+};
+
+PyMODINIT_FUNC
+PyInit__kernels(void)
+{
+    if (PyType_Ready(&PlantKernelType) < 0) {
+        return NULL;
+    }
+    PyObject *m = PyModule_Create(&kernels_module);
+    if (m == NULL) {
+        return NULL;
+    }
+    Py_INCREF(&PlantKernelType);
+    if (PyModule_AddObject(m, "PlantKernel", (PyObject *)&PlantKernelType) < 0) {
+        Py_DECREF(&PlantKernelType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

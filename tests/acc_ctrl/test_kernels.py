@@ -1,0 +1,236 @@
+"""The compiled steps (acc_ctrl._kernels) against the numpy code they stand in for, to the
+last bit.
+
+CI sets ``HEV_ACC_REQUIRE_KERNELS=1``: there the extension must have been built (a
+missing compiler would otherwise only make the runs slower, silently).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import numpy as np
+import pytest
+
+from acc_ctrl import kernels as kernels_mod
+from acc_ctrl.params import PAPER_VEHICLE
+from acc_ctrl.plant import HevPlant
+
+KERNELS = kernels_mod.kernels_module()
+needs_kernels = pytest.mark.skipif(KERNELS is None and not os.environ.get(
+    "HEV_ACC_REQUIRE_KERNELS"), reason="acc_ctrl._kernels is not built")
+
+#: The plant's state after a step: what the co-simulation and the tests read.
+STATE = ("speed_mps", "position_m", "traction_force_n", "accel_mps2", "saturated",
+         "u_delayed", "force_cmd_n")
+
+
+def test_kernels_are_built_where_required() -> None:
+    if os.environ.get("HEV_ACC_REQUIRE_KERNELS"):
+        assert KERNELS is not None, "acc_ctrl._kernels did not build (a C compiler?)"
+
+
+def _pair(params, n, substep_s, monkeypatch):  # the compiled plant and the numpy one
+    compiled = HevPlant(params, n, substep_s=substep_s)
+    with monkeypatch.context() as m:
+        m.setenv(kernels_mod.KERNELS_ENV_VAR, "0")
+        reference = HevPlant(params, n, substep_s=substep_s)
+    assert compiled._kernel is not None and reference._kernel is None
+    return compiled, reference
+
+
+def _same(a: HevPlant, b: HevPlant, where: str) -> None:
+    for name in STATE:
+        x, y = getattr(a, name), getattr(b, name)
+        assert np.array_equal(x, y), f"{name} differs {where}: {x} != {y}"
+
+
+@needs_kernels
+@pytest.mark.parametrize("wind", [0.0, 1])
+@pytest.mark.parametrize("substep_s", [0.1, 0.02])
+def test_plant_substep_is_the_numpy_substep_to_the_last_bit(
+        monkeypatch: pytest.MonkeyPatch, wind: float, substep_s: float) -> None:
+    """Per-vehicle parameters, delays of several lengths, hard braking to a stop inside a
+    sub-step (and held there), the power, traction and brake limits clipping, grades
+    both ways, a headwind: every state array equal after every step."""
+    rng = np.random.default_rng(7)
+    n = 9
+    params = PAPER_VEHICLE.replace(
+        mass_kg=rng.uniform(1200.0, 2200.0, n), equivalent_mass_kg=rng.uniform(1250.0, 2300.0, n),
+        actuator_lag_s=rng.uniform(0.2, 1.5, n),
+        actuator_delay_s=substep_s * rng.integers(0, 4, n),
+        max_power_w=rng.uniform(30e3, 90e3, n),
+        headwind_mps=wind * rng.uniform(-4.0, 4.0, n))
+    compiled, reference = _pair(params, n, substep_s, monkeypatch)
+    v0 = rng.uniform(0.0, 30.0, n)
+    grade0 = rng.uniform(-0.06, 0.06, n)
+    compiled.reset(v0, grade0)
+    reference.reset(v0, grade0)
+    clipped = stopped = 0
+    for k in range(300):
+        u = rng.normal(0.0, 8.0, n)  # |C1 u| beyond the limits now and then
+        u[k % n] = -40.0  # full braking for one car at a time: stops inside sub-steps
+        grade = rng.uniform(-0.08, 0.08, n)
+        compiled.step(u, grade, 0.1)
+        reference.step(u, grade, 0.1)
+        _same(compiled, reference, f"at step {k}")
+        clipped += int(compiled.saturated.sum())
+        stopped += int(np.count_nonzero(compiled.speed_mps == 0.0))
+    assert clipped > 50 and stopped > 20  # both branches were taken
+
+
+@needs_kernels
+def test_plant_substep_follows_a_grade_function(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``grade_fn`` (the grade under the car at every sub-step) and a scalar ``u``."""
+    compiled, reference = _pair(PAPER_VEHICLE, 3, 0.01, monkeypatch)
+
+    def road(x):
+        return 0.05 * np.sin(x / 40.0)
+
+    for p in (compiled, reference):
+        p.reset(np.array([5.0, 15.0, 25.0]), road(np.zeros(3)))
+    for k in range(200):
+        u = 3.0 * np.sin(k / 9.0)
+        compiled.step(u, None, 0.1, grade_fn=road)
+        reference.step(u, None, 0.1, grade_fn=road)
+        _same(compiled, reference, f"at step {k}")
+
+
+@needs_kernels
+def test_plant_kernel_refuses_arrays_it_cannot_bind() -> None:
+    good = {name: np.zeros(3) for name in (
+        "speed_mps", "position_m", "traction_force_n", "force_cmd_n", "static_n", "gain",
+        "inv_meq", "drag_per_meq", "headwind_mps", "lag_decay", "lag_decay_half", "brake_u",
+        "max_power_w", "max_traction_force_n")}
+    good["saturated"] = np.zeros(3, bool)
+    KERNELS.PlantKernel(good, 3, False, 0.1, 0.1, 0.05, 0.1 / 6)
+    for name, bad in (("gain", np.zeros(4)), ("saturated", np.zeros(3)),
+                      ("speed_mps", np.zeros(6)[::2]), ("inv_meq", np.zeros(3, np.float32))):
+        with pytest.raises(ValueError, match=name):
+            KERNELS.PlantKernel({**good, name: bad}, 3, False, 0.1, 0.1, 0.05, 0.1 / 6)
+    with pytest.raises(KeyError, match="lag_decay"):
+        KERNELS.PlantKernel({k: v for k, v in good.items() if k != "lag_decay"}, 3, False,
+                            0.1, 0.1, 0.05, 0.1 / 6)
+    kernel = KERNELS.PlantKernel(good, 3, False, 0.1, 0.1, 0.05, 0.1 / 6)
+    with pytest.raises(ValueError, match="u_delayed"):
+        kernel.substep(np.zeros(2), True)
+
+
+def _pid_pair(params, monkeypatch):  # the compiled PID and the numpy one
+    from acc_ctrl.pid import PidController
+
+    compiled = PidController(params)
+    with monkeypatch.context() as m:
+        m.setenv(kernels_mod.KERNELS_ENV_VAR, "0")
+        reference = PidController(params)
+    assert compiled._kernel is not None and reference._kernel is None
+    return compiled, reference
+
+
+@needs_kernels
+@pytest.mark.parametrize("anti_windup", ["clamping", "none"])
+@pytest.mark.parametrize("derivative_on", ["measurement", "error"])
+@pytest.mark.parametrize("per_vehicle", [False, True])
+def test_pid_sample_is_the_numpy_sample_to_the_last_bit(
+        monkeypatch: pytest.MonkeyPatch, anti_windup: str, derivative_on: str,
+        per_vehicle: bool) -> None:
+    """Scalar and per-vehicle gains and limits, the output clipped both ways with the
+    integral clamped (or not): u and every state array equal after every sample."""
+    from acc_ctrl.controller import Observation
+    from acc_ctrl.pid import PAPER_PID
+
+    rng = np.random.default_rng(5)
+    n = 7
+
+    def gain(x: float):
+        return rng.uniform(0.5, 1.5, n) * x if per_vehicle else x
+
+    params = dataclasses.replace(
+        PAPER_PID,
+        kp=gain(PAPER_PID.kp), ki=gain(PAPER_PID.ki), kd=gain(PAPER_PID.kd + 0.3),
+        derivative_filter_s=gain(0.05), u_min=-rng.uniform(2.0, 6.0, n),
+        u_max=rng.uniform(2.0, 6.0, n) if per_vehicle else 4.0,
+        derivative_on=derivative_on, anti_windup=anti_windup)
+    compiled, reference = _pid_pair(params, monkeypatch)
+    v = rng.uniform(5.0, 25.0, n)
+    obs = Observation.simple(v, v + 1.0)
+    states = [pid.reset(n, obs) for pid in (compiled, reference)]
+    clipped = 0
+    for k in range(400):
+        v = v + rng.normal(0.0, 0.3, n)
+        obs = Observation.simple(v, v + rng.normal(0.0, 3.0, n))
+        (u1, s1), (u2, s2) = (pid.step(obs, st, 0.1)
+                              for pid, st in zip((compiled, reference), states, strict=True))
+        assert np.array_equal(u1, u2), f"u at sample {k}"
+        for name in ("integral", "derivative", "prev_input", "has_prev", "saturated"):
+            assert np.array_equal(getattr(s1, name), getattr(s2, name)), f"{name} at {k}"
+        states = [s1, s2]
+        clipped += int(s1.saturated.sum())
+    assert clipped > 100
+
+
+@needs_kernels
+@pytest.mark.parametrize("per_ego", [False, True])
+@pytest.mark.parametrize("feedforward", [False, True])
+def test_acc_law_is_the_numpy_law_to_the_last_bit(per_ego: bool, feedforward: bool) -> None:
+    """Leaders near, far, beyond the radar's range and none (an infinite gap), speeds at
+    standstill, the step's set speed binding, the comfort limits clipping, V2V held or
+    not: the three outputs equal to `acc_law`'s."""
+    from acc_ctrl.spacing import AccParams, SpacingPolicy
+    from scenarios.cosim.control import AccLaw, acc_law
+
+    rng = np.random.default_rng(9)
+    n = 11
+
+    def per(x: float, spread: float):
+        return x * rng.uniform(1.0 - spread, 1.0 + spread, n) if per_ego else x
+
+    policy = SpacingPolicy(standstill_gap_m=per(2.0, 0.3), time_gap_s=per(1.4, 0.3))
+    params = AccParams(set_speed_mps=1e6, radar_range_m=150.0,
+                       gap_gain_per_s=per(0.25, 0.4), speed_gain=per(0.9, 0.1),
+                       v2v_accel_gain_s=per(0.6, 0.2) if feedforward else 0.0,
+                       accel_min_mps2=-3.0, accel_max_mps2=2.0)
+    law = AccLaw((policy, params), n)
+    assert law._kernel is not None
+    modes = set()
+    for k in range(300):
+        gap = rng.uniform(-2.0, 200.0, n)
+        gap[k % n] = np.inf
+        lead = rng.random(n) > 0.1
+        v = np.maximum(rng.normal(15.0, 10.0, n), 0.0)
+        v[(k + 3) % n] = 0.0
+        args = (gap, v + rng.normal(0.0, 4.0, n), rng.normal(0.0, 2.0, n), lead, v,
+                rng.normal(0.0, 1.5, n), float(rng.uniform(10.0, 35.0)),
+                float(rng.normal(0.0, 0.3)))
+        ff = rng.random(n) > 0.4 if feedforward else None
+        got = law(*args, feedforward_on=ff)
+        want = acc_law((policy, params), *args, feedforward_on=ff)
+        for name, x, y in zip(("v_ref", "a_ref", "mode"), got, want, strict=True):
+            assert x.dtype == y.dtype and np.array_equal(x, y), f"{name} at {k}: {x} != {y}"
+        modes.update(got[2].tolist())
+        assert got[1].min() >= -3.0 and got[1].max() <= 2.0
+    assert modes == {True, False}
+
+
+@needs_kernels
+def test_pid_gains_from_a_table_column_take_the_compiled_sample(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Gains given as columns of a (candidates, 3) table (not contiguous, as the paper's
+    tuner passes them) and a scalar limit: the compiled sample runs and equals numpy's."""
+    from acc_ctrl.controller import Observation
+    from acc_ctrl.pid import PAPER_PID
+
+    table = np.array([[0.9, 0.05, 0.1], [1.4, 0.2, 0.0], [2.0, 0.1, 0.4]])
+    params = dataclasses.replace(PAPER_PID, kp=table[:, 0], ki=table[:, 1], kd=table[:, 2])
+    compiled, reference = _pid_pair(params, monkeypatch)
+    calls = []
+    kernel = compiled._kernel
+    monkeypatch.setattr(compiled, "_kernel", lambda *a: calls.append(1) or kernel(*a))
+    v = np.array([10.0, 20.0, 30.0])
+    obs = Observation.simple(v, v + np.array([2.0, -3.0, 0.5]))
+    s1, s2 = compiled.reset(3, obs), reference.reset(3, obs)
+    for _ in range(50):
+        (u1, s1), (u2, s2) = compiled.step(obs, s1, 0.1), reference.step(obs, s2, 0.1)
+        assert np.array_equal(u1, u2) and np.array_equal(s1.integral, s2.integral)
+    assert len(calls) == 50
