@@ -440,11 +440,138 @@ pid_step(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
     Py_RETURN_NONE;
 }
 
+/* ------------------------------------------------------------------ the radar */
+
+/* radar_measure(ring_r, ring_rr, ring_seen, gap, rel_speed, bearing, noise_r, noise_rr,
+ *               half_fov, range_bias, range_rate_bias, range_noise, range_rate_noise)
+ *
+ * acc_ctrl.radar.Radar._measure into one slot of the rings, with the standard-normal
+ * draws given (n each, or None without noise): detect, add bias and noise. */
+static PyObject *
+radar_measure(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)module;
+    if (nargs != 13) {
+        PyErr_SetString(PyExc_TypeError, "radar_measure takes 13 arguments");
+        return NULL;
+    }
+    Views vs = {.count = 0};
+    Py_buffer probe;
+    if (PyObject_GetBuffer(args[3], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+        return NULL;
+    }
+    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&probe);
+    const int noisy = args[6] != Py_None;
+    double *out_r = get_vec(&vs, args[0], "ring_r", n, 0, 1, NULL);
+    double *out_rr = out_r ? get_vec(&vs, args[1], "ring_rr", n, 0, 1, NULL) : NULL;
+    unsigned char *out_seen = out_rr ? get_vec(&vs, args[2], "ring_seen", n, 1, 1, NULL)
+                                     : NULL;
+    const double *gap = out_seen ? get_vec(&vs, args[3], "gap_m", n, 0, 0, NULL) : NULL;
+    const double *rel = gap ? get_vec(&vs, args[4], "rel_speed_mps", n, 0, 0, NULL) : NULL;
+    const double *bearing = rel ? get_vec(&vs, args[5], "bearing_rad", n, 0, 0, NULL) : NULL;
+    const double *nr = NULL, *nrr = NULL;
+    if (bearing && noisy) {
+        nr = get_vec(&vs, args[6], "noise_r", n, 0, 0, NULL);
+        nrr = nr ? get_vec(&vs, args[7], "noise_rr", n, 0, 0, NULL) : NULL;
+    }
+    if (bearing == NULL || (noisy && nrr == NULL)) {
+        views_release(&vs);
+        return NULL;
+    }
+    const double half_fov = PyFloat_AsDouble(args[8]);
+    const double r_bias = PyFloat_AsDouble(args[9]), rr_bias = PyFloat_AsDouble(args[10]);
+    const double sr = PyFloat_AsDouble(args[11]), srr = PyFloat_AsDouble(args[12]);
+    if (PyErr_Occurred()) {
+        views_release(&vs);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const int seen = fabs(bearing[i]) <= half_fov && isfinite(gap[i]);
+        double r = gap[i] + r_bias;
+        double rr = rel[i] + rr_bias;
+        if (noisy) {
+            r += sr * nr[i];
+            rr += srr * nrr[i];
+        }
+        out_seen[i] = (unsigned char)seen;
+        out_r[i] = seen ? r : INFINITY;
+        out_rr[i] = seen ? rr : 0.0;
+    }
+    views_release(&vs);
+    Py_RETURN_NONE;
+}
+
+/* radar_filter(leader_speed, leader_accel, prev_v_hat, prev_r, prev_seen,
+ *              r, rr, seen, ego_speed, c, g, gate, travel_s) -> new tracks
+ *
+ * The report of acc_ctrl.radar.Radar.step with the filtered acceleration estimate
+ * (any estimator but the tracker; after the first step): the leader's speed and the
+ * filtered acceleration, the new tracks (counted), the previous values updated. */
+static PyObject *
+radar_filter(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)module;
+    if (nargs != 13) {
+        PyErr_SetString(PyExc_TypeError, "radar_filter takes 13 arguments");
+        return NULL;
+    }
+    Views vs = {.count = 0};
+    Py_buffer probe;
+    if (PyObject_GetBuffer(args[5], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+        return NULL;
+    }
+    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&probe);
+    double *speed = get_vec(&vs, args[0], "leader_speed_mps", n, 0, 1, NULL);
+    double *accel = speed ? get_vec(&vs, args[1], "leader_accel_mps2", n, 0, 1, NULL) : NULL;
+    double *prev_v_hat = accel ? get_vec(&vs, args[2], "prev_v_hat", n, 0, 1, NULL) : NULL;
+    double *prev_r = prev_v_hat ? get_vec(&vs, args[3], "prev_r", n, 0, 1, NULL) : NULL;
+    unsigned char *prev_seen = prev_r ? get_vec(&vs, args[4], "prev_seen", n, 1, 1, NULL)
+                                      : NULL;
+    const double *r = prev_seen ? get_vec(&vs, args[5], "r", n, 0, 0, NULL) : NULL;
+    const double *rr = r ? get_vec(&vs, args[6], "rr", n, 0, 0, NULL) : NULL;
+    const unsigned char *seen = rr ? get_vec(&vs, args[7], "seen", n, 1, 0, NULL) : NULL;
+    const double *v = seen ? get_vec(&vs, args[8], "ego_speed_mps", n, 0, 0, NULL) : NULL;
+    if (v == NULL) {
+        views_release(&vs);
+        return NULL;
+    }
+    const double c = PyFloat_AsDouble(args[9]), g = PyFloat_AsDouble(args[10]);
+    const double gate = PyFloat_AsDouble(args[11]), travel = PyFloat_AsDouble(args[12]);
+    if (PyErr_Occurred()) {
+        views_release(&vs);
+        return NULL;
+    }
+    Py_ssize_t new_tracks = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double v_hat = v[i] + rr[i];
+        const int jump = fabs(r[i] - prev_r[i]) > gate + fabs(rr[i]) * travel;
+        const int is_new = seen[i] && (!prev_seen[i] || jump);
+        new_tracks += is_new;
+        double a = accel[i] * c;
+        a += g * (v_hat - prev_v_hat[i]);
+        accel[i] = (is_new || !seen[i]) ? 0.0 : a;
+        speed[i] = seen[i] ? v_hat : 0.0;
+        prev_v_hat[i] = v_hat;
+        if (seen[i]) {
+            prev_r[i] = r[i];
+        }
+        prev_seen[i] = seen[i];
+    }
+    views_release(&vs);
+    return PyLong_FromSsize_t(new_tracks);
+}
+
 static PyMethodDef kernels_methods[] = {
     {"acc_law", (PyCFunction)(void (*)(void))acc_law, METH_FASTCALL,
      "The ACC law of a step for n vehicles, outputs in place (see the source)."},
     {"pid_step", (PyCFunction)(void (*)(void))pid_step, METH_FASTCALL,
      "One PID sample for n vehicles, outputs in place (see the source)."},
+    {"radar_measure", (PyCFunction)(void (*)(void))radar_measure, METH_FASTCALL,
+     "One radar cycle into a slot of the rings (see the source)."},
+    {"radar_filter", (PyCFunction)(void (*)(void))radar_filter, METH_FASTCALL,
+     "The radar's report with the filtered acceleration (see the source)."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -505,6 +505,9 @@ class HevPlant:
             grade = np.asarray(grade_rad, dtype=float)
             _check_finite_array("grade_rad", grade)
             self._set_grade(grade)
+        if self._kernel is not None:
+            self._compiled_substeps(u_arr, n_sub, grade_fn)
+            return
 
         p = self.params
         h = self.substep_s
@@ -522,16 +525,12 @@ class HevPlant:
         drag = self._drag_into
         add, subtract, multiply = np.add, np.subtract, np.multiply
         self._v_start[:] = v
-        kernel = self._kernel
         for i in range(n_sub):
             if grade_fn is not None:
                 grade = np.asarray(grade_fn(x), dtype=float)
                 _check_finite_array("grade_rad", grade)
                 self._set_grade(grade)
             u_del = self._delay.push(u_arr)
-            if kernel is not None:  # the compiled sub-step: the operations below
-                kernel.substep(u_del, i == 0)
-                continue
             # Actuator limits, as bounds on u (so a huge finite u cannot overflow C1 u).
             np.maximum(v, self._c_floor, out=u_hi)
             np.divide(p.max_power_w, u_hi, u_hi)
@@ -589,10 +588,31 @@ class HevPlant:
             f -= f_cmd  # F <- F_cmd + (F - F_cmd) exp(-h / T), in place
             f *= decay
             f += f_cmd
-        self.u_delayed[:] = u_del
-        np.subtract(v, self._v_start, out=self.accel_mps2)
+        self._end_step(u_del, n_sub)
+
+    def _end_step(self, u_delayed: np.ndarray, n_sub: int) -> None:
+        """After the sub-steps: the last delayed control, the step's mean acceleration,
+        the clock."""
+        h = self.substep_s
+        self.u_delayed[:] = u_delayed
+        np.subtract(self.speed_mps, self._v_start, out=self.accel_mps2)
         self.accel_mps2 /= n_sub * h
         self.time_s += n_sub * h
+
+    def _compiled_substeps(self, u: np.ndarray, n_sub: int,
+                           grade_fn: Callable[[np.ndarray], ArrayLike] | None) -> None:
+        """The sub-steps of `step` by the compiled kernel (`plant_kernel`): the same
+        operations as the numpy loop of `step`, the same bookkeeping after it."""
+        kernel = self._kernel
+        self._v_start[:] = self.speed_mps
+        for i in range(n_sub):
+            if grade_fn is not None:
+                grade = np.asarray(grade_fn(self.position_m), dtype=float)
+                _check_finite_array("grade_rad", grade)
+                self._set_grade(grade)
+            u_del = self._delay.push(u)
+            kernel.substep(u_del, i == 0)
+        self._end_step(u_del, n_sub)
 
 
 # -- python-control form ------------------------------------------------------------------

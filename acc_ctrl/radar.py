@@ -130,6 +130,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from acc_ctrl.errors import ConfigError
+from acc_ctrl.kernels import kernels_module
 
 __all__ = ["ESTIMATORS", "LRR3_CYCLE_S", "TRACKER_JERK_PSD", "TRACK_GATE_M", "Radar",
            "RadarParams", "TrackerGains", "accel_noise_std_mps2", "tracker_gains",
@@ -363,11 +364,23 @@ class Radar:
         self.leader_speed_mps = np.zeros(n)
         self.leader_accel_mps2 = np.zeros(n)
         self.new_tracks = 0
+        # The compiled measurement and filtered report (`acc_ctrl.kernels`: the same
+        # operations as `_measure` and `step` below); None: numpy.
+        self._kernels = kernels_module()
 
     def _measure(self, slot: int, gap_m: np.ndarray, rel_speed_mps: np.ndarray,
                  bearing_rad: np.ndarray) -> None:
         """One cycle into the ring's ``slot``: detect, add bias and noise."""
         p = self.params
+        kernels = self._kernels
+        if kernels is not None:
+            noise = self._rng.standard_normal((2, self.n)) if self._noisy else (None, None)
+            kernels.radar_measure(
+                self._ring_r[slot], self._ring_rr[slot], self._ring_seen[slot], gap_m,
+                rel_speed_mps, bearing_rad, noise[0], noise[1], self._half_fov,
+                float(p.range_bias_m), float(p.range_rate_bias_mps), float(p.range_noise_m),
+                float(p.range_rate_noise_mps))
+            return
         seen = self._ring_seen[slot]
         np.less_equal(np.abs(bearing_rad), self._half_fov, out=seen)
         seen &= np.isfinite(gap_m)
@@ -406,6 +419,13 @@ class Radar:
             self._ring_k[slot] = self._ring_k[last]
         out = (k - self.latency_steps) % depth
         r, rr, seen = self._ring_r[out], self._ring_rr[out], self._ring_seen[out]
+        if self._started and self._tracker is None and self._kernels is not None:
+            self.new_tracks += self._kernels.radar_filter(
+                self.leader_speed_mps, self.leader_accel_mps2, self._prev_v_hat,
+                self._prev_r, self._prev_seen, r, rr, seen, ego_speed_mps, self._c,
+                self._g, self._gate_m, self._travel_s)
+            self.gap_m, self.seen, self.range_rate_mps = r, seen, rr
+            return
         v_hat = ego_speed_mps + rr
         if self._started:
             jump = np.abs(r - self._prev_r) > self._gate_m + np.abs(rr) * self._travel_s

@@ -94,7 +94,9 @@ class Recorder:
         self.first_step = first_step
         rows = max(time_s.size - first_step, 0)
         self.buffers = {name: np.full((rows, n_vehicles), np.nan) for name in signal_names()}
-        self.background: dict[str, list[Any]] = {k: [] for k in BACKGROUND_COLUMNS}
+        # The background samples as the sensor gave them, step by step (their tidy
+        # columns are made once, at the end: `_background_columns`).
+        self._background_samples: list[tuple[int, float, list[tuple[Any, ...]]]] = []
         self._background_every = background_every
         self._powertrain = powertrain
         self.rows_done = 0
@@ -137,18 +139,22 @@ class Recorder:
         return k >= self.first_step and k % self._background_every == 0
 
     def record_background(self, k: int, t_s: float, samples: list[tuple[Any, ...]]) -> None:
-        """Append the sensor's background samples of step ``k`` (time ``t_s``)."""
-        rows = self.background
-        for vid, (x, y, z), speed, lane, pos in samples:
-            rows["step"].append(k)
-            rows["time_s"].append(t_s)
-            rows["vehicle"].append(vid)
-            rows["x_m"].append(x)
-            rows["y_m"].append(y)
-            rows["z_m"].append(z)
-            rows["speed_mps"].append(speed)
-            rows["lane"].append(lane)
-            rows["pos_m"].append(pos)
+        """Keep the sensor's background samples of step ``k`` (time ``t_s``)."""
+        if samples:
+            self._background_samples.append((k, t_s, samples))
+
+    def _background_columns(self) -> dict[str, np.ndarray]:
+        """The tidy columns (`BACKGROUND_COLUMNS`) of every background sample kept."""
+        cols: dict[str, list[Any]] = {k: [] for k in BACKGROUND_COLUMNS}
+        for k, t_s, samples in self._background_samples:
+            vid, xyz, speed, lane, pos = zip(*samples, strict=True)
+            x, y, z = zip(*xyz, strict=True)
+            cols["step"].extend([k] * len(samples))
+            cols["time_s"].extend([t_s] * len(samples))
+            for name, values in (("vehicle", vid), ("x_m", x), ("y_m", y), ("z_m", z),
+                                 ("speed_mps", speed), ("lane", lane), ("pos_m", pos)):
+                cols[name].extend(values)
+        return {k: np.asarray(v) for k, v in cols.items()}
 
     def _powertrain_rows(self, stop: int) -> None:
         """Energy of the egos over rows ``[0, stop)``, in blocks of `PT_BLOCK_STEPS` (the
@@ -188,7 +194,7 @@ class Recorder:
             scenario=sc, time_s=self.time_s[t0:t0 + rows], steps=np.arange(t0, t0 + rows),
             vehicle_ids=ids,
             signals={name: arr[:rows] for name, arr in b.items()},
-            background={k: np.asarray(v) for k, v in self.background.items()},
+            background=self._background_columns(),
             energy=energy, road_xyz=np.column_stack([road.x_m, road.y_m, road.z_m]),
             **status,
         )

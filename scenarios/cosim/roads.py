@@ -168,26 +168,48 @@ class RoadSensor:
         self._net = net
         self._road = net.road
         self._lengths = np.asarray(lengths_m, float)
-        self._lengths2 = np.concatenate([self._lengths, self._lengths])
         self._smoothing = smoothing_m
         self._step_s = step_s
         self._with_ahead = with_ahead
+        # `grade_under_rad`'s constants for the cars (under them, then just ahead), made
+        # once: the same doubles, so the same grades.
+        lengths = np.concatenate([self._lengths, self._lengths]) if with_ahead \
+            else self._lengths
+        window = np.asarray(lengths if smoothing_m is None else smoothing_m, dtype=float)
+        self._flat = bool(np.all(window <= 0))
+        self._window = window
+        self._half_window = 0.5 * window
+        self._half_length = 0.5 * lengths
+        self._front, self._centre, self._up, self._down = (np.empty(lengths.size)
+                                                           for _ in range(4))
 
     def sense(self, state: StringState) -> None:
         """Chainage, grade under each car and (optionally) ``step_s`` of travel ahead,
-        into ``state``."""
+        into ``state``: `grade_under_rad` of the fronts (and of the fronts one travel
+        ahead), in one pass over both."""
         n = state.n
         state.dist_m[:] = self._net.dist_m(state.pos_m)
+        front = self._front
+        front[:n] = state.dist_m
         if self._with_ahead:
-            # Under the car and just ahead of it, in one call on stacked arrays.
-            dist = state.dist_m
-            both = grade_under_rad(self._road, np.concatenate(
-                [dist, dist + state.speed_mps * self._step_s]), self._lengths2, self._smoothing)
-            state.grade_rad[:] = both[:n]
-            state.grade_ahead_rad[:] = both[n:]
-        else:
-            state.grade_rad[:] = grade_under_rad(self._road, state.dist_m, self._lengths,
-                                                 self._smoothing)
+            ahead = np.multiply(state.speed_mps, self._step_s, out=front[n:])
+            ahead += state.dist_m
+        grade = self._grade_under(front)
+        state.grade_rad[:] = grade[:n]
+        if self._with_ahead:
+            state.grade_ahead_rad[:] = grade[n:]
+
+    def _grade_under(self, front_dist_m: np.ndarray) -> np.ndarray:
+        """`grade_under_rad` of the fronts, with the constants made once (rad)."""
+        road = self._road
+        centre = np.subtract(front_dist_m, self._half_length, out=self._centre)
+        if self._flat:
+            return road.grade_rad(centre, 0.0)
+        up = np.interp(np.add(centre, self._half_window, out=self._up), road.dist_m, road.z_m)
+        down = np.interp(np.subtract(centre, self._half_window, out=self._down), road.dist_m,
+                         road.z_m)
+        rise = np.subtract(up, down, out=up)
+        return np.arctan(np.divide(rise, self._window, out=rise), out=rise)
 
 
 class LeaderBearing:

@@ -234,3 +234,45 @@ def test_pid_gains_from_a_table_column_take_the_compiled_sample(
         (u1, s1), (u2, s2) = compiled.step(obs, s1, 0.1), reference.step(obs, s2, 0.1)
         assert np.array_equal(u1, u2) and np.array_equal(s1.integral, s2.integral)
     assert len(calls) == 50
+
+
+@needs_kernels
+@pytest.mark.parametrize(("update_s", "latency_s", "bias"), [
+    (0.1, 0.1, 0.0), (0.2, 0.0, 0.0), (0.3, 0.3, 0.4)])
+@pytest.mark.parametrize("noisy", [True, False])
+def test_radar_report_is_the_numpy_report_to_the_last_bit(
+        monkeypatch: pytest.MonkeyPatch, update_s: float, latency_s: float, bias: float,
+        noisy: bool) -> None:
+    """Cycles longer than a step (held reports), latency, bias, noise from the same
+    seed, leaders lost (an infinite gap, out of the beam), found again and jumping (a
+    cut-in: a new track): every report and the track count equal after every step."""
+    from acc_ctrl.radar import Radar, RadarParams
+
+    params = RadarParams(range_noise_m=0.1 if noisy else 0.0,
+                         range_rate_noise_mps=0.05 if noisy else 0.0, range_bias_m=bias,
+                         range_rate_bias_mps=-0.5 * bias, update_period_s=update_s,
+                         latency_s=latency_s, field_of_view_deg=20.0)
+    n = 8
+    compiled = Radar(params, n, 0.1, np.random.default_rng(3))
+    with monkeypatch.context() as m:
+        m.setenv(kernels_mod.KERNELS_ENV_VAR, "0")
+        reference = Radar(params, n, 0.1, np.random.default_rng(3))
+    assert compiled._kernels is not None and reference._kernels is None
+    rng = np.random.default_rng(4)
+    gap = rng.uniform(10.0, 80.0, n)
+    for k in range(400):
+        gap = gap + rng.normal(0.0, 0.5, n)
+        gap[rng.random(n) < 0.03] *= 0.4  # a cut-in: the range jumps
+        shown = gap.copy()
+        shown[rng.random(n) < 0.05] = np.inf  # lost for a step
+        bearing = rng.normal(0.0, 0.12, n)  # out of the beam now and then
+        v = rng.uniform(5.0, 30.0, n)
+        rel = rng.normal(0.0, 2.0, n)
+        for radar in (compiled, reference):
+            radar.step(k, shown, rel, bearing, v)
+        for name in ("gap_m", "seen", "range_rate_mps", "leader_speed_mps",
+                     "leader_accel_mps2"):
+            x, y = getattr(compiled, name), getattr(reference, name)
+            assert np.array_equal(x, y), f"{name} at step {k}: {x} != {y}"
+        assert compiled.new_tracks == reference.new_tracks
+    assert compiled.new_tracks > n + 10  # tracks were lost and started again

@@ -166,6 +166,36 @@ def test_grade_under_and_ahead_follow_the_road_map() -> None:
     assert state.grade_ahead_rad[1] == pytest.approx(np.arctan(0.04 * 3.0 / 4.0))
 
 
+@pytest.mark.parametrize("smoothing_m", [None, 30.0, 0.0])
+@pytest.mark.parametrize("with_ahead", [True, False])
+def test_road_sensor_is_grade_under_rad_to_the_last_bit(smoothing_m, with_ahead) -> None:
+    """The sensor's constants made once give `grade_under_rad`'s grades exactly, under
+    the cars and one travel ahead, for cars of different lengths on a hilly road."""
+    from scenarios.cosim.roads import grade_under_rad
+
+    rng = np.random.default_rng(2)
+    d = np.cumsum(rng.uniform(5.0, 40.0, 200))
+    road = RoadProfile.from_points(d, np.zeros_like(d), np.cumsum(rng.normal(0, 0.6, 200)), d,
+                                   name="hills")
+    net = ScenarioNetwork(path=Path("unused.net.xml"), edge_ids=["road"],
+                          length_m=float(road.length3d_m), road=road)
+    lengths = rng.uniform(3.5, 12.0, 6)
+    step_s = 0.1
+    sensor = RoadSensor(net, lengths, smoothing_m, step_s, with_ahead=with_ahead)
+    state = StringState(6)
+    for _ in range(20):
+        state.pos_m[:] = rng.uniform(0.0, float(road.length3d_m), 6)
+        state.speed_mps[:] = rng.uniform(0.0, 35.0, 6)
+        sensor.sense(state)
+        dist = road.sumo_pos_to_dist_m(state.pos_m)
+        assert np.array_equal(state.dist_m, dist)
+        assert np.array_equal(state.grade_rad,
+                              grade_under_rad(road, dist, lengths, smoothing_m))
+        if with_ahead:
+            assert np.array_equal(state.grade_ahead_rad, grade_under_rad(
+                road, dist + state.speed_mps * step_s, lengths, smoothing_m))
+
+
 # ----------------------------------------------------------------------------- control
 def _control(n_egos: int, **over: object) -> tuple[StringControl, object]:
     sc = apply_overrides(load_scenario(bundled_scenario_path("highway")),
