@@ -17,6 +17,7 @@ Nothing here imports SUMO at module import time.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
@@ -144,15 +145,43 @@ def _sumo_env() -> dict[str, str]:
     return env
 
 
+#: File in the cache root that remembers netconvert's version for its binary.
+_VERSION_FILE = "netconvert-version.json"
+
+
 @functools.lru_cache(maxsize=1)
 def netconvert_version() -> str:
-    """First line of ``netconvert --version``, e.g. ``Eclipse SUMO netconvert 1.28.0``."""
-    proc = subprocess.run([str(netconvert_path()), "--version"], capture_output=True,
+    """First line of ``netconvert --version``, e.g. ``Eclipse SUMO netconvert 1.28.0``.
+
+    Asking netconvert takes about 0.3 s (it loads its libraries), every run: the answer
+    is remembered in the cache root for the binary it came from (its path, size and
+    modification time), and asked again when any of them changes.
+    """
+    path = netconvert_path()
+    st = path.stat()
+    binary = {"path": str(path), "size": st.st_size, "mtime_ns": st.st_mtime_ns}
+    record = cache_root() / _VERSION_FILE
+    try:
+        known = json.loads(record.read_text(encoding="utf-8"))
+        if isinstance(known, dict) and known.get("binary") == binary \
+                and isinstance(known.get("version"), str) and known["version"]:
+            return known["version"]
+    except (OSError, ValueError):
+        pass  # not written yet, unreadable or not ours: ask netconvert
+    proc = subprocess.run([str(path), "--version"], capture_output=True,
                           text=True, env=_sumo_env(), check=False)
     lines = [ln.strip() for ln in proc.stdout.splitlines() if ln.strip()]
     if proc.returncode != 0 or not lines:
         raise NetBuildError(f"netconvert --version failed: {_summarise(proc.stderr)}",
                             proc.stderr)
+    tmp = record.with_name(f".{record.name}.{os.getpid()}.tmp")
+    try:  # a read-only cache only costs the 0.3 s again
+        record.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_text(json.dumps({"binary": binary, "version": lines[0]}), encoding="utf-8")
+        os.replace(tmp, record)
+    except OSError:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
     return lines[0]
 
 

@@ -227,3 +227,46 @@ def test_bad_on_ramp_is_a_config_error(cache: Path, ramp: tuple[float, ...], mat
         build_network(RoadProfile.flat(3000.0), lanes=2, on_ramp=ramp)  # type: ignore[arg-type]
     assert "\n" not in str(info.value)
     assert not list(cache.glob("*.net.xml"))
+
+
+def test_netconvert_version_is_asked_once_per_binary(
+        cache: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        request: pytest.FixtureRequest) -> None:
+    """The version is remembered in the cache for the binary it came from: asked again
+    when the binary changes or the record is unreadable, never otherwise."""
+    import os
+    import subprocess
+
+    request.addfinalizer(netbuild.netconvert_version.cache_clear)  # the real one after
+
+    fake = tmp_path / "netconvert"
+    fake.write_text("#!/bin/sh\necho 'Eclipse SUMO netconvert 9.9.9'\necho '(c) nobody'\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(netbuild, "netconvert_path", lambda: fake)
+    calls: list[list[str]] = []
+    real_run = subprocess.run
+
+    def counting_run(args, *a, **k):
+        calls.append(list(args))
+        return real_run(args, *a, **k)
+
+    monkeypatch.setattr(netbuild.subprocess, "run", counting_run)
+
+    def version() -> str:
+        netbuild.netconvert_version.cache_clear()  # a new process
+        return netbuild.netconvert_version()
+
+    assert version() == "Eclipse SUMO netconvert 9.9.9" and len(calls) == 1
+    record = netbuild.cache_root() / netbuild._VERSION_FILE
+    assert record.is_file()
+    assert version() == "Eclipse SUMO netconvert 9.9.9" and len(calls) == 1  # remembered
+    # Another binary (an upgrade): asked again.
+    fake.write_text("#!/bin/sh\necho 'Eclipse SUMO netconvert 9.9.10'\n")
+    st = fake.stat()
+    os.utime(fake, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert version() == "Eclipse SUMO netconvert 9.9.10" and len(calls) == 2
+    assert version() == "Eclipse SUMO netconvert 9.9.10" and len(calls) == 2
+    record.write_text("{not json")  # damaged: asked again, and written anew
+    assert version() == "Eclipse SUMO netconvert 9.9.10" and len(calls) == 3
+    assert version() == "Eclipse SUMO netconvert 9.9.10" and len(calls) == 3
+    assert not list(record.parent.glob(".*.tmp"))
