@@ -15,6 +15,10 @@
 #include <math.h>
 #include <string.h>
 
+/* Bumped with every change of a kernel's arguments or behaviour (acc_ctrl/kernels.py
+ * holds the same number). */
+#define KERNELS_VERSION 1
+
 /* ---------------------------------------------------------------- the HEV plant */
 
 enum {
@@ -563,11 +567,301 @@ radar_filter(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
     return PyLong_FromSsize_t(new_tracks);
 }
 
+/* --------------------------------------------------------------------- the SMC */
+
+/* smc_step(u, s1, s2, x2d, saturated,
+ *          speed, force, desired_speed, desired_accel, desired_jerk, accel, cos_th,
+ *          sin_th, grade_rate,
+ *          m_eq, mass, gravity, drag, rolling, lag, gain,
+ *          k1, k2, eta, boundary_layer, u_min, u_max)
+ *
+ * acc_ctrl.smc.SmcController.step after its grade filter: the law's outputs in place.
+ * ``accel`` None: the model's acceleration (``accel_source = "model"``); the grade's
+ * cosine and sine are numpy's (given).  Vehicle parameters: n values or one. */
+static PyObject *
+smc_step(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)module;
+    if (nargs != 27) {
+        PyErr_SetString(PyExc_TypeError, "smc_step takes 27 arguments");
+        return NULL;
+    }
+    Views vs = {.count = 0};
+    Py_buffer probe;
+    if (PyObject_GetBuffer(args[5], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+        return NULL;
+    }
+    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&probe);
+    const int measured = args[10] != Py_None;
+    Py_ssize_t s_meq, s_m, s_g, s_cd, s_crr, s_T, s_C1;
+    double *u = get_vec(&vs, args[0], "u", n, 0, 1, NULL);
+    double *s1o = u ? get_vec(&vs, args[1], "s1_mps", n, 0, 1, NULL) : NULL;
+    double *s2o = s1o ? get_vec(&vs, args[2], "s2_n", n, 0, 1, NULL) : NULL;
+    double *x2do = s2o ? get_vec(&vs, args[3], "x2d_n", n, 0, 1, NULL) : NULL;
+    unsigned char *sat = x2do ? get_vec(&vs, args[4], "saturated", n, 1, 1, NULL) : NULL;
+    const double *v = sat ? get_vec(&vs, args[5], "speed_mps", n, 0, 0, NULL) : NULL;
+    const double *force = v ? get_vec(&vs, args[6], "traction_force_n", n, 0, 0, NULL) : NULL;
+    const double *vd = force ? get_vec(&vs, args[7], "desired_speed_mps", n, 0, 0, NULL)
+                             : NULL;
+    const double *ad = vd ? get_vec(&vs, args[8], "desired_accel_mps2", n, 0, 0, NULL) : NULL;
+    const double *jd = ad ? get_vec(&vs, args[9], "desired_jerk_mps3", n, 0, 0, NULL) : NULL;
+    const double *am = NULL;
+    if (jd && measured) {
+        am = get_vec(&vs, args[10], "accel_mps2", n, 0, 0, NULL);
+    }
+    const int ok_accel = jd && (!measured || am);
+    const double *c = ok_accel ? get_vec(&vs, args[11], "cos_th", n, 0, 0, NULL) : NULL;
+    const double *sn = c ? get_vec(&vs, args[12], "sin_th", n, 0, 0, NULL) : NULL;
+    const double *rate = sn ? get_vec(&vs, args[13], "grade_rate_radps", n, 0, 0, NULL) : NULL;
+    const double *meq = rate ? get_vec(&vs, args[14], "equivalent_mass_kg", n, 0, 0, &s_meq)
+                             : NULL;
+    const double *mass = meq ? get_vec(&vs, args[15], "mass_kg", n, 0, 0, &s_m) : NULL;
+    const double *grav = mass ? get_vec(&vs, args[16], "gravity_mps2", n, 0, 0, &s_g) : NULL;
+    const double *cd = grav ? get_vec(&vs, args[17], "drag_coeff", n, 0, 0, &s_cd) : NULL;
+    const double *crr = cd ? get_vec(&vs, args[18], "rolling_coeff", n, 0, 0, &s_crr) : NULL;
+    const double *lag = crr ? get_vec(&vs, args[19], "actuator_lag_s", n, 0, 0, &s_T) : NULL;
+    const double *gain = lag ? get_vec(&vs, args[20], "actuator_gain_n", n, 0, 0, &s_C1)
+                             : NULL;
+    if (gain == NULL) {
+        views_release(&vs);
+        return NULL;
+    }
+    const double k1 = PyFloat_AsDouble(args[21]), k2 = PyFloat_AsDouble(args[22]);
+    const double eta = PyFloat_AsDouble(args[23]), bl = PyFloat_AsDouble(args[24]);
+    const double u_min = PyFloat_AsDouble(args[25]), u_max = PyFloat_AsDouble(args[26]);
+    if (PyErr_Occurred()) {
+        views_release(&vs);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double vi = v[i], fi = force[i], m_eq = meq[i * s_meq];
+        const double mg = mass[i * s_m] * grav[i * s_g];
+        const double cdi = cd[i * s_cd], crri = crr[i * s_crr];
+        const double res = ((cdi * vi) * fabs(vi) + (crri * mg) * c[i]) + mg * sn[i];
+        const double s1 = vi - vd[i];
+        const double x2d = m_eq * (ad[i] - k1 * s1) + res;
+        const double s2 = fi - x2d;
+        const double accel = measured ? am[i] : (fi - res) / m_eq;
+        const double ds1 = accel - ad[i];
+        const double dres = ((2.0 * cdi) * fabs(vi)) * accel
+                            + (mg * (c[i] - crri * sn[i])) * rate[i];
+        const double dx2d = m_eq * (jd[i] - k1 * ds1) + dres;
+        const double sw = eta * np_min(np_max(s2 / bl, -1.0), 1.0);
+        const double u_raw = (lag[i * s_T] * ((dx2d - k2 * s2) - sw) + fi) / gain[i * s_C1];
+        const double ui = np_min(np_max(u_raw, u_min), u_max);
+        u[i] = ui;
+        s1o[i] = s1;
+        s2o[i] = s2;
+        x2do[i] = x2d;
+        sat[i] = (unsigned char)(ui != u_raw);
+    }
+    views_release(&vs);
+    Py_RETURN_NONE;
+}
+
+/* ------------------------------------------------------- the ISO 15622 shaper */
+
+/* shaper_step(v, a, jerk, passed, v_raw, a_raw, speed, v_prev, a_prev, past_row,
+ *             high_speed, inv_blend, a_max, d_high, d_slope, j_high, j_slope, band,
+ *             tube_up, tube_down, tube_slope, dt, n_window, inv_return_time)
+ *
+ * acc_ctrl.spacing.DemandShaper.shape after its first step: the shaped demand, its
+ * rate, the rate's change and which vehicles passed, written in place; ``past_row``
+ * (the ring's row of this step) is read as the rate one window ago, then holds the new
+ * rate.  Constants: n values or one; the tube's three None where there is none. */
+static PyObject *
+shaper_step(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)module;
+    if (nargs != 24) {
+        PyErr_SetString(PyExc_TypeError, "shaper_step takes 24 arguments");
+        return NULL;
+    }
+    Views vs = {.count = 0};
+    Py_buffer probe;
+    if (PyObject_GetBuffer(args[4], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+        return NULL;
+    }
+    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&probe);
+    const int tube = args[18] != Py_None;
+    Py_ssize_t st[11] = {0};
+    double *v = get_vec(&vs, args[0], "v", n, 0, 1, NULL);
+    double *a = v ? get_vec(&vs, args[1], "a", n, 0, 1, NULL) : NULL;
+    double *jerk = a ? get_vec(&vs, args[2], "jerk", n, 0, 1, NULL) : NULL;
+    unsigned char *passed = jerk ? get_vec(&vs, args[3], "passed", n, 1, 1, NULL) : NULL;
+    const double *v_raw = passed ? get_vec(&vs, args[4], "v_raw", n, 0, 0, NULL) : NULL;
+    const double *a_raw = v_raw ? get_vec(&vs, args[5], "a_raw", n, 0, 0, NULL) : NULL;
+    const double *speed = a_raw ? get_vec(&vs, args[6], "speed_mps", n, 0, 0, NULL) : NULL;
+    const double *v_prev = speed ? get_vec(&vs, args[7], "v_prev", n, 0, 0, NULL) : NULL;
+    const double *a_prev = v_prev ? get_vec(&vs, args[8], "a_prev", n, 0, 0, NULL) : NULL;
+    double *past = a_prev ? get_vec(&vs, args[9], "past_row", n, 0, 1, NULL) : NULL;
+    const double *k[11] = {NULL};
+    static const char *names[11] = {"high_speed", "inv_blend", "a_max", "d_high", "d_slope",
+                                    "j_high", "j_slope", "band", "tube_up", "tube_down",
+                                    "tube_slope"};
+    int ok = past != NULL;
+    for (int j = 0; ok && j < (tube ? 11 : 8); j++) {
+        k[j] = get_vec(&vs, args[10 + j], names[j], n, 0, 0, &st[j]);
+        ok = k[j] != NULL;
+    }
+    if (!ok) {
+        views_release(&vs);
+        return NULL;
+    }
+    const double dt = PyFloat_AsDouble(args[21]);
+    const double n_window = PyFloat_AsDouble(args[22]);
+    const double inv_rt = PyFloat_AsDouble(args[23]);
+    if (PyErr_Occurred()) {
+        views_release(&vs);
+        return NULL;
+    }
+#define K(j) (k[(j)][i * st[(j)]])
+    for (Py_ssize_t i = 0; i < n; i++) {
+        const double w = np_min(np_max((K(0) - fabs(speed[i])) * K(1), 0.0), 1.0);
+        const double a_max = K(2);
+        const double d_max = K(3) + K(4) * w;
+        const double jd = (K(5) + K(6) * w) * dt;
+        const double old = past[i];
+        const double span = jd * n_window;
+        const double ar = a_raw[i], vr = v_raw[i];
+        const double err = vr - v_prev[i];
+        int pass = (ar <= a_max) && (ar >= -d_max) && (fabs(ar - old) <= span)
+                   && (fabs(err - ar * dt) <= K(7) + jd * dt);
+        double ai = ar + err * inv_rt;
+        ai = np_min(np_max(ai, old - span), old + span);
+        ai = np_min(np_max(ai, -d_max), a_max);
+        ai = pass ? ar : ai;
+        double vi = pass ? vr : v_prev[i] + ai * dt;
+        if (tube) {
+            const double hi = speed[i] + K(8);
+            const double lo = speed[i] - (K(9) + K(10) * w);
+            if (vi > hi || vi < lo) {
+                vi = np_min(np_max(vi, lo), hi);
+                pass = 0;
+            }
+        }
+        past[i] = ai;
+        jerk[i] = (ai - a_prev[i]) / dt;
+        v[i] = vi;
+        a[i] = ai;
+        passed[i] = (unsigned char)pass;
+    }
+#undef K
+    views_release(&vs);
+    Py_RETURN_NONE;
+}
+
+/* -------------------------------------- ISO 15622: reversals with a swing */
+
+/* swing_reversals(counts, u, ok, swing): for every vehicle (column) of the (T, N) control
+ * signal ``u`` judged where ``ok``, the reversals of analysis.iso15622's
+ * control_swing_reversals_per_s (amplitude hysteresis ``swing``; every unbroken stretch
+ * of ``ok`` on its own), into ``counts`` (N doubles, whole numbers).  One pass over the
+ * samples in memory order, the per-vehicle state in C. */
+static PyObject *
+swing_reversals(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)module;
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "swing_reversals(counts, u, ok, swing)");
+        return NULL;
+    }
+    Views vs = {.count = 0};
+    Py_buffer probe;
+    if (PyObject_GetBuffer(args[0], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+        return NULL;
+    }
+    const Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&probe);
+    double *counts = get_vec(&vs, args[0], "counts", n, 0, 1, NULL);
+    if (counts == NULL) {
+        views_release(&vs);
+        return NULL;
+    }
+    Py_buffer *ub = &vs.view[vs.count];
+    if (PyObject_GetBuffer(args[1], ub, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        views_release(&vs);
+        return NULL;
+    }
+    vs.count++;
+    Py_buffer *ob = &vs.view[vs.count];
+    if (PyObject_GetBuffer(args[2], ob, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        views_release(&vs);
+        return NULL;
+    }
+    vs.count++;
+    if (ub->format == NULL || strcmp(ub->format, "d") != 0 || ob->format == NULL
+        || strcmp(ob->format, "?") != 0 || n == 0 || ub->len % (n * 8) != 0
+        || ob->len * 8 != ub->len) {
+        PyErr_SetString(PyExc_ValueError, "u: (T, N) doubles and ok: (T, N) bools expected");
+        views_release(&vs);
+        return NULL;
+    }
+    const double swing = PyFloat_AsDouble(args[3]);
+    if (PyErr_Occurred()) {
+        views_release(&vs);
+        return NULL;
+    }
+    const Py_ssize_t t_len = ub->len / (n * 8);
+    const double *u = (const double *)ub->buf;
+    const unsigned char *ok = (const unsigned char *)ob->buf;
+    double *state = PyMem_Malloc(3 * (size_t)n * sizeof(double));
+    if (state == NULL) {
+        views_release(&vs);
+        return PyErr_NoMemory();
+    }
+    double *hi = state, *lo = state + n, *dir = state + 2 * n;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        hi[j] = NAN;
+        lo[j] = NAN;
+        dir[j] = 0.0;
+        counts[j] = 0.0;
+    }
+    for (Py_ssize_t i = 0; i < t_len; i++) {
+        const double *row = u + i * n;
+        const unsigned char *row_ok = ok + i * n;
+        for (Py_ssize_t j = 0; j < n; j++) {
+            const double x = row_ok[j] ? row[j] : NAN; /* off the mask: no comparison holds */
+            hi[j] = fmax(hi[j], x);
+            lo[j] = fmin(lo[j], x);
+            const int up = (x - lo[j] > swing) && dir[j] <= 0.0;
+            const int down = (hi[j] - x > swing) && dir[j] >= 0.0;
+            if ((up || down) && dir[j] != 0.0) {
+                counts[j] += 1.0;
+            }
+            if (up) {
+                dir[j] = 1.0;
+                hi[j] = x;
+            }
+            if (down) {
+                dir[j] = -1.0;
+                lo[j] = x;
+            }
+            if (!row_ok[j]) { /* a break: start afresh */
+                dir[j] = 0.0;
+                hi[j] = NAN;
+                lo[j] = NAN;
+            }
+        }
+    }
+    PyMem_Free(state);
+    views_release(&vs);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef kernels_methods[] = {
     {"acc_law", (PyCFunction)(void (*)(void))acc_law, METH_FASTCALL,
      "The ACC law of a step for n vehicles, outputs in place (see the source)."},
     {"pid_step", (PyCFunction)(void (*)(void))pid_step, METH_FASTCALL,
      "One PID sample for n vehicles, outputs in place (see the source)."},
+    {"smc_step", (PyCFunction)(void (*)(void))smc_step, METH_FASTCALL,
+     "One SMC sample for n vehicles after its grade filter, outputs in place."},
+    {"shaper_step", (PyCFunction)(void (*)(void))shaper_step, METH_FASTCALL,
+     "One step of the ISO 15622 demand shaper for n vehicles, outputs in place."},
+    {"swing_reversals", (PyCFunction)(void (*)(void))swing_reversals, METH_FASTCALL,
+     "ISO 15622's control reversals with a swing, per vehicle (see the source)."},
     {"radar_measure", (PyCFunction)(void (*)(void))radar_measure, METH_FASTCALL,
      "One radar cycle into a slot of the rings (see the source)."},
     {"radar_filter", (PyCFunction)(void (*)(void))radar_filter, METH_FASTCALL,
@@ -589,6 +883,11 @@ PyInit__kernels(void)
     }
     PyObject *m = PyModule_Create(&kernels_module);
     if (m == NULL) {
+        return NULL;
+    }
+    /* acc_ctrl.kernels.KERNELS_VERSION: a build older than the Python code is not used. */
+    if (PyModule_AddIntConstant(m, "VERSION", KERNELS_VERSION) < 0) {
+        Py_DECREF(m);
         return NULL;
     }
     Py_INCREF(&PlantKernelType);

@@ -16,14 +16,18 @@ from typing import Any
 
 #: Environment variable: ``0`` runs the numpy code even where the compiled steps are built.
 KERNELS_ENV_VAR = "HEV_ACC_KERNELS"
+#: The kernels' version this code calls (``KERNELS_VERSION`` in ``_kernels.c``): a build
+#: left from an older source (an editable install not rebuilt) is not used.
+KERNELS_VERSION = 1
 
 
 def kernels_module() -> Any:
-    """`acc_ctrl._kernels`, or None where it is not built or ``HEV_ACC_KERNELS=0``."""
+    """`acc_ctrl._kernels`, or None where it is not built, is older than this code
+    (`KERNELS_VERSION`) or ``HEV_ACC_KERNELS=0``."""
     if os.environ.get(KERNELS_ENV_VAR, "1") == "0":
         return None
     try:
         from acc_ctrl import _kernels
     except ImportError:
         return None
-    return _kernels
+    return _kernels if getattr(_kernels, "VERSION", None) == KERNELS_VERSION else None

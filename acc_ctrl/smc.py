@@ -56,11 +56,13 @@ the README's table "Chattering behind the radar").
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from acc_ctrl.controller import Observation
 from acc_ctrl.errors import ConfigError
+from acc_ctrl.kernels import kernels_module
 from acc_ctrl.params import PAPER_VEHICLE, FloatOrArray, VehicleParams, _validate, nonneg, positive
 
 __all__ = ["SmcController", "SmcParams", "SmcState"]
@@ -143,6 +145,12 @@ class SmcState:
     grade_rad: np.ndarray | None = None
 
 
+def _as_shape(x: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``x`` as a float array of ``shape`` (broadcast only where it is not already)."""
+    a = np.asarray(x, float)
+    return a if a.shape == shape else np.broadcast_to(a, shape)
+
+
 class SmcController:
     """Sliding mode controller on the nominal vehicle model (see the module docstring).
 
@@ -160,6 +168,15 @@ class SmcController:
     ) -> None:
         self.params = SmcParams() if params is None else params
         self.vehicle = vehicle
+        # The compiled sample after the grade filter (`acc_ctrl.kernels`: the same
+        # operations as `step` below); None: numpy.
+        kernels = kernels_module()
+        p = self.params
+        scalar = all(np.ndim(x) == 0 for x in (p.k1_per_s, p.k2_per_s, p.eta_n_per_s,
+                                                p.boundary_layer_n, p.u_min, p.u_max))
+        self._kernel = kernels.smc_step if kernels is not None and scalar else None
+        self._vehicle_vectors: tuple[np.ndarray, ...] | None = None
+        self._filter: tuple[Any, ...] | None = None  # `_grade`'s constants for a dt
 
     def reset(self, n_vehicles: int, obs: Observation | None = None) -> SmcState:
         """Zero surfaces; the grade-rate filter starts at the first step's grade rate
@@ -187,17 +204,23 @@ class SmcController:
         (backward Euler: stable and monotone for any dt) and the filter's own exact
         derivative ``(th - th_f) / tau``, both continuous where the road's
         piecewise-linear grade has kinks (the observed grade rate is then unused)."""
-        tau = np.asarray(self.params.grade_filter_s, float)
-        th = np.broadcast_to(np.asarray(obs.grade_rad, float), shape)
-        rate = np.broadcast_to(np.asarray(obs.grade_rate_radps, float), shape)
-        on = tau > 0.0
-        if not np.any(on):
+        th = _as_shape(obs.grade_rad, shape)
+        rate = _as_shape(obs.grade_rate_radps, shape)
+        f = self._filter
+        if f is None or f[0] != dt_s:  # the filter's constants for this sample period
+            tau = np.asarray(self.params.grade_filter_s, float)
+            on = tau > 0.0
+            f = self._filter = (dt_s, on, bool(np.any(on)), bool(np.all(on)),
+                                dt_s / (tau + dt_s), np.where(on, tau, 1.0))
+        _, on, any_on, all_on, weight, tau_or_1 = f
+        if not any_on:
             return th, rate
-        ahead = th if obs.grade_preview_rad is None else np.broadcast_to(
-            np.asarray(obs.grade_preview_rad, float), shape)
+        ahead = th if obs.grade_preview_rad is None else _as_shape(obs.grade_preview_rad, shape)
         prev = state.grade_rad
-        th_f = ahead if prev is None else prev + (ahead - prev) * (dt_s / (tau + dt_s))
-        rate_f = (ahead - th_f) / np.where(on, tau, 1.0)
+        th_f = ahead if prev is None else prev + (ahead - prev) * weight
+        rate_f = (ahead - th_f) / tau_or_1
+        if all_on:  # np.where(on, ...) would pick these, every one
+            return th_f, rate_f
         return np.where(on, th_f, th), np.where(on, rate_f, rate)
 
     def step(self, obs: Observation, state: SmcState, dt_s: float) -> tuple[np.ndarray, SmcState]:
@@ -229,6 +252,10 @@ class SmcController:
         v = np.asarray(obs.speed_mps, float)
         force = np.asarray(obs.traction_force_n, float)
         th, rate = self._grade(obs, state, v.shape, dt_s)
+        if self._kernel is not None:
+            out = self._compiled_step(obs, v, force, th, rate)
+            if out is not None:
+                return out
         res = self.resistance_n(v, th)
         s1 = v - obs.desired_speed_mps
         x2d = m_eq * (obs.desired_accel_mps2 - p.k1_per_s * s1) + res
@@ -258,3 +285,37 @@ class SmcController:
             grade_rad=np.array(th, float),
         )
         return np.broadcast_to(u, n).astype(float), new
+
+    def _compiled_step(self, obs: Observation, v: np.ndarray, force: np.ndarray,
+                       th: np.ndarray, rate: np.ndarray) -> tuple[np.ndarray, SmcState] | None:
+        """`step` after the grade filter by the compiled kernel, for ``(n,)`` vectors
+        (the grade's cosine and sine by numpy); None where it does not apply."""
+        n = v.shape
+        p = self.params
+        measured = p.accel_source != "model"
+        signals = [v, force, obs.desired_speed_mps, obs.desired_accel_mps2,
+                   obs.desired_jerk_mps3] + ([obs.accel_mps2] if measured else [])
+        if v.ndim != 1 or not all(isinstance(x, np.ndarray) and x.shape == n
+                                  and x.dtype == np.float64 and x.flags.c_contiguous
+                                  for x in signals):
+            return None
+        vectors = self._vehicle_vectors
+        if vectors is None:
+            veh = self.vehicle
+            vectors = self._vehicle_vectors = tuple(
+                np.ascontiguousarray(np.asarray(x, float).reshape(-1)) for x in (
+                    veh.equivalent_mass_kg, veh.mass_kg, veh.gravity_mps2,
+                    veh.drag_coeff_ns2pm2, veh.rolling_coeff, veh.actuator_lag_s,
+                    veh.actuator_gain_n))
+        if any(x.size not in (1, n[0]) for x in vectors):
+            return None
+        u, s1, s2, x2d = (np.empty(n) for _ in range(4))
+        sat = np.empty(n, bool)
+        self._kernel(u, s1, s2, x2d, sat, v, force, obs.desired_speed_mps,
+                     obs.desired_accel_mps2, obs.desired_jerk_mps3,
+                     obs.accel_mps2 if measured else None, np.cos(th), np.sin(th),
+                     np.ascontiguousarray(rate, dtype=float), *vectors,
+                     float(p.k1_per_s), float(p.k2_per_s), float(p.eta_n_per_s),
+                     float(p.boundary_layer_n), float(p.u_min), float(p.u_max))
+        return u, SmcState(s1_mps=s1, s2_n=s2, x2d_n=x2d, saturated=sat,
+                           grade_rad=np.array(th, float))

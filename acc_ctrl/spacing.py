@@ -27,10 +27,12 @@ derivative of ``v_ref``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from acc_ctrl.errors import ConfigError
+from acc_ctrl.kernels import kernels_module
 from acc_ctrl.params import FloatOrArray, _validate, any_finite, nonneg, positive
 
 __all__ = ["AccParams", "DemandShaper", "IsoEnvelope", "SpacingPolicy", "acc_reference"]
@@ -326,6 +328,14 @@ class DemandShaper:
         self._a: np.ndarray | None = None
         self._past: np.ndarray | None = None  # a_cmd of the last second, a ring
         self._k = 0
+        # The compiled step (`acc_ctrl.kernels`: the same operations as `shape` below)
+        # and its constants as vectors (one value, or one per vehicle); None: numpy.
+        kernels = kernels_module()
+        self._kernel = None if kernels is None else kernels.shaper_step
+        self._kernel_consts = tuple(np.ascontiguousarray(np.asarray(x, float).reshape(-1))
+                                    for x in (*self._const, self.band_mps))
+        self._kernel_tube = (None, None, None) if self._tube is None else tuple(
+            np.ascontiguousarray(np.asarray(x, float).reshape(-1)) for x in self._tube)
         #: Per vehicle, whether the last step passed the law's demand unchanged.
         self.passed: np.ndarray | None = None
 
@@ -350,6 +360,10 @@ class DemandShaper:
             self.passed = self._a == a_raw
             return self._v.copy(), self._a.copy(), np.zeros_like(v_raw)
         assert self._past is not None
+        if self._kernel is not None:
+            out = self._compiled_shape(v_raw, a_raw, speed_mps, dt_s)
+            if out is not None:
+                return out
         old = self._past[self._k]
         span = jd * self._past.shape[0]
         err = v_raw - self._v
@@ -373,6 +387,31 @@ class DemandShaper:
         self._past[self._k] = a
         self._k = (self._k + 1) % self._past.shape[0]
         jerk = (a - self._a) / dt_s
+        self._v = v
+        self._a = a
+        self.passed = passed
+        return v.copy(), a.copy(), jerk
+
+    def _compiled_shape(self, v_raw: np.ndarray, a_raw: np.ndarray, speed_mps: Any,
+                        dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """`shape` after the first step by the compiled kernel, for ``(n,)`` vectors;
+        None where it does not apply (the numpy code then runs)."""
+        past, v_prev, a_prev = self._past, self._v, self._a
+        assert past is not None and v_prev is not None and a_prev is not None
+        n = v_raw.shape
+        if v_raw.ndim != 1 or past.ndim != 2 or not all(
+                isinstance(x, np.ndarray) and x.shape == n and x.dtype == np.float64
+                and x.flags.c_contiguous for x in (a_raw, speed_mps, v_prev, a_prev)) \
+                or not v_raw.flags.c_contiguous \
+                or any(c.size not in (1, n[0]) for c in self._kernel_consts) \
+                or any(t is not None and t.size not in (1, n[0]) for t in self._kernel_tube):
+            return None
+        v, a, jerk = np.empty(n), np.empty(n), np.empty(n)
+        passed = np.empty(n, bool)
+        self._kernel(v, a, jerk, passed, v_raw, a_raw, speed_mps, v_prev, a_prev,
+                     past[self._k], *self._kernel_consts, *self._kernel_tube, dt_s,
+                     float(past.shape[0]), 1.0 / self.return_time_s)
+        self._k = (self._k + 1) % past.shape[0]
         self._v = v
         self._a = a
         self.passed = passed

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from acc_ctrl.kernels import kernels_module
 from acc_ctrl.spacing import IsoEnvelope
 
 __all__ = [
@@ -213,6 +214,14 @@ def control_swing_reversals_per_s(time_s: np.ndarray, control_u: np.ndarray,
     # Both extrema are carried every step (fmax/fmin: a NaN one takes x): the one of
     # the other direction is never read before a reversal sets it to x.  In place, on
     # buffers of the step: about 20 array operations a step instead of 45.
+    kernels = kernels_module()
+    if kernels is not None:  # the same scan, compiled (acc_ctrl._kernels.swing_reversals)
+        counts = np.empty(n_veh)
+        kernels.swing_reversals(counts, np.ascontiguousarray(u, dtype=float),
+                                np.ascontiguousarray(ok, dtype=bool), float(swing_u))
+        has = covered > 0
+        out[has] = counts.astype(np.int64)[has] / covered[has]
+        return out
     x_all = np.where(ok, u, np.nan)
     breaks = ~ok.all(axis=1)
     count = np.zeros(n_veh, dtype=np.int64)

@@ -28,7 +28,24 @@ STATE = ("speed_mps", "position_m", "traction_force_n", "accel_mps2", "saturated
 
 def test_kernels_are_built_where_required() -> None:
     if os.environ.get("HEV_ACC_REQUIRE_KERNELS"):
-        assert KERNELS is not None, "acc_ctrl._kernels did not build (a C compiler?)"
+        assert KERNELS is not None, ("acc_ctrl._kernels did not build (a C compiler?) or "
+                                     "is older than acc_ctrl/kernels.py (pip install -e .)")
+
+
+def test_a_build_of_another_version_is_not_used(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A compiled module left from another source (its VERSION differs) is not called:
+    the numpy code runs instead of a kernel with other arguments."""
+    import types
+
+    import acc_ctrl
+
+    stale = types.ModuleType("acc_ctrl._kernels")
+    stale.VERSION = kernels_mod.KERNELS_VERSION - 1
+    monkeypatch.setitem(__import__("sys").modules, "acc_ctrl._kernels", stale)
+    monkeypatch.setattr(acc_ctrl, "_kernels", stale, raising=False)
+    assert kernels_mod.kernels_module() is None
+    stale.VERSION = kernels_mod.KERNELS_VERSION
+    assert kernels_mod.kernels_module() is stale
 
 
 def _pair(params, n, substep_s, monkeypatch):  # the compiled plant and the numpy one
@@ -276,3 +293,109 @@ def test_radar_report_is_the_numpy_report_to_the_last_bit(
             assert np.array_equal(x, y), f"{name} at step {k}: {x} != {y}"
         assert compiled.new_tracks == reference.new_tracks
     assert compiled.new_tracks > n + 10  # tracks were lost and started again
+
+
+@needs_kernels
+@pytest.mark.parametrize("accel_source", ["model", "measured"])
+@pytest.mark.parametrize("grade_filter_s", [0.0, 0.7])
+@pytest.mark.parametrize("per_vehicle", [False, True])
+def test_smc_sample_is_the_numpy_sample_to_the_last_bit(
+        monkeypatch: pytest.MonkeyPatch, accel_source: str, grade_filter_s: float,
+        per_vehicle: bool) -> None:
+    """The law with the model's or the measured acceleration, the grade filter on a
+    preview (or the grade as observed), per-vehicle masses and lags, the switching term
+    inside and outside its boundary layer, u clipped both ways: u and the state equal."""
+    from acc_ctrl.controller import Observation
+    from acc_ctrl.smc import SmcController, SmcParams
+
+    rng = np.random.default_rng(8)
+    n = 9
+    veh = PAPER_VEHICLE.replace(
+        mass_kg=rng.uniform(1300.0, 2000.0, n), equivalent_mass_kg=rng.uniform(1350.0, 2100.0, n),
+        actuator_lag_s=rng.uniform(0.3, 1.2, n)) if per_vehicle else PAPER_VEHICLE
+    params = SmcParams(eta_n_per_s=300.0, grade_filter_s=grade_filter_s,
+                       accel_source=accel_source, u_min=-4.0, u_max=4.0)
+    compiled = SmcController(params, veh)
+    with monkeypatch.context() as m:
+        m.setenv(kernels_mod.KERNELS_ENV_VAR, "0")
+        reference = SmcController(params, veh)
+    assert compiled._kernel is not None and reference._kernel is None
+    states = [ctl.reset(n) for ctl in (compiled, reference)]
+    clipped = 0
+    for k in range(300):
+        v = rng.uniform(0.0, 30.0, n)
+        grade = rng.uniform(-0.07, 0.07, n)
+        obs = Observation(
+            speed_mps=v, desired_speed_mps=v + rng.normal(0.0, 2.0, n),
+            desired_accel_mps2=rng.normal(0.0, 1.0, n), desired_jerk_mps3=rng.normal(0.0, 1.0, n),
+            traction_force_n=rng.normal(0.0, 2500.0, n), accel_mps2=rng.normal(0.0, 1.0, n),
+            grade_rad=grade, grade_rate_radps=rng.normal(0.0, 0.01, n),
+            grade_preview_rad=grade + rng.normal(0.0, 0.005, n))
+        (u1, s1), (u2, s2) = (ctl.step(obs, st, 0.1)
+                              for ctl, st in zip((compiled, reference), states, strict=True))
+        assert np.array_equal(u1, u2), f"u at sample {k}"
+        for name in ("s1_mps", "s2_n", "x2d_n", "saturated", "grade_rad"):
+            assert np.array_equal(getattr(s1, name), getattr(s2, name)), f"{name} at {k}"
+        states = [s1, s2]
+        clipped += int(s1.saturated.sum())
+    assert clipped > 50
+
+
+@needs_kernels
+@pytest.mark.parametrize("tube", [False, True])
+@pytest.mark.parametrize("per_ego", [False, True])
+def test_shaper_step_is_the_numpy_step_to_the_last_bit(
+        monkeypatch: pytest.MonkeyPatch, tube: bool, per_ego: bool) -> None:
+    """Demands inside and outside the envelope (acceleration, deceleration, jerk over
+    the window), noisy demands inside the band, the catch-up tube holding the demand
+    for cars that lag it, per-ego acceleration limits and bands: every output and the
+    passed flags equal after every step."""
+    from acc_ctrl.spacing import DemandShaper, IsoEnvelope
+
+    rng = np.random.default_rng(12)
+    n = 10
+    kw = dict(fraction=0.75, jerk_fraction=0.6, accel_fraction=0.8,
+              band_mps=rng.uniform(0.0, 0.3, n) if per_ego else 0.1,
+              catch_up_gain_per_s=0.5 if tube else None,
+              accel_max_mps2=rng.uniform(1.0, 2.0, n) if per_ego else None)
+    compiled = DemandShaper(IsoEnvelope(), **kw)
+    with monkeypatch.context() as m:
+        m.setenv(kernels_mod.KERNELS_ENV_VAR, "0")
+        reference = DemandShaper(IsoEnvelope(), **kw)
+    assert compiled._kernel is not None and reference._kernel is None
+    v_law = rng.uniform(5.0, 30.0, n)
+    speed = v_law.copy()
+    shaped = 0
+    for k in range(400):
+        a_law = rng.normal(0.0, 1.5, n) + (4.0 if k % 97 == 5 else 0.0)
+        v_law = np.maximum(v_law + a_law * 0.1 + rng.normal(0.0, 0.05, n), 0.0)
+        speed = np.maximum(speed + rng.normal(0.0, 0.3, n), 0.0)
+        got = compiled.shape(v_law, a_law, speed, 0.1)
+        want = reference.shape(v_law, a_law, speed, 0.1)
+        for name, x, y in zip(("v", "a", "jerk"), got, want, strict=True):
+            assert np.array_equal(x, y), f"{name} at step {k}"
+        assert np.array_equal(compiled.passed, reference.passed)
+        shaped += int(np.count_nonzero(~compiled.passed))
+    assert shaped > 200  # the envelope and the band were at work
+
+
+@needs_kernels
+def test_swing_reversal_scan_is_the_numpy_scan(monkeypatch: pytest.MonkeyPatch) -> None:
+    """ISO 15622's reversals with a swing (`analysis.iso15622`), compiled and numpy, on
+    signals with NaNs, masks with breaks, a strided (non-contiguous) input: the same
+    rates, to the last bit."""
+    from analysis.iso15622 import control_swing_reversals_per_s
+
+    rng = np.random.default_rng(21)
+    t = np.arange(600) * 0.1
+    for trial in range(6):
+        u = np.cumsum(rng.normal(0.0, 0.08, (600, 14)), axis=0)
+        u[rng.random(u.shape) < 0.01] = np.nan
+        mask = rng.random(u.shape) > 0.02 if trial % 2 else None
+        view = np.repeat(u, 2, axis=1)[:, ::2]  # the same values, strided
+        got = control_swing_reversals_per_s(t, view, mask, swing_u=0.1 + 0.05 * trial)
+        with monkeypatch.context() as m:
+            m.setenv(kernels_mod.KERNELS_ENV_VAR, "0")
+            want = control_swing_reversals_per_s(t, u, mask, swing_u=0.1 + 0.05 * trial)
+        assert np.array_equal(got, want, equal_nan=True), trial
+        assert np.nansum(got) > 0
