@@ -15,7 +15,10 @@ Per process: the wall time, the peak RSS of the child (``os.wait4``), and for th
 is the process's wall time minus the run's own ``run_s`` (the interpreter, the imports of
 the command line, the exit), and "other" the part of ``run_s`` outside the named stages,
 so that the stages add up to the process.  Ratios are taken repeat by repeat, then their median;
-the loop ratio is the ``pid`` loop's wall time over bare SUMO's whole process.
+the loop ratio is the ``pid`` loop's wall time over bare SUMO's whole process.  These
+machines change speed between processes (by up to 40 % from one run to the next), so
+the table also gives the ``pid`` loop over the SUMO steps inside it: one process at one
+moment, immune to that (bare SUMO's whole process is its steps and ~0.06 s of start).
 
 Scenario: the bundled ``highway`` (the paper's speed profile for the lead, 30
 background cars) with N PID egos, 400 s at 0.1 s, on the bundled road's elevation laid
@@ -188,6 +191,11 @@ def summarise(res: dict) -> dict:
                                       for r in reps])
     s["pid_over_sumo_acc"] = median([r["pid"]["wall_s"] / r["sumo-acc"]["wall_s"]
                                      for r in reps])
+    # The loop over the SUMO steps inside it: one process at one moment, so immune to
+    # the machine's speed changing between the processes (bare SUMO's whole process is
+    # its steps and ~0.06 s of start).
+    s["pid_loop_over_own_sumo"] = median([r["pid"]["timings_s"]["loop_s"]
+                                          / r["pid"]["timings_s"]["sumo_step_s"] for r in reps])
     s["sumo_acc_over_bare"] = median([r["sumo-acc"]["wall_s"] / r["bare"]["wall_s"]
                                       for r in reps])
     for kind in ("pid",) + (("pid-baseline",) if "pid-baseline" in reps[0] else ()):
@@ -235,9 +243,10 @@ def table(summaries: list[dict]) -> str:
     base = "pid-baseline_s" in summaries[0]
     lines = [
         "| N egos | bare SUMO | hev-acc sumo-acc | hev-acc pid | pid / bare | pid loop / bare "
-        "| pid / sumo-acc | outputs per 100 egos | peak RSS pid | CPU bare / pid |"
+        "| pid loop / its SUMO steps | pid / sumo-acc | outputs per 100 egos | peak RSS pid "
+        "| CPU bare / pid |"
         + (" baseline pid | baseline / bare | pid / baseline | CPU baseline |" if base else ""),
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
         + ("---:|---:|---:|---:|" if base else ""),
     ]
     for s in summaries:
@@ -245,6 +254,7 @@ def table(summaries: list[dict]) -> str:
         lines.append(
             f"| {s['egos']} | {s['bare_s']:.2f} s | {s['sumo-acc_s']:.2f} s | {s['pid_s']:.2f} s "
             f"| {s['pid_over_bare']:.2f} | {s['pid_loop_over_bare']:.2f} "
+            f"| {s.get('pid_loop_over_own_sumo', float('nan')):.2f} "
             f"| {s['pid_over_sumo_acc']:.2f} | {per100:.2f} s | {s['pid_rss_mib']:.0f} MiB "
             f"| {s.get('bare_cpu_s', 0.0):.2f} / {s.get('pid_cpu_s', 0.0):.2f} s |"
             + (f" {s['pid-baseline_s']:.2f} s | {s['pid_baseline_over_bare']:.2f} "
@@ -301,8 +311,9 @@ def plot(summaries: list[dict], path: Path) -> None:
 def replot(path: Path) -> None:
     """Table and plot again from a written ``limit.json``."""
     rec = json.loads(path.read_text())
-    plot(rec["summaries"], path.with_suffix(".png"))
-    print(table(rec["summaries"]))
+    summaries = [summarise(res) for res in rec["runs"]]  # from the runs: newer columns too
+    plot(summaries, path.with_suffix(".png"))
+    print(table(summaries))
 
 
 def main() -> None:
