@@ -240,6 +240,20 @@ views_release(Views *vs)
     vs->count = 0;
 }
 
+/* How many doubles the buffer of ``obj`` holds (C-contiguous), or -1 with an error set:
+ * the vehicles of a call, from its first input. */
+static Py_ssize_t
+doubles_in(PyObject *obj)
+{
+    Py_buffer probe;
+    if (PyObject_GetBuffer(obj, &probe, PyBUF_C_CONTIGUOUS) < 0) {
+        return -1;
+    }
+    const Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
+    PyBuffer_Release(&probe);
+    return n;
+}
+
 /* args[i] as n doubles (or n bools), C-contiguous; a 1-item buffer stands for all n
  * (`*stride` 0): a scalar parameter. */
 static void *
@@ -301,12 +315,10 @@ acc_law(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     Views vs = {.count = 0};
-    Py_buffer probe;
-    if (PyObject_GetBuffer(args[3], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+    const Py_ssize_t n = doubles_in(args[3]);
+    if (n < 0) {
         return NULL;
     }
-    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
-    PyBuffer_Release(&probe);
     Py_ssize_t s_d0, s_th, s_kv, s_kg, s_ka, s_rng, s_amin, s_amax;
     double *v_ref = get_vec(&vs, args[0], "v_ref", n, 0, 1, NULL);
     double *a_ref = v_ref ? get_vec(&vs, args[1], "a_ref", n, 0, 1, NULL) : NULL;
@@ -377,12 +389,10 @@ pid_step(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     Views vs = {.count = 0};
-    Py_buffer probe;
-    if (PyObject_GetBuffer(args[5], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+    const Py_ssize_t n = doubles_in(args[5]);
+    if (n < 0) {
         return NULL;
     }
-    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
-    PyBuffer_Release(&probe);
     Py_ssize_t s_kp, s_ki, s_kd, s_tf, s_tfdt, s_lo, s_hi;
     double *u = get_vec(&vs, args[0], "u", n, 0, 1, NULL);
     double *integral_out = u ? get_vec(&vs, args[1], "integral", n, 0, 1, NULL) : NULL;
@@ -460,12 +470,10 @@ radar_measure(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     Views vs = {.count = 0};
-    Py_buffer probe;
-    if (PyObject_GetBuffer(args[3], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+    const Py_ssize_t n = doubles_in(args[3]);
+    if (n < 0) {
         return NULL;
     }
-    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
-    PyBuffer_Release(&probe);
     const int noisy = args[6] != Py_None;
     double *out_r = get_vec(&vs, args[0], "ring_r", n, 0, 1, NULL);
     double *out_rr = out_r ? get_vec(&vs, args[1], "ring_rr", n, 0, 1, NULL) : NULL;
@@ -521,12 +529,10 @@ radar_filter(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     Views vs = {.count = 0};
-    Py_buffer probe;
-    if (PyObject_GetBuffer(args[5], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+    const Py_ssize_t n = doubles_in(args[5]);
+    if (n < 0) {
         return NULL;
     }
-    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
-    PyBuffer_Release(&probe);
     double *speed = get_vec(&vs, args[0], "leader_speed_mps", n, 0, 1, NULL);
     double *accel = speed ? get_vec(&vs, args[1], "leader_accel_mps2", n, 0, 1, NULL) : NULL;
     double *prev_v_hat = accel ? get_vec(&vs, args[2], "prev_v_hat", n, 0, 1, NULL) : NULL;
@@ -587,12 +593,10 @@ smc_step(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     Views vs = {.count = 0};
-    Py_buffer probe;
-    if (PyObject_GetBuffer(args[5], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+    const Py_ssize_t n = doubles_in(args[5]);
+    if (n < 0) {
         return NULL;
     }
-    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
-    PyBuffer_Release(&probe);
     const int measured = args[10] != Py_None;
     Py_ssize_t s_meq, s_m, s_g, s_cd, s_crr, s_T, s_C1;
     double *u = get_vec(&vs, args[0], "u", n, 0, 1, NULL);
@@ -679,12 +683,10 @@ shaper_step(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     Views vs = {.count = 0};
-    Py_buffer probe;
-    if (PyObject_GetBuffer(args[4], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+    const Py_ssize_t n = doubles_in(args[4]);
+    if (n < 0) {
         return NULL;
     }
-    Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
-    PyBuffer_Release(&probe);
     const int tube = args[18] != Py_None;
     Py_ssize_t st[11] = {0};
     double *v = get_vec(&vs, args[0], "v", n, 0, 1, NULL);
@@ -769,12 +771,10 @@ swing_reversals(PyObject *module, PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     Views vs = {.count = 0};
-    Py_buffer probe;
-    if (PyObject_GetBuffer(args[0], &probe, PyBUF_C_CONTIGUOUS) < 0) {
+    const Py_ssize_t n = doubles_in(args[0]);
+    if (n < 0) {
         return NULL;
     }
-    const Py_ssize_t n = probe.len / (Py_ssize_t)sizeof(double);
-    PyBuffer_Release(&probe);
     double *counts = get_vec(&vs, args[0], "counts", n, 0, 1, NULL);
     if (counts == NULL) {
         views_release(&vs);

@@ -215,7 +215,7 @@ def control_swing_reversals_per_s(time_s: np.ndarray, control_u: np.ndarray,
     # the other direction is never read before a reversal sets it to x.  In place, on
     # buffers of the step: about 20 array operations a step instead of 45.
     kernels = kernels_module()
-    if kernels is not None:  # the same scan, compiled (acc_ctrl._kernels.swing_reversals)
+    if kernels is not None and n_veh:  # the same scan, compiled (acc_ctrl._kernels)
         counts = np.empty(n_veh)
         kernels.swing_reversals(counts, np.ascontiguousarray(u, dtype=float),
                                 np.ascontiguousarray(ok, dtype=bool), float(swing_u))

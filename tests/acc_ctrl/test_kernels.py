@@ -134,6 +134,17 @@ def test_plant_kernel_refuses_arrays_it_cannot_bind() -> None:
         kernel.substep(np.zeros(2), True)
 
 
+def _step_both(controllers, states, obs, k: int, fields) -> list:
+    """One sample of the compiled and the numpy controller; their u and the named
+    fields of their states must be equal.  Returns the two new states."""
+    (u1, s1), (u2, s2) = (ctl.step(obs, st, 0.1)
+                          for ctl, st in zip(controllers, states, strict=True))
+    assert np.array_equal(u1, u2), f"u at sample {k}"
+    for name in fields:
+        assert np.array_equal(getattr(s1, name), getattr(s2, name)), f"{name} at {k}"
+    return [s1, s2]
+
+
 def _pid_pair(params, monkeypatch):  # the compiled PID and the numpy one
     from acc_ctrl.pid import PidController
 
@@ -177,13 +188,9 @@ def test_pid_sample_is_the_numpy_sample_to_the_last_bit(
     for k in range(400):
         v = v + rng.normal(0.0, 0.3, n)
         obs = Observation.simple(v, v + rng.normal(0.0, 3.0, n))
-        (u1, s1), (u2, s2) = (pid.step(obs, st, 0.1)
-                              for pid, st in zip((compiled, reference), states, strict=True))
-        assert np.array_equal(u1, u2), f"u at sample {k}"
-        for name in ("integral", "derivative", "prev_input", "has_prev", "saturated"):
-            assert np.array_equal(getattr(s1, name), getattr(s2, name)), f"{name} at {k}"
-        states = [s1, s2]
-        clipped += int(s1.saturated.sum())
+        states = _step_both((compiled, reference), states, obs, k, (
+            "integral", "derivative", "prev_input", "has_prev", "saturated"))
+        clipped += int(states[0].saturated.sum())
     assert clipped > 100
 
 
@@ -331,13 +338,9 @@ def test_smc_sample_is_the_numpy_sample_to_the_last_bit(
             traction_force_n=rng.normal(0.0, 2500.0, n), accel_mps2=rng.normal(0.0, 1.0, n),
             grade_rad=grade, grade_rate_radps=rng.normal(0.0, 0.01, n),
             grade_preview_rad=grade + rng.normal(0.0, 0.005, n))
-        (u1, s1), (u2, s2) = (ctl.step(obs, st, 0.1)
-                              for ctl, st in zip((compiled, reference), states, strict=True))
-        assert np.array_equal(u1, u2), f"u at sample {k}"
-        for name in ("s1_mps", "s2_n", "x2d_n", "saturated", "grade_rad"):
-            assert np.array_equal(getattr(s1, name), getattr(s2, name)), f"{name} at {k}"
-        states = [s1, s2]
-        clipped += int(s1.saturated.sum())
+        states = _step_both((compiled, reference), states, obs, k, (
+            "s1_mps", "s2_n", "x2d_n", "saturated", "grade_rad"))
+        clipped += int(states[0].saturated.sum())
     assert clipped > 50
 
 
