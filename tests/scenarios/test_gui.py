@@ -171,6 +171,10 @@ def test_gui_delay_checked(tmp_path: Path, argv: list[str], want: str) -> None:
 
 
 # ----------------------------------------------------------------------------- sumo-gui
+#: The steps (0.1 s) within which sumo-gui's view must have come to the string.
+SETTLE_FROM_STEP, SETTLE_BY_STEP = 20, 100
+
+
 @pytest.mark.sumo
 def test_gui_run_tracks_the_first_ego_and_equals_the_libsumo_run(
     on_display: str, tmp_path: Path
@@ -183,14 +187,23 @@ def test_gui_run_tracks_the_first_ego_and_equals_the_libsumo_run(
 
     def probe(k: int, conn: Any) -> None:  # after SUMO's step k + 1
         view = sumo_io.GUI_VIEW
-        if k == 20:  # sumo-gui moves its view as it redraws: 2 s in, it has
-            seen["has_view"] = conn.gui.hasView(view)
-            seen["boundary"] = conn.gui.getBoundary(view)
-            seen["xy"] = {v: conn.vehicle.getPosition(v) for v in string}
-            seen["pos"] = np.array([conn.vehicle.getLanePosition(v) for v in string])
-            seen["colour"] = {v: tuple(conn.vehicletype.getColor(conn.vehicle.getTypeID(v)))[:3]
-                              for v in ("lead", "ego0")}
-            conn.gui.screenshot(view, str(shot))  # written during the next step
+        # sumo-gui moves its view as it redraws, late on a loaded machine (measured: the
+        # view still elsewhere at 2 s there): from 2 s on, the first step whose view
+        # holds the string is the one checked, and it must come within 8 s
+        if SETTLE_FROM_STEP <= k <= SETTLE_BY_STEP and not seen.get("settled"):
+            xy = {v: conn.vehicle.getPosition(v) for v in string}
+            (x0, y0), (x1, y1) = conn.gui.getBoundary(view)
+            seen["settled"] = all(x0 <= x <= x1 and y0 <= y <= y1 for x, y in xy.values())
+            if seen["settled"] or k == SETTLE_BY_STEP:
+                seen["settled_step"] = k
+                seen["has_view"] = conn.gui.hasView(view)
+                seen["boundary"] = ((x0, y0), (x1, y1))
+                seen["xy"] = xy
+                seen["pos"] = np.array([conn.vehicle.getLanePosition(v) for v in string])
+                seen["colour"] = {
+                    v: tuple(conn.vehicletype.getColor(conn.vehicle.getTypeID(v)))[:3]
+                    for v in ("lead", "ego0")}
+                conn.gui.screenshot(view, str(shot))  # written during the next step
         if k == n_steps - 1:
             seen["tracked"] = conn.gui.getTrackedVehicle(view)
             seen["offset"] = conn.gui.getOffset(view)
@@ -215,7 +228,7 @@ def test_gui_run_tracks_the_first_ego_and_equals_the_libsumo_run(
     assert min(x1 - x0, y1 - y0) == pytest.approx(span, rel=0.02)
     assert span < 300.0  # the string, not the 10 km road
     for vid, (x, y) in seen["xy"].items():
-        assert x0 <= x <= x1 and y0 <= y <= y1, vid
+        assert x0 <= x <= x1 and y0 <= y <= y1, (vid, seen["settled_step"])
     assert seen["colour"]["lead"] == rgb(routes.COLOURS["lead"])
     assert seen["colour"]["ego0"] == rgb(routes.EGO_COLOURS["smc"])
     _check_screenshot(shot)
