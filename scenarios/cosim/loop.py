@@ -46,6 +46,7 @@ two steps (SUMO is closed in step, then the signal is delivered).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -61,7 +62,7 @@ from scenarios.cosim.control import ControlFault, StringControl
 from scenarios.cosim.events import CollisionLog, CutIn
 from scenarios.cosim.manoeuvres import GUIDED_KINDS, Manoeuvres
 from scenarios.cosim.radar import RadarStage
-from scenarios.cosim.recorder import Recorder, RunData
+from scenarios.cosim.recorder import LoopEnd, Recorder, RunData
 from scenarios.cosim.roads import RoadSensor
 from scenarios.cosim.routes import EGO_MIN_GAP_M, ego_min_gaps_m
 from scenarios.cosim.sensor import SumoSensor
@@ -118,6 +119,7 @@ def run_cosim(
     use_traci: bool = False,
     progress: bool = True,
     step_hook: Any = None,
+    on_loop_end: Callable[[LoopEnd], None] | None = None,
 ) -> RunData:
     """Run one scenario in SUMO; return the collected arrays (never raises for SUMO faults).
 
@@ -129,6 +131,9 @@ def run_cosim(
     nothing else is asked of it per step; ``gui_delay_ms`` is sumo-gui's ``--delay``.
     ``step_hook(k, conn)``, if given, is called after every SUMO step (tests use it to
     remove vehicles, insert cars, make SUMO raise mid-run or take sumo-gui screenshots).
+    ``on_loop_end(view)``, if given, is called once SUMO is closed, before the run's
+    finish (the powertrain, the 3-D positions), with what the loop recorded
+    (`scenarios.cosim.recorder.LoopEnd`): the writer starts the figures with it.
     """
     t_wall0 = time.perf_counter()
     clock = StageClock()
@@ -162,6 +167,9 @@ def run_cosim(
     clock.add("loop_s", loop_s)
     clock.add("sumo_step_s", p.sumo.wall_s)
     rec = p.recorder
+    if on_loop_end is not None:
+        on_loop_end(rec.loop_end(sc, run.ids, events=events, lengths_m=run.lengths_m,
+                                 traffic=traffic))
     n_done = rec.rows_done + rec.first_step
     t_finish = time.perf_counter()
     data = rec.finish(

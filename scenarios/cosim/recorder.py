@@ -71,6 +71,31 @@ class RunData:
         return self.vehicle_ids[1:]
 
 
+#: Signals `Recorder.finish` writes or changes after the loop (3-D positions, SOC, the
+#: leader values without a leader): not in a `LoopEnd`.
+FINISHED_SIGNALS = ("x_m", "y_m", "z_m", "soc", "leader_speed_mps", "leader_accel_mps2")
+
+
+@dataclass(frozen=True)
+class LoopEnd:
+    """What a run's loop recorded, before `Recorder.finish` (the powertrain, the 3-D
+    positions): the attributes of `RunData` that the run's figures read, so that they
+    can start while the run finishes.  ``signals``: views of the recorded rows of every
+    signal but `FINISHED_SIGNALS`; ``background`` is empty (its columns are made by
+    `finish`)."""
+
+    scenario: Scenario
+    time_s: np.ndarray
+    steps: np.ndarray
+    vehicle_ids: list[str]
+    signals: dict[str, np.ndarray]
+    events: list[dict[str, Any]]
+    lengths_m: np.ndarray | None = None
+    road_xyz: np.ndarray | None = None
+    background: dict[str, np.ndarray] = field(default_factory=dict)
+    traffic: dict[str, Any] | None = None
+
+
 class Recorder:
     """Buffers of one run (see the module docstring).
 
@@ -164,6 +189,17 @@ class Recorder:
             b["soc"][:stop, 1:] = self._powertrain.run_blocks(
                 b["speed_mps"][:stop, 1:], b["traction_force_n"][:stop, 1:], self._dt_s,
                 PT_BLOCK_STEPS)
+
+    def loop_end(self, sc: Scenario, ids: list[str], *, events: list[dict[str, Any]],
+                 lengths_m: np.ndarray | None = None,
+                 traffic: dict[str, Any] | None = None) -> LoopEnd:
+        """The rows recorded so far as a `LoopEnd` (views, before `finish`)."""
+        rows, t0 = self.rows_done, self.first_step
+        return LoopEnd(scenario=sc, time_s=self.time_s[t0:t0 + rows],
+                       steps=np.arange(t0, t0 + rows), vehicle_ids=ids,
+                       signals={name: arr[:rows] for name, arr in self.buffers.items()
+                                if name not in FINISHED_SIGNALS},
+                       events=events, lengths_m=lengths_m, traffic=traffic)
 
     def finish(self, sc: Scenario, ids: list[str], net: Any, **status: Any) -> RunData:
         """The run's `RunData`: rows recorded so far, 3-D positions from the road geometry

@@ -249,6 +249,15 @@ class OutputWorker:
             raise exc
         raise OutputWorkerError(f"output worker: {kind}: {message}", details)
 
+    def end_input(self) -> None:
+        """Tell the child that no job will come (it ends once its jobs are answered),
+        without waiting: `close` then only reaps it.  Closing several workers, ending
+        every input first lets their exits overlap (~0.03 s each at a run's end)."""
+        proc = self._proc
+        if proc is not None and proc.stdin is not None:
+            with contextlib.suppress(OSError):
+                proc.stdin.close()
+
     def close(self) -> None:
         """End the child (kill it if a job still runs) and reap it."""
         proc, self._proc = self._proc, None

@@ -58,6 +58,7 @@ from scenarios.config.resolve import ego_law, resolved
 from scenarios.config.schema import Scenario
 from scenarios.cosim.clock import StageClock
 from scenarios.cosim.loop import RunData, run_cosim
+from scenarios.cosim.recorder import LoopEnd
 from scenarios.cosim.sumo_io import CONFIG_FILE, NETWORK_FILE, ROUTE_FILE
 from scenarios.outputs.array_outputs import (
     mixed_traffic_lanes,
@@ -500,9 +501,9 @@ def run_scenario(
     loop) while this one writes the Parquet table and the metrics; None: where it pays
     (two or more CPUs), False: in this process.  The files are the same.
     """
-    def cosim(work_dir: Path) -> RunData:
+    def cosim(work_dir: Path, on_loop_end: Any = None) -> RunData:
         return run_cosim(sc, work_dir, gui=gui, gui_delay_ms=gui_delay_ms,
-                         use_traci=use_traci, progress=progress)
+                         use_traci=use_traci, progress=progress, on_loop_end=on_loop_end)
 
     if out is None:
         if sc.output.sumo:
@@ -520,12 +521,17 @@ def run_scenario(
                             allowed=output_worker) as workers:
         d = stage.path
         t0 = time.perf_counter()
-        run = cosim(d)
+        sent: dict[str, float] = {}  # the figures' job, sent when the loop ended
+        run = cosim(d, (lambda view: _figures_to_worker(view, d, workers["figures"], sent))
+                    if "figures" in workers else None)
         t_out = time.perf_counter()
         clock = StageClock(run.timings_s)
         side: dict[str, float] = {}
+        if sent:
+            clock.add("figures_send_s", sent["figures_send_s"])
         if workers:  # the figures, the recording, the table and the verdict there
-            ss = _outputs_to_workers(run, d, workers, clock, recording=rec)
+            ss = _outputs_to_workers(run, d, workers, clock, recording=rec,
+                                     figures_sent=bool(sent))
         else:
             ss = _string_stability(run)
             side = write_worker_outputs(**outputs_job(run, d, ss, recording=rec, plots=plots,
@@ -550,10 +556,24 @@ def run_scenario(
     return _result(sc, _lazy_table(run), metrics, run, saved, saved_to=saved)
 
 
+def _figures_to_worker(view: LoopEnd, d: Path, worker: OutputWorker,
+                       sent: dict[str, float]) -> None:
+    """The run's figures (but the verdict's, `write_string_figure`) to the figures'
+    worker as soon as the loop has ended (`run_cosim`'s ``on_loop_end``): they read
+    only what the loop recorded, so they are drawn while this process finishes the run
+    (the powertrain, the 3-D positions: ~0.15 s at 100 egos over 400 s)."""
+    t0 = time.perf_counter()
+    worker.submit("run_outputs", **outputs_job(view, d, None, plots=True))
+    sent["figures_send_s"] = time.perf_counter() - t0
+
+
 def _outputs_to_workers(run: RunData, d: Path, workers: dict[str, OutputWorker],
-                        clock: StageClock, *, recording: bool) -> dict[str, Any] | None:
+                        clock: StageClock, *, recording: bool,
+                        figures_sent: bool = False) -> dict[str, Any] | None:
     """Send a run's output jobs to its workers (`_output_workers`); returns the run's
     string-stability verdict (`_string_stability`; None for fewer than two egos).
+    ``figures_sent``: the figures' job went when the loop ended (`_figures_to_worker`);
+    the figures' worker then takes the table alone, where it takes it.
 
     The verdict's worker computes the verdict (it imported the study, with
     python-control and scipy, ~0.6 s, while the loop ran) while the figures' worker
@@ -576,9 +596,11 @@ def _outputs_to_workers(run: RunData, d: Path, workers: dict[str, OutputWorker],
     with clock.stage("worker_send_s"):
         if in_worker:
             workers["verdict"].submit("string_verdict", **verdict_job(run))
-        if "figures" in workers:
+        if "figures" in workers and not figures_sent:
             workers["figures"].submit("run_outputs", **outputs_job(
                 run, d, None, plots=True, parquet=table_with_figures))
+        elif table_with_figures:
+            workers["figures"].submit("run_outputs", **outputs_job(run, d, None, parquet=True))
     ss = None
     if verdict and not in_worker:
         ss = _string_stability(run)
@@ -614,7 +636,11 @@ def _output_workers(*, recording: bool, plots: bool, verdict: bool,
             FILES_PRELOAD + (RECORDING_PRELOAD if recording else ())))
         if verdict:
             workers["verdict"] = stack.enter_context(OutputWorker(STUDY_PRELOAD))
-        yield workers
+        try:
+            yield workers
+        finally:  # every child told first, then each reaped: their exits overlap
+            for w in workers.values():
+                w.end_input()
 
 
 def _result(sc: Scenario, df: Any, metrics: dict[str, Any], run: RunData, d: Path,

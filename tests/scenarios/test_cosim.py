@@ -290,3 +290,30 @@ def test_a_leader_leaves_the_radar_beam_on_a_tight_curve(tmp_path: Path) -> None
     assert 2 * r * np.radians(15.0) - 5.0 < gap[mode == 0].min()
     np.testing.assert_array_equal(out["ideal"][1], 1.0)
     np.testing.assert_allclose(out["ideal"][0], 110.0, atol=1e-3)
+
+
+def test_what_the_loop_hands_on_is_what_the_run_keeps(tmp_path: Path) -> None:
+    # The figures start from on_loop_end's view, before the run's finish: every signal
+    # in it must already be the run's final one (finish writes only FINISHED_SIGNALS),
+    # over the same rows (a warm-up shifts them).
+    from scenarios.cosim.recorder import FINISHED_SIGNALS
+
+    sc = scenario("highway", **{"simulation.duration_s": 30.0, "ego.count": 2,
+                                "ego.controller": "pid", "simulation.warmup_s": 5.0})
+    seen: dict[str, object] = {}
+
+    def at_loop_end(view) -> None:
+        seen.update(time_s=view.time_s.copy(), steps=view.steps.copy(), ids=list(view.vehicle_ids),
+                    events=list(view.events),
+                    signals={k: v.copy() for k, v in view.signals.items()})
+
+    run = run_cosim(sc, tmp_path, progress=False, on_loop_end=at_loop_end)
+    assert run.complete
+    np.testing.assert_array_equal(seen["time_s"], run.time_s)
+    np.testing.assert_array_equal(seen["steps"], run.steps)
+    assert seen["ids"] == run.vehicle_ids and seen["events"] == run.events
+    signals = seen["signals"]
+    assert set(signals) == set(run.signals) - set(FINISHED_SIGNALS)
+    for name, arr in signals.items():
+        np.testing.assert_array_equal(arr, run.signals[name], err_msg=name)
+    assert np.isfinite(run.signals["x_m"]).all()  # what finish adds: not in the view

@@ -94,6 +94,20 @@ def test_close_kills_a_running_job_and_reaps_it() -> None:
     assert not _alive(pid)
 
 
+def test_end_input_lets_the_child_answer_then_end_by_itself() -> None:
+    # end_input only closes the child's stdin: the job under way is answered, then the
+    # child ends of itself (exit 0, not killed), so several can end at once
+    w = OutputWorker()
+    w.submit("echo", sleep_s=0.3, x=1)
+    proc = w._proc
+    assert proc is not None
+    w.end_input()
+    assert w.result() == {"sleep_s": 0.3, "x": 1}
+    assert proc.wait(timeout=5.0) == 0
+    w.close()  # reaps only
+    assert proc.returncode == 0
+
+
 def test_worker_ignores_sigint_and_dies_with_its_parent(tmp_path: Path) -> None:
     # A parent that starts a worker: SIGINT to the worker changes nothing (its job
     # answers; the parent decides what a Ctrl-C does), SIGKILL of the parent takes the
@@ -355,6 +369,50 @@ def test_workers_write_the_same_files_as_the_process(tmp_path: Path,
     assert sum(t[k] for k in parts) <= t["outputs_s"] <= t["run_s"]
     marker = json.loads((a / ".hev-acc-output.json").read_text())
     assert {"recording.rrd", "timeseries.parquet", "speed_gap.png"} <= set(marker["files"])
+
+
+@pytest.mark.sumo
+@pytest.mark.parametrize("table_with_figures", [False, True])
+def test_the_figures_start_before_the_run_finishes(tmp_path: Path,
+                                                   monkeypatch: pytest.MonkeyPatch,
+                                                   table_with_figures: bool) -> None:
+    # The figures read only what the loop recorded: their job goes to the figures'
+    # worker before the run's finish (the powertrain, the 3-D positions) and the table,
+    # where the figures' worker writes it, goes there after it in a job of its own.
+    from scenarios.cosim.recorder import Recorder
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    monkeypatch.setenv("HEV_ACC_OUTPUT_WORKER", "1")
+    if table_with_figures:
+        monkeypatch.setattr(writer, "PARQUET_WITH_FIGURES_VALUES", 0)
+    log: list[tuple[str, ...]] = []
+    real_submit, real_finish = OutputWorker.submit, Recorder.finish
+
+    def submit(self: OutputWorker, job: str, **kw: object) -> None:
+        log.append((job, *(k for k in ("plots", "parquet", "recording") if kw.get(k))))
+        real_submit(self, job, **kw)
+
+    def finish(self: Recorder, *a: object, **kw: object) -> object:
+        log.append(("finish",))
+        return real_finish(self, *a, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(OutputWorker, "submit", submit)
+    monkeypatch.setattr(Recorder, "finish", finish)
+    out = tmp_path / "r"
+    code, err = _call(*SHORT, "--out", str(out))
+    assert code == 0 and err == "", err
+    assert log[0] == ("run_outputs", "plots")  # the figures alone, first
+    assert log[1] == ("finish",)
+    assert [e for e in log if "plots" in e] == [log[0]]  # drawn once
+    tables = [e for e in log if "parquet" in e]
+    want = [("run_outputs", "parquet")] if table_with_figures \
+        else [("run_outputs", "parquet", "recording")]
+    assert tables == want
+    for name in ("speed_gap.png", "time_space.png", "string_amplification.png",
+                 "timeseries.parquet", "recording.rrd"):
+        assert (out / name).stat().st_size > 0, name
+    t = json.loads((out / "metrics.json").read_text())["timings_s"]
+    assert 0.0 < t["figures_send_s"] < t["run_s"]
 
 
 @pytest.mark.sumo
