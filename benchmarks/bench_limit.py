@@ -57,12 +57,14 @@ from bench_cosim import write_long_road  # noqa: E402
 
 DURATION_S = 400.0
 #: Stages of ``timings_s`` that follow each other in the run's process, in order (name
-#: in the table: keys); "outputs" is the whole output stage, from the loop's end to the
+#: in the table: keys); "outputs" is the whole output stage, from the run's finish to the
 #: last file (``outputs_s``).
 STAGES = {
     "network and routes": ("setup_s",),
+    "libsumo import": ("sumo_import_s",),
     "SUMO start and insertion": ("sumo_start_s", "insertion_s"),
     "loop": ("loop_s",),
+    "finish (powertrain, 3-D)": ("finish_s",),
     "outputs": ("outputs_s",),
 }
 #: Parts of the output stage, in the run's process or in its output workers (which

@@ -139,7 +139,8 @@ def run_cosim(
     clock = StageClock()
     with clock.stage("setup_s"):
         run = prepare_run(sc, work_dir, gui=gui, gui_delay_ms=gui_delay_ms)
-    errors = sumo_io.sumo_exceptions()
+    with clock.stage("sumo_import_s"):  # the first import of libsumo (~0.2 s), traci
+        errors = sumo_io.sumo_exceptions()
     error: str | None = None
     loop_s = 0.0
     events: list[dict[str, Any]] = []

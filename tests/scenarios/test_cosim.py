@@ -154,8 +154,8 @@ def test_outputs_and_recording_hold_the_run(tmp_path: Path) -> None:
     # here in the process (no output workers for run_to_dir), are the output stage's).
     t = written["timings_s"]
     outputs = ("string_stability_s", "recording_s", "metrics_s", "parquet_s", "figures_s")
-    stages = ("setup_s", "sumo_start_s", "insertion_s", "loop_s", "sumo_close_s", "finish_s",
-              *outputs)
+    stages = ("setup_s", "sumo_import_s", "sumo_start_s", "insertion_s", "loop_s",
+              "sumo_close_s", "finish_s", *outputs)
     assert set(t) == {*stages, "sumo_step_s", "outputs_s", "run_s"}
     assert all(t[k] > 0.0 for k in t)
     assert t["sumo_step_s"] < t["loop_s"] and sum(t[k] for k in stages) <= t["run_s"]
