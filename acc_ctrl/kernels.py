@@ -14,6 +14,8 @@ from __future__ import annotations
 import os
 from typing import Any
 
+import numpy as np
+
 #: Environment variable: ``0`` runs the numpy code even where the compiled steps are built.
 KERNELS_ENV_VAR = "HEV_ACC_KERNELS"
 #: The kernels' version this code calls (``KERNELS_VERSION`` in ``_kernels.c``): a build
@@ -31,3 +33,16 @@ def kernels_module() -> Any:
     except ImportError:
         return None
     return _kernels if getattr(_kernels, "VERSION", None) == KERNELS_VERSION else None
+
+
+def kernel_vector(x: Any) -> np.ndarray:
+    """``x`` (one value, or one per vehicle) as the flat C-contiguous float vector the
+    kernels read."""
+    return np.ascontiguousarray(np.asarray(x, float).reshape(-1))
+
+
+def is_kernel_vector(x: Any, shape: tuple[int, ...]) -> bool:
+    """Whether ``x`` is a C-contiguous float64 ndarray of ``shape``, which a kernel reads
+    as it is."""
+    return (isinstance(x, np.ndarray) and x.shape == shape and x.dtype == np.float64
+            and x.flags.c_contiguous)

@@ -502,9 +502,7 @@ class HevPlant:
         if (grade_fn is None) == (grade_rad is None):
             raise ConfigError("grade_rad", grade_rad, "give exactly one of grade_rad, grade_fn")
         if grade_fn is None:
-            grade = np.asarray(grade_rad, dtype=float)
-            _check_finite_array("grade_rad", grade)
-            self._set_grade(grade)
+            self._checked_grade(grade_rad)
         if self._kernel is not None:
             self._compiled_substeps(u_arr, n_sub, grade_fn)
             return
@@ -527,9 +525,7 @@ class HevPlant:
         self._v_start[:] = v
         for i in range(n_sub):
             if grade_fn is not None:
-                grade = np.asarray(grade_fn(x), dtype=float)
-                _check_finite_array("grade_rad", grade)
-                self._set_grade(grade)
+                self._checked_grade(grade_fn(x))
             u_del = self._delay.push(u_arr)
             # Actuator limits, as bounds on u (so a huge finite u cannot overflow C1 u).
             np.maximum(v, self._c_floor, out=u_hi)
@@ -590,6 +586,12 @@ class HevPlant:
             f += f_cmd
         self._end_step(u_del, n_sub)
 
+    def _checked_grade(self, grade_rad: ArrayLike) -> None:
+        """The grade of the next sub-steps, rad, checked finite (`NumericalError`)."""
+        grade = np.asarray(grade_rad, dtype=float)
+        _check_finite_array("grade_rad", grade)
+        self._set_grade(grade)
+
     def _end_step(self, u_delayed: np.ndarray, n_sub: int) -> None:
         """After the sub-steps: the last delayed control, the step's mean acceleration,
         the clock."""
@@ -607,9 +609,7 @@ class HevPlant:
         self._v_start[:] = self.speed_mps
         for i in range(n_sub):
             if grade_fn is not None:
-                grade = np.asarray(grade_fn(self.position_m), dtype=float)
-                _check_finite_array("grade_rad", grade)
-                self._set_grade(grade)
+                self._checked_grade(grade_fn(self.position_m))
             u_del = self._delay.push(u)
             kernel.substep(u_del, i == 0)
         self._end_step(u_del, n_sub)

@@ -62,7 +62,7 @@ import numpy as np
 
 from acc_ctrl.controller import Observation
 from acc_ctrl.errors import ConfigError
-from acc_ctrl.kernels import kernels_module
+from acc_ctrl.kernels import is_kernel_vector, kernel_vector, kernels_module
 from acc_ctrl.params import PAPER_VEHICLE, FloatOrArray, VehicleParams, _validate, nonneg, positive
 
 __all__ = ["SmcController", "SmcParams", "SmcState"]
@@ -295,15 +295,13 @@ class SmcController:
         measured = p.accel_source != "model"
         signals = [v, force, obs.desired_speed_mps, obs.desired_accel_mps2,
                    obs.desired_jerk_mps3] + ([obs.accel_mps2] if measured else [])
-        if v.ndim != 1 or not all(isinstance(x, np.ndarray) and x.shape == n
-                                  and x.dtype == np.float64 and x.flags.c_contiguous
-                                  for x in signals):
+        if v.ndim != 1 or not all(is_kernel_vector(x, n) for x in signals):
             return None
         vectors = self._vehicle_vectors
         if vectors is None:
             veh = self.vehicle
             vectors = self._vehicle_vectors = tuple(
-                np.ascontiguousarray(np.asarray(x, float).reshape(-1)) for x in (
+                kernel_vector(x) for x in (
                     veh.equivalent_mass_kg, veh.mass_kg, veh.gravity_mps2,
                     veh.drag_coeff_ns2pm2, veh.rolling_coeff, veh.actuator_lag_s,
                     veh.actuator_gain_n))

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from acc_ctrl.errors import ConfigError
-from acc_ctrl.kernels import kernels_module
+from acc_ctrl.kernels import is_kernel_vector, kernel_vector, kernels_module
 from acc_ctrl.params import FloatOrArray, _validate, any_finite, nonneg, positive
 
 __all__ = ["AccParams", "DemandShaper", "IsoEnvelope", "SpacingPolicy", "acc_reference"]
@@ -332,10 +332,9 @@ class DemandShaper:
         # and its constants as vectors (one value, or one per vehicle); None: numpy.
         kernels = kernels_module()
         self._kernel = None if kernels is None else kernels.shaper_step
-        self._kernel_consts = tuple(np.ascontiguousarray(np.asarray(x, float).reshape(-1))
-                                    for x in (*self._const, self.band_mps))
+        self._kernel_consts = tuple(kernel_vector(x) for x in (*self._const, self.band_mps))
         self._kernel_tube = (None, None, None) if self._tube is None else tuple(
-            np.ascontiguousarray(np.asarray(x, float).reshape(-1)) for x in self._tube)
+            kernel_vector(x) for x in self._tube)
         #: Per vehicle, whether the last step passed the law's demand unchanged.
         self.passed: np.ndarray | None = None
 
@@ -400,8 +399,7 @@ class DemandShaper:
         assert past is not None and v_prev is not None and a_prev is not None
         n = v_raw.shape
         if v_raw.ndim != 1 or past.ndim != 2 or not all(
-                isinstance(x, np.ndarray) and x.shape == n and x.dtype == np.float64
-                and x.flags.c_contiguous for x in (a_raw, speed_mps, v_prev, a_prev)) \
+                is_kernel_vector(x, n) for x in (a_raw, speed_mps, v_prev, a_prev)) \
                 or not v_raw.flags.c_contiguous \
                 or any(c.size not in (1, n[0]) for c in self._kernel_consts) \
                 or any(t is not None and t.size not in (1, n[0]) for t in self._kernel_tube):

@@ -15,7 +15,7 @@ import numpy as np
 
 from acc_ctrl.controller import Observation
 from acc_ctrl.errors import NumericalError
-from acc_ctrl.kernels import kernels_module
+from acc_ctrl.kernels import kernel_vector, kernels_module
 from acc_ctrl.params import VehicleParams
 from acc_ctrl.pid import PidController
 from acc_ctrl.plant import HevPlant
@@ -155,7 +155,7 @@ class AccLaw:
         kernels = kernels_module()
 
         def vec(x: Any) -> np.ndarray:  # one value per ego, or one for all
-            a = np.ascontiguousarray(np.asarray(x, float).reshape(-1))
+            a = kernel_vector(x)
             return a if a.size in (1, n) else np.ascontiguousarray(np.broadcast_to(a, (n,)))
 
         law_set = np.asarray(params.set_speed_mps, float)

@@ -561,7 +561,7 @@ def _figures_to_worker(view: LoopEnd, d: Path, worker: OutputWorker,
     """The run's figures (but the verdict's, `write_string_figure`) to the figures'
     worker as soon as the loop has ended (`run_cosim`'s ``on_loop_end``): they read
     only what the loop recorded, so they are drawn while this process finishes the run
-    (the powertrain, the 3-D positions: ~0.15 s at 100 egos over 400 s)."""
+    (the powertrain, the 3-D positions: ~0.2 s at 100 egos over 400 s)."""
     t0 = time.perf_counter()
     worker.submit("run_outputs", **outputs_job(view, d, None, plots=True))
     sent["figures_send_s"] = time.perf_counter() - t0
