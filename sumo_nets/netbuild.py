@@ -111,6 +111,8 @@ class NetworkInfo:
         Sum of the edges' lengths as SUMO reports them (3-D), m.
     speed_limit_mps : float
         Speed limit of the first edge, m/s.
+    edge_lengths_m : tuple of float
+        Length of each edge of `edge_ids` (its first lane's, 3-D), m.
     """
 
     path: Path
@@ -118,6 +120,7 @@ class NetworkInfo:
     lanes: int
     length_m: float
     speed_limit_mps: float
+    edge_lengths_m: tuple[float, ...] = ()
 
 
 # ------------------------------------------------------------------------ netconvert
@@ -429,39 +432,88 @@ def _read_net(net_path: str | Path):  # -> sumolib.net.Net
     return sumolib.net.readNet(str(p), withInternal=False)
 
 
-def _edges_in_order(net) -> list:  # noqa: ANN001 - sumolib objects are untyped
-    edges = [e for e in net.getEdges() if e.getFunction() == ""]
+@dataclass
+class _Edge:
+    """A normal (not internal) edge of a network file, as `network_info` needs it."""
+
+    id: str
+    lanes: list[tuple[float, float]]  # (length_m, speed_mps) of each lane, by index
+    outgoing: dict[str, None]  # ids of the edges its connections lead to, in file order
+
+
+def _net_edges(net_path: str | Path) -> list[_Edge]:
+    """The normal edges of a ``.net.xml`` with their lanes and where their connections
+    lead, read with the standard library's XML parser (sumolib's full reader and its
+    import took ~0.1 s of every run's set-up for these few numbers)."""
+    p = Path(net_path)
+    if not p.is_file():
+        raise ConfigError(str(p), str(p), "network file not found")
+    edges: dict[str, _Edge] = {}
+    current: _Edge | None = None
+    depth = 0  # of the element being read: edges, lanes and connections are at 1, 2, 1
+    for event, el in ET.iterparse(p, events=("start", "end")):
+        if event == "end":
+            depth -= 1
+            if depth <= 1:
+                if depth == 1:
+                    current = None
+                el.clear()
+            continue
+        depth += 1
+        a = el.attrib
+        if depth == 2 and el.tag == "edge":
+            current = None
+            if a.get("function", "") == "":
+                current = edges[a["id"]] = _Edge(a["id"], [], {})
+        elif depth == 3 and el.tag == "lane" and current is not None:
+            current.lanes.append((float(a["length"]), float(a["speed"])))
+        elif depth == 2 and el.tag == "connection":  # from a normal edge to a normal one
+            src = edges.get(a["from"])
+            if src is not None and a["to"] in edges:
+                src.outgoing[a["to"]] = None
+    return list(edges.values())
+
+
+def _edges_in_order(edges: list[_Edge]) -> list[_Edge]:
+    """The edges along the route: from the road's first edge, each to the next one its
+    connections lead to."""
     if not edges:
         return []
-    incoming = {e.getID(): 0 for e in edges}
+    by_id = {e.id: e for e in edges}
+    incoming = dict.fromkeys(by_id, 0)
     for e in edges:
-        for nxt in e.getOutgoing():
-            if nxt.getID() in incoming:
-                incoming[nxt.getID()] += 1
-    first = [e for e in edges if incoming[e.getID()] == 0] or edges[:1]
+        for nxt in e.outgoing:
+            incoming[nxt] += 1
+    first = [e for e in edges if incoming[e.id] == 0] or edges[:1]
     # an on-ramp's edge has no incoming edge either: the road's first edge starts the route
-    first.sort(key=lambda e: e.getID() != EDGE_ID)
-    order, seen, cur = [], set(), first[0]
-    while cur is not None and cur.getID() not in seen:
+    first.sort(key=lambda e: e.id != EDGE_ID)
+    order: list[_Edge] = []
+    seen: set[str] = set()
+    cur: _Edge | None = first[0]
+    while cur is not None and cur.id not in seen:
         order.append(cur)
-        seen.add(cur.getID())
-        nxt = [e for e in cur.getOutgoing() if e.getID() in incoming and e.getID() not in seen]
+        seen.add(cur.id)
+        nxt = [by_id[i] for i in cur.outgoing if i not in seen]
         cur = nxt[0] if nxt else None
     return order
 
 
 def network_info(net_path: str | Path) -> NetworkInfo:
-    """Read a network's route, lane count, length and speed limit (see `NetworkInfo`)."""
-    net = _read_net(net_path)
-    edges = _edges_in_order(net)
-    if not edges:
+    """Read a network's route, lane count, length and speed limit (see `NetworkInfo`).
+
+    An edge's length and speed are its lanes' as SUMO's tools report them (sumolib: the
+    length of its first lane, the speed of its last)."""
+    edges = _edges_in_order(_net_edges(net_path))
+    if not edges or not edges[0].lanes:
         raise ConfigError(str(net_path), 0, "network has no edges")
+    lengths = tuple(e.lanes[0][0] for e in edges)
     return NetworkInfo(
         path=Path(net_path),
-        edge_ids=tuple(e.getID() for e in edges),
-        lanes=int(edges[0].getLaneNumber()),
-        length_m=float(sum(e.getLength() for e in edges)),
-        speed_limit_mps=float(edges[0].getSpeed()),
+        edge_ids=tuple(e.id for e in edges),
+        lanes=len(edges[0].lanes),
+        length_m=float(sum(lengths)),
+        speed_limit_mps=edges[0].lanes[-1][1],
+        edge_lengths_m=lengths,
     )
 
 

@@ -80,10 +80,7 @@ def network_for(sc: Scenario, road: RoadProfile) -> ScenarioNetwork:
         raise ConfigError("road.csv", sc.road.csv, "network must be a single edge route")
     starts, lengths = (0.0,), (float(info.length_m),)
     if drop is not None:
-        import sumolib
-
-        sumo_net = sumolib.net.readNet(str(net_path))
-        lengths = tuple(float(sumo_net.getEdge(e).getLength()) for e in info.edge_ids)
+        lengths = info.edge_lengths_m
         starts = (0.0, float(road.length3d_m) - lengths[1])
     return ScenarioNetwork(
         path=Path(info.path), edge_ids=list(info.edge_ids), length_m=float(road.length3d_m),

@@ -57,6 +57,33 @@ def test_sumo_lane_length_is_3d(cache: Path) -> None:
     assert road.sumo_pos_to_dist_m(info.length_m) == pytest.approx(1000.0)
 
 
+@pytest.mark.parametrize("kind", ["plain", "lane drop", "on-ramp"])
+def test_network_info_reads_what_sumolib_reads(cache: Path, kind: str) -> None:
+    """`network_info` reads the file itself: the route's edges in order, the lanes, each
+    edge's length and the speed as sumolib's reader gives them."""
+    import sumolib
+
+    road = bundled_road()
+    extra = {"plain": {}, "lane drop": {"lane_drop": (1500.0, 2)},
+             "on-ramp": {"on_ramp": RAMP}}[kind]
+    path = build_network(road, lanes=3, speed_limit_mps=27.5, **extra)
+    info = netbuild.network_info(path)
+    net = sumolib.net.readNet(str(path), withInternal=False)
+    expected = {"plain": ["road"], "lane drop": ["road", "road.1500"],
+                "on-ramp": ["road", "road.accel", "road.after"]}[kind]
+    assert list(info.edge_ids) == expected
+    edges = [net.getEdge(e) for e in expected]
+    assert info.edge_lengths_m == tuple(e.getLength() for e in edges)
+    assert info.length_m == sum(e.getLength() for e in edges)
+    assert info.lanes == edges[0].getLaneNumber() == 3
+    assert info.speed_limit_mps == edges[0].getSpeed() == pytest.approx(27.5)
+
+
+def test_network_info_of_a_missing_file_is_a_config_error(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="network file not found"):
+        netbuild.network_info(tmp_path / "none.net.xml")
+
+
 def test_second_build_uses_cache(cache: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     road = RoadProfile.flat(500.0)
     first = build_network(road, lanes=3)
