@@ -188,21 +188,35 @@ def run_metrics_arrays(
     return _summary(per, collisions, energy, iso)
 
 
+#: Egos whose ``iso15622`` blocks are evaluated at once.  The evaluation makes about
+#: twenty temporaries the size of its columns (500 egos over 600 s: ~210 MB at once,
+#: the run's peak memory); each ego's block depends on its own column only, so the
+#: chunks give the same blocks.
+ISO_CHUNK_EGOS = 128
+
+
 def _iso_blocks_arrays(time_s: np.ndarray, signals: Mapping[str, np.ndarray],
                        time_gap_setting_s: float) -> list[dict[str, Any]]:
-    """The egos' ``iso15622`` blocks from the wide arrays (columns 1.. are the egos)."""
-    def egos(name: str) -> np.ndarray:
-        return np.asarray(signals[name], dtype=float)[:, 1:]
+    """The egos' ``iso15622`` blocks from the wide arrays (columns 1.. are the egos),
+    `ISO_CHUNK_EGOS` egos at a time."""
+    n = np.asarray(signals["speed_mps"]).shape[1] - 1
+    blocks: list[dict[str, Any]] = []
+    for first in range(0, n, ISO_CHUNK_EGOS):
+        cols = slice(1 + first, 1 + min(n, first + ISO_CHUNK_EGOS))
 
-    mode = egos("gap_mode") if "gap_mode" in signals else None
-    mode_b = (np.ones_like(egos("speed_mps"), dtype=bool) if mode is None
-              else np.nan_to_num(mode, nan=0.0) > 0.5)
-    nan = np.full_like(egos("speed_mps"), np.nan)
-    return iso15622_blocks(
-        time_s, egos("speed_mps"), egos("accel_mps2"), egos("gap_m"),
-        egos("leader_speed_mps") if "leader_speed_mps" in signals else nan, mode_b,
-        egos("control_u") if "control_u" in signals else nan, time_gap_setting_s,
-        desired_gap_m=egos("desired_gap_m") if "desired_gap_m" in signals else None)
+        def egos(name: str, cols: slice = cols) -> np.ndarray:
+            return np.asarray(signals[name], dtype=float)[:, cols]
+
+        mode = egos("gap_mode") if "gap_mode" in signals else None
+        mode_b = (np.ones_like(egos("speed_mps"), dtype=bool) if mode is None
+                  else np.nan_to_num(mode, nan=0.0) > 0.5)
+        nan = np.full_like(egos("speed_mps"), np.nan)
+        blocks += iso15622_blocks(
+            time_s, egos("speed_mps"), egos("accel_mps2"), egos("gap_m"),
+            egos("leader_speed_mps") if "leader_speed_mps" in signals else nan, mode_b,
+            egos("control_u") if "control_u" in signals else nan, time_gap_setting_s,
+            desired_gap_m=egos("desired_gap_m") if "desired_gap_m" in signals else None)
+    return blocks
 
 
 def _collisions_of(vid: str, collisions: Sequence[dict[str, Any]]) -> int:
