@@ -10,17 +10,28 @@ figures are medians with min and max: these machines are noisy.
 The bench scenario fits the bundled 10 km road for every N (the co-simulation puts the
 whole string in the lead's lane, so it cannot be split over lanes).  The defaults
 (time gap 1.5 s at 20 m/s, ~40 m per ego) would make 500 egos a 20 km string, so the
-same settings are used for every N and every controller:
+same settings are used for every N (and every controller but for ``sumo-acc``'s time gap):
 
 * lead: ``steps`` profile, 8 m/s, 10 m/s from 20 s, 7 m/s from 50 s (810 m in 100 s);
-* egos: time gap 1.0 s, standstill gap 2.0 m (desired gap 10 m at 8 m/s); initial gap
-  12.5 m for every controller: SUMO's ACC refuses to insert a follower closer than
+* egos: time gap 2.0 s for ``pid`` and ``smc`` (desired gap 18 m at 8 m/s: the string
+  opens its gaps in its first seconds), 1.0 s for ``sumo-acc`` (below); standstill gap
+  2.0 m; initial gap 12.5 m for every controller: SUMO's ACC refuses to insert a follower closer than
   about 12 m at 8 m/s (measured: 11.5 m fails, 12.0 m passes; at 10 m/s it needs
   14 m, which is why the lead is slower than 10 m/s).  With the 4.54 m car that is
   17.0 m per ego (sumo-acc: +0.5 m insertion slack), 500 egos span 8.8 km;
 * the lead starts at 8850 m for every N (same stretch of road, same grades for the
   lead) and ends at ~9660 m of the 9988 m road after 100 s;
 * 50 background vehicles on the two other lanes, no inflow.
+
+The time gap was 1.0 s for every controller until 2026-12-25: behind the radar (and
+with the ISO 15622 envelope) a string of PID or SMC egos at 1.0 s is string unstable and
+its tail collides (100 egos: 104 collisions with PID, 141 with SMC; 500 egos: 528 and
+820), and those runs were timed.  At 2.0 s none of 1-500 egos collides.  SUMO's ACC
+refuses to insert its egos 12.5 m apart at 1.5 s or 2.0 s (and a larger initial gap
+would not fit 500 egos on the road), while its string is stable at 1.0 s (no collision
+at 500 egos): so ``sumo-acc`` keeps 1.0 s.  The traffic SUMO steps is the same (the
+same cars on the same stretch of road); only the egos' gaps differ.  A run with a
+collision is not one to time: the benchmark stops on it, as on an incomplete run.
 
 Memory (``--memory``): peak resident memory of one 500-ego, 600 s run *including
 writing its outputs* (parquet, metrics, Rerun recording).  In 600 s the lead drives
@@ -55,15 +66,17 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 
-# The bench scenario: identical for every N and every controller (see the docstring).
+# The bench scenario: the same for every N and every controller (see the docstring).
 LEAD_START_M = 8850.0
 BENCH_OVERRIDES: dict[str, object] = {
     "background.count": 50, "background.vehicles_per_hour": 0.0, "output.plots": False,
-    "ego.time_gap_s": 1.0, "ego.standstill_gap_m": 2.0, "ego.initial_gap_m": 12.5,
+    "ego.time_gap_s": 2.0, "ego.standstill_gap_m": 2.0, "ego.initial_gap_m": 12.5,
     "lead.start_pos_m": LEAD_START_M,
     "lead.profile.kind": "steps", "lead.profile.speed_mps": 8.0,
     "lead.profile.times_s": [20.0, 50.0], "lead.profile.speeds_mps": [10.0, 7.0],
 }
+#: ``sumo-acc``'s time gap (see the docstring: it cannot insert its egos at 2 s).
+SUMO_ACC_TIME_GAP_S = 1.0
 LONG_ROAD_M = 30_000.0
 
 
@@ -104,6 +117,8 @@ def bench_scenario(cfg: dict, road_dir: Path) -> object:
         **BENCH_OVERRIDES, "ego.count": cfg["egos"], "ego.controller": cfg["controller"],
         "simulation.duration_s": cfg["duration"],
     }
+    if cfg["controller"] == "sumo-acc":  # SUMO's ACC inserts its egos 12.5 m apart at 1 s
+        over["ego.time_gap_s"] = SUMO_ACC_TIME_GAP_S
     if cfg.get("long_road"):
         over["road.csv"] = str(write_long_road(road_dir / "long_road.csv"))
     return apply_overrides(sc, over)
@@ -113,6 +128,10 @@ def one(cfg: dict) -> dict:
     """Run one configuration in this process and return its timings."""
     from scenarios.outputs.writer import run_to_dir
 
+    if cfg["recording"]:
+        # rerun-sdk's import (~0.2-0.3 s) is not the recording's cost: a command-line run
+        # writes its recording in an output worker that imported it during the loop
+        import analysis.recording  # noqa: F401
     with tempfile.TemporaryDirectory() as d:
         sc = bench_scenario(cfg, Path(d))
         prof = None
@@ -155,6 +174,9 @@ def memory(repeats: int) -> None:
     cfg = {"egos": 500, "controller": "smc", "recording": True, "duration": 600.0,
            "long_road": True}
     rs = [run_child(cfg) for _ in range(repeats)]
+    bad = [r for r in rs if not r["complete"] or r["collisions"]]
+    if bad:
+        raise RuntimeError(f"memory run incomplete or with collisions: {bad[0]}")
     peak = [r["peak_rss_mib"] for r in rs]
     m = med(peak)
     rec = {"date": time.strftime("%Y-%m-%d %H:%M:%S"), "config": cfg, "road_m": LONG_ROAD_M,
@@ -207,6 +229,9 @@ def main() -> None:
             r = run_child(cfg)
             if not r["complete"]:
                 raise RuntimeError(f"run incomplete: {cfg}: {r['error']}")
+            if r["collisions"]:
+                raise RuntimeError(f"run with {r['collisions']} collisions: {cfg}: a run "
+                                   "with collisions is not one to time")
             results.setdefault(key, []).append(r)
             print(f"rep {rep} {cfg}: loop {r['loop_s']:.3f} s", file=sys.stderr)
 

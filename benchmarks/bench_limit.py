@@ -283,7 +283,10 @@ def table(summaries: list[dict]) -> str:
 
 
 def plot(summaries: list[dict], path: Path) -> None:
-    """Each N's stages in units of bare SUMO's whole process (linear: segments compare)."""
+    """Each N's stages in units of bare SUMO's whole process (linear: segments compare).
+
+    A bar is as high as the whole run's median ratio to bare SUMO taken repeat by repeat
+    (the number above it); its segments split it as the stages' medians split the run."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -292,8 +295,10 @@ def plot(summaries: list[dict], path: Path) -> None:
     ax = fig.subplots()
     x = list(range(len(summaries)))
     bottom = [0.0] * len(summaries)
+    # each N's stages, scaled so that they add up to its repeat-by-repeat ratio
+    scale = [s["pid_over_bare"] / sum(s["pid_stages_s"].values()) for s in summaries]
     for name in summaries[0]["pid_stages_s"]:
-        vals = [s["pid_stages_s"][name] / s["bare_s"] for s in summaries]
+        vals = [s["pid_stages_s"][name] * k for s, k in zip(summaries, scale, strict=True)]
         ax.bar(x, vals, width=0.6, bottom=bottom, label=name)
         bottom = [b + v for b, v in zip(bottom, vals, strict=True)]
     for i, s in enumerate(summaries):

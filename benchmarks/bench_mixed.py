@@ -4,7 +4,7 @@ For each number of egos N two runs are timed side by side, interleaved and repea
 each in a fresh process (libsumo is one simulation per process):
 
 * **string**: `bench_cosim.py`'s scenario (the bundled highway, N SMC egos in one lane
-  behind a SUMO lead, 50 background cars), 100 s;
+  behind a SUMO lead at a 2.0 s time gap, 50 background cars), 100 s;
 * **mixed**: the bundled ``mixed_traffic`` with ``traffic.vehicles = 2 N`` and
   ``traffic.penetration = 0.5`` (N SMC egos spread among N Krauss drivers at the 3-to-2
   lane drop), the drop moved to 15 km so that 2 N cars fit behind the lead for every N
@@ -98,8 +98,9 @@ def main() -> None:
         for n in args.egos:
             for kind in ("string", "mixed"):
                 r = run_child({"egos": n, "kind": kind, "duration": args.duration})
-                if not r["complete"] or r["n_egos"] != n:
-                    raise RuntimeError(f"bad run: {r}")
+                if not r["complete"] or r["n_egos"] != n or r["collisions"]:
+                    raise RuntimeError(f"bad run (incomplete, egos missing or collisions: "
+                                       f"not one to time): {r}")
                 results.setdefault((n, kind), []).append(r)
                 print(f"rep {rep} {kind} {n}: loop {r['loop_s']:.2f} s, SUMO "
                       f"{r['sumo_step_s']:.2f} s", file=sys.stderr)

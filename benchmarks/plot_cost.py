@@ -1,4 +1,4 @@
-"""Cost per step against N: bare SUMO (sumo-acc) and each controller, from cosim.json.
+"""Cost per step against N: SUMO's ACC (sumo-acc) and each controller, from cosim.json.
 
     python benchmarks/plot_cost.py    # writes benchmarks/results/cost_per_step.png
 """
@@ -29,7 +29,7 @@ def main() -> int:
         y = [r["per_step_us"] / 1000.0 for r in rs]
         lo = [r["loop_s_min"] / steps * 1e3 for r in rs]
         hi = [r["loop_s_max"] / steps * 1e3 for r in rs]
-        label = "SUMO alone (sumo-acc)" if ctrl == "sumo-acc" else f"{ctrl} (our plant)"
+        label = "SUMO's ACC drives (sumo-acc)" if ctrl == "sumo-acc" else f"{ctrl} (our plant)"
         ax.plot(n, y, style, label=label)
         ax.fill_between(n, lo, hi, color=style[:2] if ctrl != "sumo-acc" else "k", alpha=0.15)
     ax.set_xscale("log")
