@@ -15,10 +15,10 @@ same settings are used for every N (and every controller but for ``sumo-acc``'s 
 * lead: ``steps`` profile, 8 m/s, 10 m/s from 20 s, 7 m/s from 50 s (810 m in 100 s);
 * egos: time gap 2.0 s for ``pid`` and ``smc`` (desired gap 18 m at 8 m/s: the string
   opens its gaps in its first seconds), 1.0 s for ``sumo-acc`` (below); standstill gap
-  2.0 m; initial gap 12.5 m for every controller: SUMO's ACC refuses to insert a follower closer than
-  about 12 m at 8 m/s (measured: 11.5 m fails, 12.0 m passes; at 10 m/s it needs
-  14 m, which is why the lead is slower than 10 m/s).  With the 4.54 m car that is
-  17.0 m per ego (sumo-acc: +0.5 m insertion slack), 500 egos span 8.8 km;
+  2.0 m; initial gap 12.5 m for every controller: SUMO's ACC refuses to insert a
+  follower closer than about 12 m at 8 m/s (measured: 11.5 m fails, 12.0 m passes; at
+  10 m/s it needs 14 m, which is why the lead is slower than 10 m/s).  With the 4.54 m
+  car that is 17.0 m per ego (sumo-acc: +0.5 m insertion slack), 500 egos span 8.8 km;
 * the lead starts at 8850 m for every N (same stretch of road, same grades for the
   lead) and ends at ~9660 m of the 9988 m road after 100 s;
 * 50 background vehicles on the two other lanes, no inflow.

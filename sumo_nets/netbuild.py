@@ -107,20 +107,23 @@ class NetworkInfo:
         Edges in driving order (a route).
     lanes : int
         Lanes per edge.
-    length_m : float
-        Sum of the edges' lengths as SUMO reports them (3-D), m.
     speed_limit_mps : float
         Speed limit of the first edge, m/s.
     edge_lengths_m : tuple of float
-        Length of each edge of `edge_ids` (its first lane's, 3-D), m.
+        Length of each edge of `edge_ids` as SUMO reports it (its first lane's, 3-D), m.
+    length_m : float
+        Their sum, m.
     """
 
     path: Path
     edge_ids: tuple[str, ...]
     lanes: int
-    length_m: float
     speed_limit_mps: float
-    edge_lengths_m: tuple[float, ...] = ()
+    edge_lengths_m: tuple[float, ...]
+
+    @property
+    def length_m(self) -> float:
+        return float(sum(self.edge_lengths_m))
 
 
 # ------------------------------------------------------------------------ netconvert
@@ -423,13 +426,18 @@ def build_network(
 
 
 # ---------------------------------------------------------------------------- reading
-def _read_net(net_path: str | Path):  # -> sumolib.net.Net
-    import sumolib
-
+def _net_file(net_path: str | Path) -> Path:
+    """``net_path`` as a path, a `ConfigError` if no such file."""
     p = Path(net_path)
     if not p.is_file():
         raise ConfigError(str(p), str(p), "network file not found")
-    return sumolib.net.readNet(str(p), withInternal=False)
+    return p
+
+
+def _read_net(net_path: str | Path):  # -> sumolib.net.Net
+    import sumolib
+
+    return sumolib.net.readNet(str(_net_file(net_path)), withInternal=False)
 
 
 @dataclass
@@ -445,13 +453,10 @@ def _net_edges(net_path: str | Path) -> list[_Edge]:
     """The normal edges of a ``.net.xml`` with their lanes and where their connections
     lead, read with the standard library's XML parser (sumolib's full reader and its
     import took ~0.1 s of every run's set-up for these few numbers)."""
-    p = Path(net_path)
-    if not p.is_file():
-        raise ConfigError(str(p), str(p), "network file not found")
     edges: dict[str, _Edge] = {}
     current: _Edge | None = None
-    depth = 0  # of the element being read: edges, lanes and connections are at 1, 2, 1
-    for event, el in ET.iterparse(p, events=("start", "end")):
+    depth = 0  # of the element being read: <net> 1, its edges and connections 2, lanes 3
+    for event, el in ET.iterparse(_net_file(net_path), events=("start", "end")):
         if event == "end":
             depth -= 1
             if depth <= 1:
@@ -493,8 +498,7 @@ def _edges_in_order(edges: list[_Edge]) -> list[_Edge]:
     while cur is not None and cur.id not in seen:
         order.append(cur)
         seen.add(cur.id)
-        nxt = [by_id[i] for i in cur.outgoing if i not in seen]
-        cur = nxt[0] if nxt else None
+        cur = next((by_id[i] for i in cur.outgoing if i not in seen), None)
     return order
 
 
@@ -506,14 +510,12 @@ def network_info(net_path: str | Path) -> NetworkInfo:
     edges = _edges_in_order(_net_edges(net_path))
     if not edges or not edges[0].lanes:
         raise ConfigError(str(net_path), 0, "network has no edges")
-    lengths = tuple(e.lanes[0][0] for e in edges)
     return NetworkInfo(
         path=Path(net_path),
         edge_ids=tuple(e.id for e in edges),
         lanes=len(edges[0].lanes),
-        length_m=float(sum(lengths)),
         speed_limit_mps=edges[0].lanes[-1][1],
-        edge_lengths_m=lengths,
+        edge_lengths_m=tuple(e.lanes[0][0] for e in edges),
     )
 
 

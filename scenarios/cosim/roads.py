@@ -78,7 +78,8 @@ def network_for(sc: Scenario, road: RoadProfile) -> ScenarioNetwork:
     info = network_info(net_path)
     if len(info.edge_ids) != (1 if drop is None else 2):
         raise ConfigError("road.csv", sc.road.csv, "network must be a single edge route")
-    starts, lengths = (0.0,), (float(info.length_m),)
+    starts: tuple[float, ...] = (0.0,)
+    lengths: tuple[float, ...] = (float(info.length_m),)
     if drop is not None:
         lengths = info.edge_lengths_m
         starts = (0.0, float(road.length3d_m) - lengths[1])
