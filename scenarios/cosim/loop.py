@@ -120,6 +120,7 @@ def run_cosim(
     progress: bool = True,
     step_hook: Any = None,
     on_loop_end: Callable[[LoopEnd], None] | None = None,
+    shared_buffers: bool = False,
 ) -> RunData:
     """Run one scenario in SUMO; return the collected arrays (never raises for SUMO faults).
 
@@ -134,6 +135,8 @@ def run_cosim(
     ``on_loop_end(view)``, if given, is called once SUMO is closed, before the run's
     finish (the powertrain, the 3-D positions), with what the loop recorded
     (`scenarios.cosim.recorder.LoopEnd`): the writer starts the figures with it.
+    ``shared_buffers``: the recorder's buffers in shared memory, for output workers to
+    map (`scenarios.cosim.shared_buffers`); the same values.
     """
     t_wall0 = time.perf_counter()
     clock = StageClock()
@@ -146,7 +149,7 @@ def run_cosim(
     events: list[dict[str, Any]] = []
     t_start = time.perf_counter()
     with sumo_io.session(run.command, use_traci=use_traci or gui) as (conn, held):
-        p = _pipeline(run, conn, events, traci=use_traci or gui)
+        p = _pipeline(run, conn, events, traci=use_traci or gui, shared=shared_buffers)
         clock.add("sumo_start_s", time.perf_counter() - t_start)
         try:
             with clock.stage("insertion_s"):
@@ -291,7 +294,8 @@ def _spread(run: RunSetup) -> Any:
                   run.sc.traffic.lanes_after_drop)
 
 
-def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: bool) -> _Pipeline:
+def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: bool,
+              shared: bool = False) -> _Pipeline:
     """The pieces of a run's step, wired to a SUMO connection."""
     from acc_ctrl.params import PRIUS_POWERTRAIN
     from acc_ctrl.powertrain import Powertrain
@@ -326,7 +330,7 @@ def _pipeline(run: RunSetup, conn: Any, events: list[dict[str, Any]], *, traci: 
         recorder=Recorder(
             run.time_s, len(run.ids), first_step=int(round(sc.simulation.warmup_s / dt)),
             background_every=every,
-            powertrain=powertrain),
+            powertrain=powertrain, shared=shared),
         cut_in=CutIn(sc, run.ids, events), collisions=CollisionLog(),
         manoeuvres=Manoeuvres(sc, run.ids, events, sc.simulation.duration_s, run.lengths_m),
         lane_ends=lane_ends, ramp=_ramp(run, events),

@@ -96,6 +96,20 @@ class LoopEnd:
     traffic: dict[str, Any] | None = None
 
 
+def _buffers(shape: tuple[int, int], shared: bool) -> dict[str, np.ndarray]:
+    """A NaN-filled ``shape`` buffer per signal, in one shared region if ``shared`` (and
+    shared memory is available), else plain arrays."""
+    names = signal_names()
+    if shared:
+        from scenarios.cosim import shared_buffers
+
+        if shared_buffers.available():
+            region = shared_buffers.SharedRegion(
+                shared_buffers.SharedRegion.nbytes_for([shape] * len(names), 8))
+            return {name: region.array(shape, np.float64, np.nan) for name in names}
+    return {name: np.full(shape, np.nan) for name in names}
+
+
 class Recorder:
     """Buffers of one run (see the module docstring).
 
@@ -111,14 +125,18 @@ class Recorder:
         Background vehicles are sampled every this many steps.
     powertrain : Powertrain or None
         The egos' powertrain (plant-driven egos only).
+    shared : bool
+        Keep the buffers in shared memory (`scenarios.cosim.shared_buffers`, where it is
+        available), so that output workers map them instead of receiving a copy.
     """
 
     def __init__(self, time_s: np.ndarray, n_vehicles: int, *, first_step: int,
-                 background_every: int, powertrain: Any = None) -> None:
+                 background_every: int, powertrain: Any = None,
+                 shared: bool = False) -> None:
         self.time_s = time_s
         self.first_step = first_step
         rows = max(time_s.size - first_step, 0)
-        self.buffers = {name: np.full((rows, n_vehicles), np.nan) for name in signal_names()}
+        self.buffers = _buffers((rows, n_vehicles), shared)
         # The background samples as the sensor gave them, step by step (their tidy
         # columns are made once, at the end: `_background_columns`).
         self._background_samples: list[tuple[int, float, list[tuple[Any, ...]]]] = []

@@ -6,10 +6,13 @@ goes on (a run's co-simulation loop, the PSO of ``tune``), then waits for jobs o
 stdin.  The imports run in a thread of low priority (`PRELOAD_NICENESS`), so that on a
 busy machine they take no CPU from the parent; the jobs run at the normal priority.
 A job is a name from `JOBS` and its arguments (numpy arrays and plain values,
-pickled; arrays of a megabyte or more are written once into a shared file in
+pickled; views of a run's recorder buffers, which live in shared memory
+(`scenarios.cosim.shared_buffers`), go as where they are and the child maps the same
+pages; other arrays of a megabyte or more are written once into a shared file in
 ``/dev/shm``, which the child maps and unlinks); the child reads it while its imports
-run, unpickles it after them, runs it and answers on its stdout with the job's result
-or its error.  The parent meanwhile writes its own outputs (the metrics), then waits for the
+run (the pipe holds `PIPE_BYTES`, so that a parent's send does not wait for a busy
+child), unpickles it after them, runs it and answers on its stdout with the job's
+result or its error.  The parent meanwhile writes its own outputs (the metrics), then waits for the
 answer: on a machine with two cores the figures, the table and the recording cost the
 run the part of them that outlasts the parent's own work.
 
@@ -186,6 +189,7 @@ class OutputWorker:
              str(PRELOAD_NICENESS if niceness is None else int(niceness)), *preload],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._stderr, env=env,
             close_fds=True)
+        _widen_pipe(self._proc.stdin)
 
     @property
     def pid(self) -> int | None:
@@ -304,6 +308,26 @@ class OutputWorker:
 
 
 # ----------------------------------------------------------------------------- transfer
+#: Bytes the pipe to a child holds (Linux, up to ``/proc/sys/fs/pipe-max-size``): a job
+#: is its pickle on that pipe, and the child reads it only once its previous job is
+#: done, so a job larger than the pipe (the default 64 KiB; a run's background ids, its
+#: string-stability verdict: ~70-110 KiB) kept the parent waiting for that job.
+#: Measured at 500 egos over 400 s: the figures' worker busy with the figures and the
+#: table, the verdict's figure job held the run 1.5 s before its metrics.
+PIPE_BYTES = 1 << 20
+
+
+def _widen_pipe(pipe: Any) -> None:
+    """Make ``pipe`` hold `PIPE_BYTES` where the system allows it (else leave it)."""
+    import fcntl
+
+    setsize = getattr(fcntl, "F_SETPIPE_SZ", None)
+    if pipe is None or setsize is None:
+        return
+    with contextlib.suppress(OSError):
+        fcntl.fcntl(pipe.fileno(), setsize, PIPE_BYTES)
+
+
 #: Jobs whose arrays hold at least this many bytes send them through a shared file.
 SHARED_MIN_BYTES = 1 << 20
 #: Alignment of each array in the shared file (bytes).
@@ -319,48 +343,81 @@ def _shared_dir() -> str:
 
 def _share(obj: Any, shared: list[str]) -> tuple[bytes, bytes]:
     """``(kind, bytes)`` of a job: ``b"I"`` and its pickle, or, when its arrays are
-    large, ``b"S"`` and a pickle of the shared file's path, the arrays' spans in it and
-    the job's pickle without them (pickle protocol 5's out-of-band buffers).  The file
-    (in `_shared_dir`, listed in ``shared``) is written once; the child maps it instead
-    of reading and unpickling a copy of every array (~0.1 s per 64 MB on each side).
-    If the file cannot be written (a full ``/dev/shm``), the job goes inline."""
+    large, ``b"S"`` and a pickle of where the arrays are and the job's pickle without
+    them (pickle protocol 5's out-of-band buffers).  An array that is a view of a shared
+    region of this process (a run's recorder buffers, `scenarios.cosim.shared_buffers`)
+    is sent as its region and offset: the child maps the same pages, nothing is copied.
+    The other arrays are written once into a shared file (in `_shared_dir`, listed in
+    ``shared``), which the child maps instead of reading and unpickling a copy of every
+    array (~0.1 s per 64 MB on each side); if that file cannot be written (a full
+    ``/dev/shm``), they go inline."""
+    from scenarios.cosim.shared_buffers import locate
+
     buffers: list[pickle.PickleBuffer] = []
     data = pickle.dumps(obj, protocol=5, buffer_callback=buffers.append)
     views = [b.raw() for b in buffers]
-    if sum(v.nbytes for v in views) < SHARED_MIN_BYTES:
+    where = [locate(v) for v in views]
+    copied = sum(v.nbytes for v, w in zip(views, where, strict=True) if w is None)
+    if all(w is None for w in where) and copied < SHARED_MIN_BYTES:
         return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    try:
-        fd, path = tempfile.mkstemp(prefix=".hev-acc-job-", dir=_shared_dir())
-    except OSError:
-        return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    spans: list[tuple[int, int]] = []
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            for v in views:
-                offset = -(-fh.tell() // _ALIGN) * _ALIGN
-                fh.seek(offset)
-                fh.write(v)
-                spans.append((offset, v.nbytes))
-    except OSError:
-        with contextlib.suppress(OSError):
-            os.unlink(path)
-        return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    shared.append(path)
+    if copied and copied < SHARED_MIN_BYTES:  # the few other arrays in the pickle itself
+        in_region = iter([w is not None for w in where])
+        data = pickle.dumps(obj, protocol=5,
+                            buffer_callback=lambda b: not next(in_region))
+        views = [v for v, w in zip(views, where, strict=True) if w is not None]
+        where = [w for w in where if w is not None]
+        copied = 0
+    path = None
+    spans: list[tuple[Any, int, int]] = []  # (region key or None: the file, offset, bytes)
+    if copied:
+        try:
+            fd, path = tempfile.mkstemp(prefix=".hev-acc-job-", dir=_shared_dir())
+        except OSError:
+            return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                for v, w in zip(views, where, strict=True):
+                    if w is None:
+                        offset = -(-fh.tell() // _ALIGN) * _ALIGN
+                        fh.seek(offset)
+                        fh.write(v)
+                        spans.append((None, offset, v.nbytes))
+                    else:
+                        spans.append((w[0], w[1], v.nbytes))
+        except OSError:
+            with contextlib.suppress(OSError):
+                os.unlink(path)
+            return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+        shared.append(path)
+    else:
+        spans = [(w[0], w[1], v.nbytes) for v, w in zip(views, where, strict=True)
+                 if w is not None]
     return b"S", pickle.dumps((path, spans, data), protocol=pickle.HIGHEST_PROTOCOL)
 
 
 def _unshare(kind: bytes, data: bytes) -> Any:
-    """The job `_share` sent: its arrays are copy-on-write maps of the shared file,
-    which is unlinked at once (it lives on as long as they do)."""
+    """The job `_share` sent: its arrays are copy-on-write maps of the parent's shared
+    regions or of the shared file, which is unlinked at once (it lives on as long as
+    they do)."""
     if kind == b"I":
         return pickle.loads(data)
     path, spans, payload = pickle.loads(data)
-    with open(path, "rb") as fh:
-        size = os.fstat(fh.fileno()).st_size
-        mem = mmap.mmap(fh.fileno(), size, access=mmap.ACCESS_COPY) if size else b""
-    os.unlink(path)
-    view = memoryview(mem)
-    return pickle.loads(payload, buffers=[view[a:a + n] for a, n in spans])
+    file_view = memoryview(b"")
+    if path is not None:
+        with open(path, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            mem = mmap.mmap(fh.fileno(), size, access=mmap.ACCESS_COPY) if size else b""
+        os.unlink(path)
+        file_view = memoryview(mem)
+    parts = []
+    for key, a, n in spans:
+        if key is None:
+            parts.append(file_view[a:a + n])
+        else:
+            from scenarios.cosim.shared_buffers import open_region
+
+            parts.append(memoryview(open_region(tuple(key)))[a:a + n])
+    return pickle.loads(payload, buffers=parts)
 
 
 # ----------------------------------------------------------------------------- child

@@ -501,9 +501,10 @@ def run_scenario(
     loop) while this one writes the Parquet table and the metrics; None: where it pays
     (two or more CPUs), False: in this process.  The files are the same.
     """
-    def cosim(work_dir: Path, on_loop_end: Any = None) -> RunData:
+    def cosim(work_dir: Path, on_loop_end: Any = None, shared: bool = False) -> RunData:
         return run_cosim(sc, work_dir, gui=gui, gui_delay_ms=gui_delay_ms,
-                         use_traci=use_traci, progress=progress, on_loop_end=on_loop_end)
+                         use_traci=use_traci, progress=progress, on_loop_end=on_loop_end,
+                         shared_buffers=shared)
 
     if out is None:
         if sc.output.sumo:
@@ -522,28 +523,33 @@ def run_scenario(
         d = stage.path
         t0 = time.perf_counter()
         sent: dict[str, float] = {}  # the figures' job, sent when the loop ended
+        # With workers, the recorder's buffers are shared memory the workers map: the
+        # jobs send where the arrays are, not their bytes.
         run = cosim(d, (lambda view: _figures_to_worker(view, d, workers["figures"], sent))
-                    if "figures" in workers else None)
+                    if "figures" in workers else None, shared=bool(workers))
         t_out = time.perf_counter()
         clock = StageClock(run.timings_s)
         side: dict[str, float] = {}
         if sent:
             clock.add("figures_send_s", sent["figures_send_s"])
-        if workers:  # the figures, the recording, the table and the verdict there
-            ss = _outputs_to_workers(run, d, workers, clock, recording=rec,
-                                     figures_sent=bool(sent))
-        else:
-            ss = _string_stability(run)
-            side = write_worker_outputs(**outputs_job(run, d, ss, recording=rec, plots=plots,
-                                                      parquet=True))
-        (d / "scenario.toml").write_text(scenario_toml(sc), encoding="utf-8")
-        metrics = _metrics(run, command_line, ss)
-        if workers:
-            with clock.stage("worker_wait_s"):
-                for w in workers.values():
-                    while w.pending:
-                        for name, seconds in w.result().items():
-                            side[name] = side.get(name, 0.0) + seconds
+        # While the workers read the buffers (mapped, not copied), this process only
+        # reads them: written to, they would raise here rather than change a file there.
+        with _read_only(run.signals) if workers else contextlib.nullcontext():
+            if workers:  # the figures, the recording, the table and the verdict there
+                ss = _outputs_to_workers(run, d, workers, clock, recording=rec,
+                                         figures_sent=bool(sent))
+            else:
+                ss = _string_stability(run)
+                side = write_worker_outputs(**outputs_job(run, d, ss, recording=rec,
+                                                          plots=plots, parquet=True))
+            (d / "scenario.toml").write_text(scenario_toml(sc), encoding="utf-8")
+            metrics = _metrics(run, command_line, ss)
+            if workers:
+                with clock.stage("worker_wait_s"):
+                    for w in workers.values():
+                        while w.pending:
+                            for name, seconds in w.result().items():
+                                side[name] = side.get(name, 0.0) + seconds
         for name in ("parquet_s", "recording_s", "figures_s"):
             if name in side:  # in a worker: beside the stages above, not after them
                 clock.add(name, side[name])
@@ -554,6 +560,20 @@ def run_scenario(
         (d / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
         saved = stage.commit()
     return _result(sc, _lazy_table(run), metrics, run, saved, saved_to=saved)
+
+
+@contextlib.contextmanager
+def _read_only(arrays: dict[str, np.ndarray]) -> Iterator[None]:
+    """The arrays read-only for the block, then as they were."""
+    was = {name: a.flags.writeable for name, a in arrays.items()}
+    for a in arrays.values():
+        a.flags.writeable = False
+    try:
+        yield
+    finally:
+        for name, a in arrays.items():
+            if was[name]:
+                a.flags.writeable = True
 
 
 def _figures_to_worker(view: LoopEnd, d: Path, worker: OutputWorker,

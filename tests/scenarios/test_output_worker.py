@@ -19,6 +19,7 @@ import sys
 import textwrap
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -686,3 +687,57 @@ def test_tune_command_draws_its_figure_in_the_early_worker(
     assert png[0] == png[1]
     assert json.loads((tmp_path / "w" / "gains.json").read_text())["kp"] == json.loads(
         (tmp_path / "p" / "gains.json").read_text())["kp"]
+
+
+def test_a_job_larger_than_a_default_pipe_does_not_wait_for_a_busy_worker() -> None:
+    from scenarios.outputs import worker
+
+    payload = [f"vehicle_{i}" for i in range(30_000)]  # ~0.4 MB of pickle, no array
+    assert len(__import__("pickle").dumps(payload)) > 4 * 65536
+    with OutputWorker() as w:
+        w.submit("echo", sleep_s=1.5)
+        time.sleep(0.2)  # the child is in its job: it reads no input until it ends
+        t0 = time.monotonic()
+        w.submit("echo", names=payload)
+        sent_s = time.monotonic() - t0
+        assert w.result() == {"sleep_s": 1.5}
+        assert w.result()["names"] == payload
+    assert len(payload) * 10 < worker.PIPE_BYTES
+    assert sent_s < 0.5  # not the ~1.3 s the busy child had left
+
+
+@pytest.mark.sumo
+def test_a_run_hands_its_buffers_over_without_copying_them(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from scenarios.cosim import shared_buffers
+    from scenarios.outputs import worker
+
+    if not shared_buffers.available():
+        pytest.skip("no shared memory here")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    sent: list[tuple[str, int, int]] = []  # job, its signals, those sent as region views
+    share = worker._share
+
+    def counting(obj: Any, shared: list[str]) -> tuple[bytes, bytes]:
+        signals = obj[1].get("signals") or {}
+        sent.append((obj[0], len(signals),
+                     sum(shared_buffers.locate(memoryview(a).cast("B")) is not None
+                         for a in signals.values())))
+        return share(obj, shared)
+
+    writeable: list[bool] = []
+    metrics = writer._metrics
+
+    def metrics_seeing(run: Any, *args: Any) -> Any:
+        writeable.append(run.signals["speed_mps"].flags.writeable)
+        return metrics(run, *args)
+
+    monkeypatch.setattr(worker, "_share", counting)
+    monkeypatch.setattr(writer, "_metrics", metrics_seeing)
+    code, err = _call(*SHORT, "--out", str(tmp_path / "w"))
+    assert code == 0 and err == "", err
+    outputs = [s for s in sent if s[0] == "run_outputs"]
+    assert len(outputs) == 2  # the figures' job at the loop's end, the files' job
+    for _, n_signals, in_region in outputs:
+        assert n_signals >= 4 and in_region == n_signals  # every one a view of the region
+    assert writeable == [False]  # while the workers read them, the run does not write
