@@ -542,6 +542,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         progress=settings.show_progress() and not args.no_progress,
         recording=False if args.no_recording else None, overwrite=args.overwrite,
         protect=[path] if args.scenario is not None else [], command_line=args.command_line,
+        keep_shared=True,  # only the metrics are kept: no copy of the buffers
     ).metrics
     _say(summary_table(metrics), f"outputs: {args.out}")
     if not metrics.get("complete", False):

@@ -486,6 +486,7 @@ def run_scenario(
     recording: bool | None = None,
     command_line: str | None = None,
     output_worker: bool | None = None,
+    keep_shared: bool = False,
 ) -> Result:
     """Run ``sc`` in SUMO; write its files into ``out`` if given; return the `Result`.
 
@@ -501,7 +502,11 @@ def run_scenario(
     ``output_worker``: the recording and the figures are written by a second process
     (`scenarios.outputs.worker`, started with the run so that its imports overlap the
     loop) while this one writes the Parquet table and the metrics; None: where it pays
-    (two or more CPUs), False: in this process.  The files are the same.
+    (two or more CPUs), False: in this process.  The files are the same.  With workers
+    the run's buffers are shared memory (`scenarios.cosim.shared_buffers`, two file
+    descriptors while they live); the returned `Result` holds private copies of them
+    (a list of results kept in a notebook then holds no descriptor), unless
+    ``keep_shared`` (a caller that drops the result at once: the command line).
     """
     def cosim(work_dir: Path, on_loop_end: Any = None, shared: bool = False) -> RunData:
         return run_cosim(sc, work_dir, gui=gui, gui_delay_ms=gui_delay_ms,
@@ -561,6 +566,8 @@ def run_scenario(
         clock.add("run_s", time.perf_counter() - t0)
         (d / "metrics.json").write_text(json.dumps(jsonable(metrics), indent=2))
         saved = stage.commit()
+    if workers and not keep_shared:  # the data out of the shared region: it closes
+        run.signals = {name: np.array(a) for name, a in run.signals.items()}
     return _result(sc, _lazy_table(run), metrics, run, saved, saved_to=saved)
 
 

@@ -792,3 +792,27 @@ def test_a_failing_warm_up_is_no_error(tmp_path: Path, monkeypatch: pytest.Monke
     with OutputWorker(("hev_acc_bad_warm:warm",), niceness=0) as w:
         w.submit("echo", name="x")
         assert w.result() == {"name": "x"}
+
+
+@pytest.mark.sumo
+def test_results_kept_in_a_list_hold_no_shared_memory(tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    from scenarios import api
+    from scenarios.cosim import shared_buffers
+
+    if not shared_buffers.available():
+        pytest.skip("no shared memory here")
+    monkeypatch.setattr(os, "sched_getaffinity", lambda _pid: {0, 1})
+    started = _count_workers(monkeypatch)
+    overrides = {"ego.count": 3, "simulation.duration_s": 5.0}
+    kept = []
+    fds = []
+    for i in range(3):
+        kept.append(api.run("highway", overrides=overrides, out=tmp_path / f"r{i}",
+                            progress=False))
+        fds.append(len(os.listdir("/proc/self/fd")))
+    assert len(started) == 9  # the runs had their workers (and shared buffers)
+    assert fds[2] == fds[0]  # no descriptor per result kept
+    assert not shared_buffers._LIVE
+    table = kept[0].timeseries  # the data is the result's own
+    pd.testing.assert_frame_equal(table, pd.read_parquet(tmp_path / "r0" / "timeseries.parquet"))
