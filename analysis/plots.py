@@ -706,25 +706,6 @@ def write_run_figures(tidy: pd.DataFrame | StringSeries, out_dir: str | os.PathL
     return written
 
 
-def warm_up() -> None:
-    """Draw a small run's figures once, into a temporary directory: what a process
-    pays on its first figures only (PIL's PNG writer, the fonts' glyphs, the first
-    ticks, colour bar and legend: ~0.05 s at 100 egos) is paid here.  The output
-    worker calls it after its imports, while the run's loop goes on."""
-    import tempfile
-
-    t_s = np.linspace(0.0, 10.0, 41)
-    n = LEGEND_MAX_EGOS + 2  # the crowd's branch, with its colour bar
-    speed = 20.0 + np.sin(t_s[:, None] + np.arange(n + 1)[None, :])
-    pos = np.cumsum(speed, axis=0) * 0.25 - 30.0 * np.arange(n + 1)[None, :]
-    gap = np.full_like(speed, 30.0)
-    s = StringSeries(time_s=t_s, vehicles=tuple(f"v{i}" for i in range(n + 1)), n_lead=1,
-                     speed_mps=speed, pos_m=pos, gap_m=gap, desired_gap_m=gap - 1.0)
-    with tempfile.TemporaryDirectory(prefix="hev-acc-warm-") as d:
-        plot_speed_gap(s, Path(d) / "speed_gap.png")
-        plot_time_space(s, Path(d) / "time_space.png")
-
-
 # --- other figures ----------------------------------------------------------------------
 
 def plot_string(

@@ -486,10 +486,7 @@ def _preload(modules: Sequence[str], niceness: int = PRELOAD_NICENESS,
              out: BinaryIO | None = None) -> Callable[[], None]:
     """Start importing ``modules`` in a thread of niceness ``niceness`` (by default low
     priority: the imports use only CPU that the run's loop leaves idle); returns the
-    function that waits for the imports to end (and raises their error).  An entry
-    ``module:function`` also calls ``function()`` of the module once it is imported (a
-    warm-up, e.g. the figures' first drawing), unless a job has come by then; a
-    warm-up that fails is only a warm-up lost.
+    function that waits for the imports to end (and raises their error).
 
     The jobs run in the main thread at the normal priority.  A job that arrives before
     the imports are done (a busy machine starves a niced thread) gives the importing
@@ -497,7 +494,6 @@ def _preload(modules: Sequence[str], niceness: int = PRELOAD_NICENESS,
     needs ``CAP_SYS_NICE`` or an ``RLIMIT_NICE``, e.g. as root); elsewhere it waits."""
     failed: list[BaseException] = []
     tid: list[int] = []
-    waiting = threading.Event()  # a job has come (`ready` was called)
 
     def work() -> None:
         tid.append(threading.get_native_id())
@@ -505,12 +501,8 @@ def _preload(modules: Sequence[str], niceness: int = PRELOAD_NICENESS,
             if niceness:
                 os.setpriority(os.PRIO_PROCESS, tid[0], niceness)
         try:
-            for module in modules:  # "module" or "module:function" (then called)
-                name, _, call = module.partition(":")
-                imported = importlib.import_module(name)
-                if call and not waiting.is_set():  # a warm-up: not if a job waits,
-                    with contextlib.suppress(Exception):  # and its failure is no error
-                        getattr(imported, call)()
+            for module in modules:
+                importlib.import_module(module)
         except BaseException as exc:  # noqa: BLE001 - raised again in the main thread
             failed.append(exc)
         if out is not None:  # the first byte the parent reads (`OutputWorker.preloaded`);
@@ -522,7 +514,6 @@ def _preload(modules: Sequence[str], niceness: int = PRELOAD_NICENESS,
     t.start()
 
     def ready() -> None:
-        waiting.set()
         if t.is_alive() and niceness and tid:
             with contextlib.suppress(OSError, AttributeError):
                 os.setpriority(os.PRIO_PROCESS, tid[0], 0)

@@ -87,9 +87,7 @@ FILES_PRELOAD: tuple[str, ...] = ("pyarrow.parquet", "scenarios.outputs.array_ou
 RECORDING_PRELOAD: tuple[str, ...] = ("analysis.recording",)
 #: The string-stability verdict (strings of two or more egos): python-control, scipy.
 STUDY_PRELOAD: tuple[str, ...] = ("scenarios.experiments.string_model",)
-#: ``analysis.plots:warm_up`` draws a small run's figures once after the imports: what
-#: the first figures of a process pay (~0.05 s) is paid while the loop runs.
-FIGURES_PRELOAD: tuple[str, ...] = ("analysis.plots:warm_up", *FILES_PRELOAD)
+FIGURES_PRELOAD: tuple[str, ...] = ("analysis.plots", *FILES_PRELOAD)
 #: Above this many string values per signal (samples x vehicles) the figures' worker
 #: writes the Parquet table, the other one the recording alone.  Measured (2026-12-16,
 #: 400 s at 0.1 s): at 100 egos the recording and the table take ~0.2 s each and the

@@ -743,57 +743,6 @@ def test_a_run_hands_its_buffers_over_without_copying_them(
     assert writeable == [False]  # while the workers read them, the run does not write
 
 
-def test_a_preload_entry_with_a_function_calls_it_unless_a_job_waits(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    # "module:function": the function runs after the import (the figures' warm-up) ...
-    mark = tmp_path / "called"
-    d = _module(tmp_path, "hev_acc_warm", f"""
-        import time
-        def warm():
-            open({str(mark)!r}, "a").write("x")
-        def slow_then_warm():
-            time.sleep(1.0)
-        """)
-    monkeypatch.setenv("PYTHONPATH", str(d))
-    with OutputWorker(("hev_acc_warm:warm",), niceness=0) as w:
-        assert w.preloaded(timeout_s=20.0)
-    assert mark.read_text() == "x"
-    # ... but not when a job came during the imports: the job goes first.
-    mark.unlink()
-    with OutputWorker(("hev_acc_warm:slow_then_warm", "hev_acc_warm:warm"),
-                      niceness=0) as w:
-        w.submit("echo", name="x")  # arrives while slow_then_warm sleeps
-        assert w.result() == {"name": "x"}
-    assert not mark.exists()
-
-
-def test_the_figures_warm_up_leaves_nothing_behind(tmp_path: Path,
-                                                   monkeypatch: pytest.MonkeyPatch) -> None:
-    import tempfile
-
-    from analysis import plots
-
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    monkeypatch.chdir(tmp_path)
-    drawn: list[str] = []
-    for name in ("plot_speed_gap", "plot_time_space"):
-        real = getattr(plots, name)
-        monkeypatch.setattr(plots, name, lambda s, out, *a, _r=real, **k: (
-            drawn.append(Path(out).name), _r(s, out, *a, **k))[1])
-    plots.warm_up()
-    assert drawn == ["speed_gap.png", "time_space.png"]
-    assert list(tmp_path.iterdir()) == []
-    assert "analysis.plots:warm_up" in writer.FIGURES_PRELOAD
-
-
-def test_a_failing_warm_up_is_no_error(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    d = _module(tmp_path, "hev_acc_bad_warm", "def warm():\n    raise OSError('no tmp')\n")
-    monkeypatch.setenv("PYTHONPATH", str(d))
-    with OutputWorker(("hev_acc_bad_warm:warm",), niceness=0) as w:
-        w.submit("echo", name="x")
-        assert w.result() == {"name": "x"}
-
-
 @pytest.mark.sumo
 def test_results_kept_in_a_list_hold_no_shared_memory(tmp_path: Path,
                                                       monkeypatch: pytest.MonkeyPatch) -> None:
