@@ -358,40 +358,40 @@ def _share(obj: Any, shared: list[str]) -> tuple[bytes, bytes]:
     views = [b.raw() for b in buffers]
     where = [locate(v) for v in views]
     copied = sum(v.nbytes for v, w in zip(views, where, strict=True) if w is None)
-    if all(w is None for w in where) and copied < SHARED_MIN_BYTES:
-        return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-    if copied and copied < SHARED_MIN_BYTES:  # the few other arrays in the pickle itself
-        in_region = iter([w is not None for w in where])
-        data = pickle.dumps(obj, protocol=5,
-                            buffer_callback=lambda b: not next(in_region))
-        views = [v for v, w in zip(views, where, strict=True) if w is not None]
-        where = [w for w in where if w is not None]
-        copied = 0
+    if copied < SHARED_MIN_BYTES:
+        if all(w is None for w in where):
+            return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+        if copied:  # the few other arrays in the pickle itself, the region views out of it
+            in_region = iter([w is not None for w in where])
+            data = pickle.dumps(obj, protocol=5, buffer_callback=lambda b: not next(in_region))
+            views = [v for v, w in zip(views, where, strict=True) if w is not None]
+            where = [w for w in where if w is not None]
+            copied = 0
     path = None
-    spans: list[tuple[Any, int, int]] = []  # (region key or None: the file, offset, bytes)
     if copied:
         try:
             fd, path = tempfile.mkstemp(prefix=".hev-acc-job-", dir=_shared_dir())
         except OSError:
             return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                for v, w in zip(views, where, strict=True):
-                    if w is None:
-                        offset = -(-fh.tell() // _ALIGN) * _ALIGN
-                        fh.seek(offset)
-                        fh.write(v)
-                        spans.append((None, offset, v.nbytes))
-                    else:
-                        spans.append((w[0], w[1], v.nbytes))
-        except OSError:
+    spans: list[tuple[Any, int, int]] = []  # (region key or None: the file, offset, bytes)
+    try:
+        with os.fdopen(fd, "wb") if path else contextlib.nullcontext() as fh:
+            for v, w in zip(views, where, strict=True):
+                if w is not None:
+                    spans.append((w[0], w[1], v.nbytes))
+                    continue
+                assert fh is not None  # a copied array: there is a file
+                offset = -(-fh.tell() // _ALIGN) * _ALIGN
+                fh.seek(offset)
+                fh.write(v)
+                spans.append((None, offset, v.nbytes))
+    except OSError:  # only the file is written
+        if path:
             with contextlib.suppress(OSError):
                 os.unlink(path)
-            return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+        return b"I", pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    if path:
         shared.append(path)
-    else:
-        spans = [(w[0], w[1], v.nbytes) for v, w in zip(views, where, strict=True)
-                 if w is not None]
     return b"S", pickle.dumps((path, spans, data), protocol=pickle.HIGHEST_PROTOCOL)
 
 
@@ -409,14 +409,10 @@ def _unshare(kind: bytes, data: bytes) -> Any:
             mem = mmap.mmap(fh.fileno(), size, access=mmap.ACCESS_COPY) if size else b""
         os.unlink(path)
         file_view = memoryview(mem)
-    parts = []
-    for key, a, n in spans:
-        if key is None:
-            parts.append(file_view[a:a + n])
-        else:
-            from scenarios.cosim.shared_buffers import open_region
+    from scenarios.cosim.shared_buffers import open_region
 
-            parts.append(memoryview(open_region(tuple(key)))[a:a + n])
+    parts = [file_view[a:a + n] if key is None
+             else memoryview(open_region(tuple(key)))[a:a + n] for key, a, n in spans]
     return pickle.loads(payload, buffers=parts)
 
 
