@@ -33,8 +33,9 @@ ALIGN = 64
 Key = tuple[int, int, int, int]
 
 _LOCK = threading.Lock()
-#: Live regions of this process: key -> (base address, size, weak reference to the map).
-_LIVE: dict[Key, tuple[int, int, weakref.ref[mmap.mmap]]] = {}
+#: Live regions of this process: key -> (base address, size); a region leaves with its
+#: map (`_release`).
+_LIVE: dict[Key, tuple[int, int]] = {}
 #: Regions of another process mapped here (the worker's side), by key.
 _OPENED: dict[Key, mmap.mmap] = {}
 
@@ -42,6 +43,11 @@ _OPENED: dict[Key, mmap.mmap] = {}
 def available() -> bool:
     """Whether regions can be made here (Linux: ``os.memfd_create`` and ``/proc``)."""
     return hasattr(os, "memfd_create") and os.path.isdir(f"/proc/{os.getpid()}/fd")
+
+
+def _aligned(nbytes: int) -> int:
+    """``nbytes`` rounded up to `ALIGN`: where the next array starts."""
+    return -(-nbytes // ALIGN) * ALIGN
 
 
 def _address(buf: Any) -> int:
@@ -77,7 +83,7 @@ class SharedRegion:
         self._used = 0
         base = _address(self._map)
         with _LOCK:
-            _LIVE[self.key] = (base, size, weakref.ref(self._map))
+            _LIVE[self.key] = (base, size)
         weakref.finalize(self._map, _release, self.key, fd)
 
     def array(self, shape: tuple[int, ...], dtype: Any, fill: Any = None) -> Any:
@@ -86,7 +92,7 @@ class SharedRegion:
 
         dt = np.dtype(dtype)
         count = int(np.prod(shape, dtype=np.int64))
-        offset = -(-self._used // ALIGN) * ALIGN
+        offset = _aligned(self._used)
         end = offset + count * dt.itemsize
         if end > self.size:
             raise ValueError(f"shared region of {self.size} bytes: no room for {shape}")
@@ -104,7 +110,7 @@ class SharedRegion:
             n = 1
             for s in shape:
                 n *= int(s)
-            total = -(-total // ALIGN) * ALIGN + n * itemsize
+            total = _aligned(total) + n * itemsize
         return total
 
 
@@ -117,8 +123,8 @@ def locate(buf: memoryview) -> tuple[Key, int] | None:
     addr = _address(buf)
     with _LOCK:
         items = list(_LIVE.items())
-    for key, (base, size, ref) in items:
-        if ref() is not None and base <= addr and addr + n <= base + size:
+    for key, (base, size) in items:
+        if base <= addr and addr + n <= base + size:
             return key, addr - base
     return None
 
